@@ -1,0 +1,80 @@
+"""C code generation and an on-disk cache of compiled CasADi functions.
+
+A compiled library is keyed by the SHA-256 of its generated C source, the compiler command and
+the CasADi version, so any change of the model, the cost or the flags compiles anew, and an
+unchanged one loads in milliseconds. Crane parameters are function inputs, never constants, so
+one library serves every crane. The cache lives in ``$KBPLAN_CACHE`` (default
+``~/.cache/kbplan``); libraries are written to a temporary name and renamed, so a crash or a
+parallel run never leaves a broken library under the final name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+
+CFLAGS = ("-O1", "-fPIC", "-shared", "-march=x86-64", "-fno-math-errno")
+_loaded: dict[str, dict[str, ca.Function]] = {}
+stats: dict[str, float] = {"compile_s": 0.0, "codegen_s": 0.0, "compiled": 0, "loaded": 0}
+
+
+def cache_dir() -> Path:
+    d = Path(os.environ.get("KBPLAN_CACHE", Path.home() / ".cache" / "kbplan"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def compiler() -> str | None:
+    if os.environ.get("KBPLAN_NO_COMPILE"):
+        return None
+    return shutil.which(os.environ.get("CC", "gcc"))
+
+
+def compile_functions(tag: str, functions: list[ca.Function]) -> dict[str, ca.Function]:
+    """Compiled versions of ``functions`` (same names and signatures), from cache when possible.
+
+    Without a C compiler (or with ``KBPLAN_NO_COMPILE=1``) the functions are returned as they
+    are, evaluated by CasADi's virtual machine: slower, same numbers.
+    """
+    cc = compiler()
+    if cc is None:
+        return {f.name(): f for f in functions}
+    t0 = time.perf_counter()
+    gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    source = gen.dump()
+    key = hashlib.sha256(
+        "\n".join([source, cc, *CFLAGS, ca.__version__]).encode()
+    ).hexdigest()[:20]
+    stats["codegen_s"] += time.perf_counter() - t0
+    if key in _loaded:
+        return _loaded[key]
+    lib = cache_dir() / f"{tag}_{key}.so"
+    if not lib.exists():
+        t1 = time.perf_counter()
+        with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+            src = Path(tmp) / f"{tag}.c"
+            src.write_text(source)
+            out = Path(tmp) / "lib.so"
+            proc = subprocess.run(
+                [cc, *CFLAGS, str(src), "-o", str(out), "-lm"],
+                capture_output=True, text=True,
+            )
+            if proc.returncode != 0:
+                raise RuntimeError(f"gcc failed on generated code:\n{proc.stderr[-2000:]}")
+            os.replace(out, lib)
+        stats["compile_s"] += time.perf_counter() - t1
+        stats["compiled"] += 1
+    else:
+        stats["loaded"] += 1
+    compiled = {f.name(): ca.external(f.name(), str(lib)) for f in functions}
+    _loaded[key] = compiled
+    return compiled

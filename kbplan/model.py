@@ -1,0 +1,299 @@
+"""The crane model as numpy-in, numpy-out functions (paper Sec. 2 and 3.1).
+
+``CraneModel`` wraps the symbolic derivation of :mod:`kbplan.symbolic`: the mass matrix, bias
+forces, constraints, the Baumgarte ODE, a discrete step and its Jacobians (compiled C, cached),
+forward and inverse kinematics, energies and the static holding controls.
+
+State x = (q, q') in R^20, control u in R^4 in physical units (N m, N, N, N).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+from . import symbolic as sym
+from .codegen import compile_functions
+from .crane import CraneParams, default_crane
+from .errors import UnreachableError
+
+INTEGRATORS = ("euler", "rk4")
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Bounds the inverse kinematics must respect (m for lengths, rad for angles)."""
+
+    d4: tuple[float, float] = (0.0, 5.0)
+    d6: tuple[float, float] = (0.0, 2.0)
+    d8: tuple[float, float] = (0.0, 1.6)
+
+
+@cache
+def _dynamics() -> sym.Dynamics:
+    return sym.build_dynamics()
+
+
+@cache
+def _basic_functions() -> dict[str, ca.Function]:
+    d = _dynamics()
+    q, qd, u, p, xi = d.q, d.qd, d.u, d.p, d.xi
+    x = ca.vertcat(q, qd)
+    pts = d.kin.points
+    return {
+        "M": ca.Function("M", [q, p], [d.M]),
+        "F": ca.Function("F", [q, qd, p], [d.F]),
+        "phi": ca.Function("phi", [q, p], [d.phi]),
+        "phi_q": ca.Function("phi_q", [q, p], [d.phi_q]),
+        "gamma": ca.Function("gamma", [q, qd, p], [d.gamma]),
+        "energy": ca.Function("energy", [q, qd, p], [d.T, d.V]),
+        "payload": ca.Function("payload", [q, p], [d.kin.payload]),
+        "tip": ca.Function("tip", [q, p], [d.kin.tip]),
+        "points": ca.Function("points", [q, p], [ca.horzcat(*pts.values()).T]),
+        "xdot_lam": ca.Function("xdot_lam", [x, u, p, xi], [ca.vertcat(qd, d.qdd), d.lam]),
+    }
+
+
+POINT_NAMES = (
+    "base", "pivot", "knuckle", "ext_base", "tip", "payload",
+    "inner_cyl_base", "inner_cyl_end", "outer_cyl_base", "outer_cyl_end",
+)
+
+
+@cache
+def step_functions(integrator: str) -> tuple[ca.Function, ca.Function]:
+    """SX functions ``step(x, u, p, c)`` and ``step_jac(x, u, p, c) -> (x+, A, B)``.
+
+    ``c = (dt, xi1, xi2)``. The Jacobians of RK4 are chained from the ODE's Jacobians.
+    """
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator {integrator!r}: allowed {INTEGRATORS}")
+    d = _dynamics()
+    x = ca.vertcat(d.q, d.qd)
+    c = ca.SX.sym("c", 3)
+    dt = c[0]
+    zeros, eye = ca.SX.zeros(sym.NQ, sym.NQ), ca.SX.eye(sym.NQ)
+    f_expr = ca.vertcat(d.qd, d.qdd)
+    fx_expr = ca.vertcat(ca.horzcat(zeros, eye), d.dqdd_dx)
+    fu_expr = ca.vertcat(ca.SX.zeros(sym.NQ, sym.NU), d.dqdd_du)
+    ode = ca.Function("ode", [x, d.u, d.p, d.xi], [f_expr, fx_expr, fu_expr])
+    xs, us, ps = ca.SX.sym("x", sym.NX), ca.SX.sym("u", sym.NU), ca.SX.sym("p", sym.NP)
+    xi = c[1:]
+    I20 = ca.SX.eye(sym.NX)
+    if integrator == "euler":
+        k, kx, ku = ode(xs, us, ps, xi)
+        xn, A, B = xs + dt * k, I20 + dt * kx, dt * ku
+    else:
+        k1, J1, U1 = ode(xs, us, ps, xi)
+        k2, J2, U2 = ode(xs + dt / 2 * k1, us, ps, xi)
+        k3, J3, U3 = ode(xs + dt / 2 * k2, us, ps, xi)
+        k4, J4, U4 = ode(xs + dt * k3, us, ps, xi)
+        d1x, d1u = J1, U1
+        d2x, d2u = J2 @ (I20 + dt / 2 * d1x), J2 @ (dt / 2 * d1u) + U2
+        d3x, d3u = J3 @ (I20 + dt / 2 * d2x), J3 @ (dt / 2 * d2u) + U3
+        d4x, d4u = J4 @ (I20 + dt * d3x), J4 @ (dt * d3u) + U4
+        xn = xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        A = I20 + dt / 6 * (d1x + 2 * d2x + 2 * d3x + d4x)
+        B = dt / 6 * (d1u + 2 * d2u + 2 * d3u + d4u)
+    step = ca.Function("step", [xs, us, ps, c], [xn], ["x", "u", "p", "c"], ["xnext"])
+    step_jac = ca.Function("step_jac", [xs, us, ps, c], [xn, A, B],
+                           ["x", "u", "p", "c"], ["xnext", "A", "B"])
+    return step, step_jac
+
+
+@cache
+def compiled_steps(integrator: str) -> tuple[ca.Function, ca.Function]:
+    step, step_jac = step_functions(integrator)
+    lib = compile_functions(f"kbplan_dyn_{integrator}", [step, step_jac])
+    return lib["step"], lib["step_jac"]
+
+
+class CraneModel:
+    """The crane of one scenario: parameters, integrator, dt and Baumgarte gains."""
+
+    def __init__(
+        self,
+        crane: CraneParams | None = None,
+        *,
+        dt: float = 0.1,
+        xi: Sequence[float] = (10.0, 20.0),
+        integrator: str = "euler",
+        limits: JointLimits | None = None,
+        outer_angle: float = 0.0,
+    ) -> None:
+        self.crane = crane or default_crane()
+        self.p = self.crane.vector()
+        self.dt = float(dt)
+        self.xi = np.asarray(xi, dtype=float)
+        self.integrator = integrator
+        self.limits = limits or JointLimits()
+        self.outer_angle = float(outer_angle)
+        self.c = np.array([self.dt, *self.xi])
+        self._f = _basic_functions()
+        self.B = np.asarray(sym.selection_B())
+        self._step: ca.Function | None = None
+        self._step_jac: ca.Function | None = None
+
+    # -- compiled step -------------------------------------------------------------------------
+    def _ensure_compiled(self) -> None:
+        if self._step is None:
+            self._step, self._step_jac = compiled_steps(self.integrator)
+
+    @property
+    def step_function(self) -> ca.Function:
+        """CasADi ``step(x, u, p, c)``, compiled."""
+        self._ensure_compiled()
+        return self._step  # type: ignore[return-value]
+
+    @property
+    def step_jac_function(self) -> ca.Function:
+        """CasADi ``step_jac(x, u, p, c) -> (x+, A, B)``, compiled."""
+        self._ensure_compiled()
+        return self._step_jac  # type: ignore[return-value]
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """One discrete step of the scenario's integrator: x_{k+1}, shape (20,)."""
+        return np.asarray(self.step_function(x, u, self.p, self.c)).ravel()
+
+    def step_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(x_{k+1}, A = dx+/dx (20, 20), B = dx+/du (20, 4))."""
+        xn, A, B = self.step_jac_function(x, u, self.p, self.c)
+        return np.asarray(xn).ravel(), np.asarray(A), np.asarray(B)
+
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """States (N+1, 20) from x0 under controls U (N, 4), open loop."""
+        X = np.empty((len(U) + 1, sym.NX))
+        X[0] = x0
+        for k, u in enumerate(U):
+            X[k + 1] = self.step(X[k], u)
+        return X
+
+    # -- continuous model ----------------------------------------------------------------------
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q), (10, 10), kg and kg m^2."""
+        return np.asarray(self._f["M"](q, self.p))
+
+    def bias_forces(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """F(q, q') of eq. (2): Coriolis, centrifugal and gravity terms, (10,)."""
+        return np.asarray(self._f["F"](q, qd, self.p)).ravel()
+
+    def constraints(self, q: np.ndarray) -> np.ndarray:
+        """Phi(q), (4,), m."""
+        return np.asarray(self._f["phi"](q, self.p)).ravel()
+
+    def constraint_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Phi_q(q), (4, 10)."""
+        return np.asarray(self._f["phi_q"](q, self.p))
+
+    def constraint_gamma(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """(d/dt Phi_q) q', (4,)."""
+        return np.asarray(self._f["gamma"](q, qd, self.p)).ravel()
+
+    def xdot(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The Baumgarte ODE (eq. 6): (q', q''), (20,)."""
+        return np.asarray(self._f["xdot_lam"](x, u, self.p, self.xi)[0]).ravel()
+
+    def multipliers(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """lambda of eq. (6), (4,)."""
+        return np.asarray(self._f["xdot_lam"](x, u, self.p, self.xi)[1]).ravel()
+
+    def energy(self, q: np.ndarray, qd: np.ndarray) -> tuple[float, float]:
+        """(kinetic, potential), J; potential zero at z = 0."""
+        T, V = self._f["energy"](q, qd, self.p)
+        return float(T), float(V)
+
+    def payload_position(self, q: np.ndarray) -> np.ndarray:
+        """Payload position in the world frame, (3,), m."""
+        return np.asarray(self._f["payload"](q, self.p)).ravel()
+
+    def tip_position(self, q: np.ndarray) -> np.ndarray:
+        return np.asarray(self._f["tip"](q, self.p)).ravel()
+
+    def crane_points(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """3D points of the crane for drawing: base, pivot, knuckle, tip, payload, cylinders."""
+        P = np.asarray(self._f["points"](q, self.p))
+        return dict(zip(POINT_NAMES, P, strict=True))
+
+    # -- inverse kinematics and statics --------------------------------------------------------
+    def cylinder_coordinates(self, th2: float, th3: float) -> tuple[float, float, float, float]:
+        """(theta5, d6, theta7, d8) that close both hydraulic loops, in closed form."""
+        c = self.crane
+        A = np.array(c.column.pivot)
+
+        def R(a: float) -> np.ndarray:
+            return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+        v = A + R(th2) @ np.array(c.inner_cylinder.rod_pin) - np.array(c.inner_cylinder.base_pin)
+        th5 = float(np.arctan2(v[1], v[0]))
+        d6 = float(np.hypot(*v) - c.inner_cylinder.length_closed)
+        K = A + c.inner_boom.length * np.array([np.cos(th2), np.sin(th2)])
+        E = A + R(th2) @ np.array(c.outer_cylinder.base_pin)
+        v = K + R(th2 + th3) @ np.array(c.outer_cylinder.rod_pin) - E
+        th7 = float(np.arctan2(v[1], v[0]) - th2)
+        d8 = float(np.hypot(*v) - c.outer_cylinder.length_closed)
+        return th5, d6, th7, d8
+
+    def joint_state(self, th1: float, th2: float, th3: float, d4: float,
+                    check: bool = True) -> np.ndarray:
+        """Consistent rest state (q, 0) for given boom coordinates, payload hanging."""
+        th5, d6, th7, d8 = self.cylinder_coordinates(th2, th3)
+        if check:
+            problems = []
+            for name, val in (("d4", d4), ("d6", d6), ("d8", d8)):
+                lo, hi = getattr(self.limits, name)
+                if not lo - 1e-9 <= val <= hi + 1e-9:
+                    problems.append(f"{name} = {val:.4g} m is outside its bounds [{lo}, {hi}]")
+            if problems:
+                raise UnreachableError("; ".join(problems))
+        x = np.zeros(sym.NX)
+        x[:10] = [th1, th2, th3, d4, th5, d6, th7, d8, 0.0, 0.0]
+        return x
+
+    def rest_state(self, payload_xyz: Sequence[float]) -> np.ndarray:
+        """Inverse kinematics: a consistent rest state with the payload at ``payload_xyz``.
+
+        The redundant degree of freedom is fixed by the rule: the outer boom keeps the absolute
+        angle ``outer_angle`` (default 0, horizontal), and the inner boom points forward (the
+        smaller of the two extensions that reach). Raises UnreachableError saying why.
+        """
+        px, py, pz = (float(v) for v in payload_xyz)
+        c = self.crane
+        radius = float(np.hypot(px, py))
+        if radius < 1e-6:
+            raise UnreachableError("the payload is on the slewing axis, where the slew angle is "
+                                   "undefined")
+        th1 = float(np.arctan2(py, px))
+        tip = np.array([radius, pz + c.payload.cable_length])
+        cvec = tip - np.array(c.column.pivot)
+        e = np.array([np.cos(self.outer_angle), np.sin(self.outer_angle)])
+        ce = float(cvec @ e)
+        disc = ce**2 - float(cvec @ cvec) + c.inner_boom.length**2
+        if disc < 0:
+            raise UnreachableError(
+                f"({px:g}, {py:g}, {pz:g}) is out of reach with the outer boom at "
+                f"{np.degrees(self.outer_angle):g} deg: the boom tip would be "
+                f"{np.sqrt(-disc):.3g} m beyond the inner boom's circle")
+        s = ce - np.sqrt(disc)
+        d4 = s - c.outer_boom.length
+        k = cvec - s * e
+        th2 = float(np.arctan2(k[1], k[0]))
+        th3 = self.outer_angle - th2
+        try:
+            return self.joint_state(th1, th2, th3, float(d4))
+        except UnreachableError as err:
+            raise UnreachableError(
+                f"({px:g}, {py:g}, {pz:g}) needs theta2 = {np.degrees(th2):.1f} deg, "
+                f"d4 = {d4:.3f} m: {err}") from None
+
+    def holding_controls(self, x: np.ndarray) -> np.ndarray:
+        """Static controls that keep a rest state at rest: solves B u - Phi_q^T lambda = -F."""
+        q = x[:10]
+        F = self.bias_forces(q, np.zeros(10))
+        G = self.constraint_jacobian(q)
+        A = np.hstack([self.B, -G.T])
+        sol, *_ = np.linalg.lstsq(A, -F, rcond=None)
+        return sol[: sym.NU]
