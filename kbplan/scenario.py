@@ -1,0 +1,446 @@
+"""Scenario files: schema, loading, and validation that lists every problem at once.
+
+A scenario describes one planning problem (see README, "Scenario format"). Validation runs in
+three stages, all before anything expensive: YAML syntax (safe loader only: a tag that would
+construct a Python object is an error), the schema (types, ranges, unknown keys; pydantic), and
+the meaning (bounds ordered, horizon a multiple of dt, start and goal reachable and outside every
+obstacle). Each problem names the field path, the bad value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .crane import CraneParams, preset_data, preset_names
+from .errors import KbplanError, ScenarioError, UnreachableError
+
+MAX_FILE_BYTES = 1_000_000
+
+Real = Annotated[float, Field(allow_inf_nan=False)]
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Vec3 = tuple[Real, Real, Real]
+Range = tuple[Real, Real]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class CraneRef(_Strict):
+    preset: str | None = Field(None, description="a shipped crane preset (kbplan/cranes/)")
+    path: str | None = Field(None, description="a crane YAML file, relative to the scenario")
+    overrides: dict[str, Any] = Field(default_factory=dict,
+                                      description="partial mapping merged over the crane")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> CraneRef:
+        if (self.preset is None) == (self.path is None):
+            raise ValueError("give exactly one of 'preset' or 'path'")
+        return self
+
+
+class Joints(_Strict):
+    theta1_deg: Real
+    theta2_deg: Real
+    theta3_deg: Real
+    d4: Real
+
+
+class Pose(_Strict):
+    """A rest pose: a payload position (inverse kinematics) or boom joint values."""
+
+    payload: Vec3 | None = Field(None, description="payload position in the world frame, m")
+    joints: Joints | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> Pose:
+        if (self.payload is None) == (self.joints is None):
+            raise ValueError("give exactly one of 'payload' or 'joints'")
+        return self
+
+
+class Task(_Strict):
+    start: Pose
+    goal: Pose
+    horizon: Pos = Field(5.0, description="s")
+    dt: Pos = Field(0.1, description="s")
+    integrator: Literal["euler", "rk4"] = "euler"
+    outer_boom_angle_deg: Annotated[float, Field(ge=-80, le=80, allow_inf_nan=False)] = Field(
+        0.0, description="inverse-kinematics rule: the outer boom's absolute angle at rest")
+
+    @property
+    def N(self) -> int:
+        return int(round(self.horizon / self.dt))
+
+
+class Sphere(_Strict):
+    center: Vec3
+    radius: Pos
+    name: str | None = None
+
+
+class Obstacles(_Strict):
+    d_safe: NonNeg = Field(0.1, description="required clearance from every sphere's surface, m")
+    spheres: list[Sphere] = Field(default_factory=list)
+    avoid: bool = Field(True, description="false: spheres are only reported (clearance), "
+                        "not avoided; the paper's comparison run without obstacle terms")
+    cable_points: Annotated[int, Field(ge=0, le=20)] = Field(
+        0, description="extra clearance points along the cable (0: the payload only, as the paper)")
+
+
+class Bounds(_Strict):
+    d4: Range = (0.0, 5.0)
+    d6: Range = (0.0, 2.0)
+    d8: Range = (0.0, 1.6)
+    phi_max_deg: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 10.0
+    u_min: tuple[Real, Real, Real, Real] = (-1e6, -1e6, -1e6, -1e6)
+    u_max: tuple[Real, Real, Real, Real] = (1e6, 1e6, 1e6, 1e6)
+
+
+Weight = Pos | list[NonNeg]
+
+
+class Weights(_Strict):
+    Q: Weight = Field(1.0, description="stage state weight: a scalar times I, or 20 diagonal")
+    Qf: Weight = 1000.0
+    R: Weight = Field(1e-5, description="on controls normalized by their bounds (u / u_max)")
+
+
+class Baumgarte(_Strict):
+    xi1: NonNeg = 10.0
+    xi2: NonNeg = 20.0
+
+
+class Barrier(_Strict):
+    omega: Pos = 0.1
+    delta: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.01
+    schedule: Literal["fixed", "shrink"] = "fixed"
+    shrink_factor: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.2
+    omega_min: Pos = 1e-4
+    clearance_scale: Pos = Field(1.0, description="m; clearance is saturated as s(y) = y/sqrt(1+y^2)")
+
+
+class DDPSettings(_Strict):
+    max_iter: Annotated[int, Field(ge=1, le=100000)] = 2000
+    tol: Pos = Field(1e-6, description="stop when the relative cost change or expected decrease is below")
+    line_search: Literal["backtracking", "paper"] = "backtracking"
+    reg_init: NonNeg = 1e-5
+    reg_min: Pos = 1e-9
+    reg_max: Pos = 1e9
+
+
+class IpoptSettings(_Strict):
+    formulation: Literal["dae", "dae_index1", "baumgarte"] = "dae"
+    tol: Pos = 1e-6
+    max_iter: Annotated[int, Field(ge=1, le=100000)] = 3000
+    print_level: Annotated[int, Field(ge=0, le=12)] = 0
+    linear_solver: Literal["mumps"] = "mumps"
+
+
+class Solver(_Strict):
+    ddp: DDPSettings = Field(default_factory=DDPSettings)
+    ipopt: IpoptSettings = Field(default_factory=IpoptSettings)
+
+
+class Scenario(_Strict):
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,80}$")]
+    description: str = ""
+    crane: CraneRef = Field(default_factory=lambda: CraneRef(preset="default"))
+    task: Task
+    obstacles: Obstacles = Field(default_factory=Obstacles)
+    bounds: Bounds = Field(default_factory=Bounds)
+    weights: Weights = Field(default_factory=Weights)
+    baumgarte: Baumgarte = Field(default_factory=Baumgarte)
+    barrier: Barrier = Field(default_factory=Barrier)
+    solver: Solver = Field(default_factory=Solver)
+
+    # filled by load_scenario: the resolved crane and where the file came from
+    _crane: CraneParams | None = None
+    _source: str = "<scenario>"
+
+    @property
+    def crane_params(self) -> CraneParams:
+        assert self._crane is not None, "scenario not loaded through load_scenario"
+        return self._crane
+
+    @property
+    def source(self) -> str:
+        return self._source
+
+    def to_yaml(self) -> str:
+        """The fully resolved scenario (the crane written out in full) as YAML text."""
+        data = self.model_dump(mode="json")
+        data["crane"] = {"inline": self.crane_params.model_dump(mode="json")}
+        return yaml.safe_dump(data, sort_keys=False)
+
+
+def _fmt_value(v: Any) -> str:
+    s = repr(v)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+def _pydantic_problems(err: ValidationError, prefix: str = "") -> list[str]:
+    out = []
+    for e in err.errors():
+        path = ".".join(str(p) for p in e["loc"])
+        path = f"{prefix}{path}" if path else prefix.rstrip(".") or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key (check the spelling; see README, 'Scenario format')"
+        elif e["type"] == "missing":
+            msg = "required field is missing"
+        got = "" if e["type"] == "missing" else f" (got {_fmt_value(e.get('input'))})"
+        out.append(f"{path}: {msg}{got}")
+    return out
+
+
+def read_yaml(path: Path) -> Any:
+    """Read a YAML file with the safe loader, size-limited; errors say where."""
+    try:
+        size = path.stat().st_size
+    except OSError as err:
+        raise KbplanError(f"{path}: cannot read the file ({err.strerror})") from None
+    if path.is_dir():
+        raise KbplanError(f"{path}: is a folder, not a scenario file")
+    if size > MAX_FILE_BYTES:
+        raise ScenarioError(str(path), [
+            f"(file): {size} bytes is larger than the {MAX_FILE_BYTES} bytes allowed"])
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError(str(path), ["(file): not UTF-8 text"]) from None
+    return parse_yaml(text, str(path))
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    try:
+        return yaml.safe_load(text)
+    except yaml.constructor.ConstructorError as err:
+        mark = err.problem_mark
+        where = f"line {mark.line + 1}" if mark else "somewhere"
+        raise ScenarioError(source, [
+            f"(yaml, {where}): {err.problem}; only plain YAML (mappings, lists, numbers, "
+            "strings) is allowed"]) from None
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown place"
+        problem = getattr(err, "problem", None) or str(err)
+        raise ScenarioError(source, [f"(yaml syntax, {where}): {problem}"]) from None
+
+
+def apply_overrides(data: dict, sets: list[str], source: str = "--set") -> dict:
+    """Apply ``key.path=value`` overrides (value parsed as YAML) to a raw scenario mapping."""
+    data = copy.deepcopy(data)
+    problems = []
+    for item in sets:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            problems.append(f"--set {item!r}: expected key.path=value")
+            continue
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            problems.append(f"--set {key}: cannot parse the value {raw!r} as YAML")
+            continue
+        node = data
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            nxt = node.get(part) if isinstance(node, dict) else None
+            if nxt is None:
+                nxt = {}
+                node[part] = nxt
+            if not isinstance(nxt, dict):
+                problems.append(f"--set {key}: {part} is not a mapping")
+                break
+            node = nxt
+        else:
+            node[parts[-1]] = value
+    if problems:
+        raise ScenarioError(source, problems)
+    return data
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _resolve_crane(ref: CraneRef, base_dir: Path, problems: list[str]) -> CraneParams | None:
+    if ref.preset is not None:
+        if ref.preset not in preset_names():
+            problems.append(f"crane.preset: unknown preset {ref.preset!r}; allowed: "
+                            f"{', '.join(preset_names())}")
+            return None
+        data = preset_data(ref.preset)
+        where = "crane.overrides."
+    else:
+        p = Path(ref.path)  # type: ignore[arg-type]
+        p = p if p.is_absolute() else base_dir / p
+        try:
+            data = read_yaml(p)
+        except ScenarioError as err:
+            problems.extend(f"crane.path ({p}): {x}" for x in err.problems)
+            return None
+        except KbplanError as err:
+            problems.append(f"crane.path: {err}")
+            return None
+        if not isinstance(data, dict):
+            problems.append(f"crane.path ({p}): the file must hold a mapping")
+            return None
+        where = "crane.overrides."
+    data = _deep_merge(data, ref.overrides)
+    try:
+        crane = CraneParams.model_validate(data)
+    except ValidationError as err:
+        problems.extend(_pydantic_problems(err, prefix=where))
+        return None
+    problems.extend(crane_geometry_problems(crane))
+    return crane
+
+
+def crane_geometry_problems(c: CraneParams) -> list[str]:
+    """Consistency of a crane's geometry that types and ranges alone cannot check."""
+    out = []
+    for cyl_name in ("inner_cylinder", "outer_cylinder"):
+        cyl = getattr(c, cyl_name)
+        if cyl.barrel_com > cyl.length_closed:
+            out.append(f"crane.{cyl_name}.barrel_com: {cyl.barrel_com} m lies beyond the closed "
+                       f"pin-to-pin length {cyl.length_closed} m")
+    if c.column.pivot[1] <= 0:
+        out.append(f"crane.column.pivot: the pivot height {c.column.pivot[1]} m must be above "
+                   "the base (> 0)")
+    return out
+
+
+def _check_semantics(sc: Scenario, problems: list[str]) -> None:
+    t = sc.task
+    n = t.horizon / t.dt
+    if abs(n - round(n)) > 1e-9 * max(1.0, n):
+        problems.append(f"task.horizon: {t.horizon} s is not a whole multiple of task.dt = "
+                        f"{t.dt} s ({n:.4g} steps)")
+    elif round(n) < 2:
+        problems.append(f"task.horizon: {t.horizon} s gives {round(n)} step(s); at least 2 needed")
+    elif round(n) > 5000:
+        problems.append(f"task.horizon: {round(n)} steps is more than the 5000 allowed")
+    b = sc.bounds
+    for name in ("d4", "d6", "d8"):
+        lo, hi = getattr(b, name)
+        if lo >= hi:
+            problems.append(f"bounds.{name}: lower {lo} must be below upper {hi}")
+    for j in range(4):
+        if b.u_min[j] >= b.u_max[j]:
+            problems.append(f"bounds.u_min[{j}]: {b.u_min[j]} must be below bounds.u_max[{j}] = "
+                            f"{b.u_max[j]}")
+    for j in range(4):
+        if b.u_min[j] > 0 or b.u_max[j] < 0:
+            problems.append(f"bounds.u_min/u_max[{j}]: the range [{b.u_min[j]}, {b.u_max[j]}] "
+                            "must contain 0")
+    for wname in ("Q", "Qf", "R"):
+        w = getattr(sc.weights, wname)
+        size = 4 if wname == "R" else 20
+        if isinstance(w, list) and len(w) != size:
+            problems.append(f"weights.{wname}: a list must have {size} entries (got {len(w)})")
+    if sc.barrier.omega_min > sc.barrier.omega:
+        problems.append(f"barrier.omega_min: {sc.barrier.omega_min} must not exceed barrier.omega "
+                        f"= {sc.barrier.omega}")
+    s = sc.solver.ddp
+    if not s.reg_min <= s.reg_max:
+        problems.append(f"solver.ddp.reg_min: {s.reg_min} must not exceed reg_max = {s.reg_max}")
+
+
+def _check_poses(sc: Scenario, problems: list[str]) -> None:
+    from .model import CraneModel, JointLimits  # lazy: casadi import
+
+    b = sc.bounds
+    if any(p.startswith("bounds.") for p in problems):
+        return
+    model = CraneModel(sc.crane_params, limits=JointLimits(b.d4, b.d6, b.d8),
+                       outer_angle=math.radians(sc.task.outer_boom_angle_deg))
+    for which in ("start", "goal"):
+        pose: Pose = getattr(sc.task, which)
+        try:
+            x = pose_state(model, pose)
+        except UnreachableError as err:
+            field = "payload" if pose.payload is not None else "joints"
+            problems.append(f"task.{which}.{field}: unreachable: {err}")
+            continue
+        pay = model.payload_position(x[:10])
+        for i, sph in enumerate(sc.obstacles.spheres if sc.obstacles.avoid else []):
+            gap = float(np.linalg.norm(pay - np.array(sph.center))) - sph.radius
+            if gap < sc.obstacles.d_safe + sc.crane_params.payload.radius:
+                problems.append(
+                    f"task.{which}: the payload at ({', '.join(f'{v:g}' for v in pay)}) is "
+                    f"{gap:.3f} m from the surface of obstacles.spheres[{i}]; at least "
+                    f"d_safe = {sc.obstacles.d_safe} m is required")
+
+
+def pose_state(model: Any, pose: Pose) -> np.ndarray:
+    """The rest state of a pose (payload position by inverse kinematics, or joints)."""
+    if pose.payload is not None:
+        return model.rest_state(pose.payload)
+    j = pose.joints
+    assert j is not None
+    return model.joint_state(math.radians(j.theta1_deg), math.radians(j.theta2_deg),
+                             math.radians(j.theta3_deg), j.d4)
+
+
+def scenario_from_data(data: Any, source: str, base_dir: Path | None = None) -> Scenario:
+    """Validate a raw mapping into a Scenario, or raise ScenarioError listing every problem."""
+    if not isinstance(data, dict):
+        raise ScenarioError(source, [f"(top level): the file must hold a mapping of fields "
+                                     f"(got {type(data).__name__})"])
+    crane_raw = data.get("crane")
+    inline = None
+    if isinstance(crane_raw, dict) and "inline" in crane_raw:
+        # a resolved scenario (as stored in a result file) carries its crane inline
+        inline = crane_raw["inline"]
+        data = {**data, "crane": {"preset": "default"}}
+    problems: list[str] = []
+    try:
+        sc = Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(source, _pydantic_problems(err)) from None
+    if inline is not None:
+        try:
+            crane = CraneParams.model_validate(inline)
+        except ValidationError as err:
+            raise ScenarioError(source, _pydantic_problems(err, "crane.inline.")) from None
+    else:
+        crane = _resolve_crane(sc.crane, base_dir or Path("."), problems)
+    sc._crane = crane
+    sc._source = source
+    _check_semantics(sc, problems)
+    if crane is not None and not problems:
+        _check_poses(sc, problems)
+    if problems:
+        raise ScenarioError(source, problems)
+    return sc
+
+
+def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Load and fully validate a scenario file; ``overrides`` are ``key.path=value`` strings."""
+    path = Path(path)
+    data = read_yaml(path)
+    if overrides:
+        if not isinstance(data, dict):
+            raise ScenarioError(str(path), ["(top level): the file must hold a mapping"])
+        data = apply_overrides(data, overrides)
+    return scenario_from_data(data, str(path), path.parent)
+
+
+def loads_scenario(text: str, source: str = "<text>") -> Scenario:
+    """Validate a scenario from YAML text (e.g. the ``scenario_yaml`` of a result file)."""
+    return scenario_from_data(parse_yaml(text, source), source)

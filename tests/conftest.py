@@ -1,0 +1,57 @@
+"""Shared fixtures: one crane model per session and random consistent configurations."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# Make `import kbplan` work from a plain checkout (the venv has no editable install).
+_ROOT = Path(__file__).resolve().parents[1]
+if str(_ROOT) not in sys.path:
+    sys.path.insert(0, str(_ROOT))
+
+from kbplan.model import CraneModel  # noqa: E402
+
+@pytest.fixture(scope="session")
+def model() -> CraneModel:
+    return CraneModel()
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20250607)
+
+
+def random_q(model: CraneModel, rng: np.random.Generator) -> np.ndarray:
+    """A random configuration that closes both hydraulic loops (Phi = 0), with payload sway."""
+    th1 = rng.uniform(-np.pi, np.pi)
+    th2 = rng.uniform(-0.2, 1.2)
+    th3 = rng.uniform(-2.0, 0.2)
+    d4 = rng.uniform(0.0, 5.0)
+    th5, d6, th7, d8 = model.cylinder_coordinates(th2, th3)
+    ph1, ph2 = rng.uniform(-0.3, 0.3, size=2)
+    return np.array([th1, th2, th3, d4, th5, d6, th7, d8, ph1, ph2])
+
+
+def random_payload_position(rng: np.random.Generator) -> np.ndarray:
+    """A payload position in the working annulus (radius 6..11 m, z 0..5 m); may be unreachable."""
+    r = rng.uniform(6.0, 11.0)
+    a = rng.uniform(-np.pi, np.pi)
+    z = rng.uniform(0.0, 5.0)
+    return np.array([r * np.cos(a), r * np.sin(a), z])
+
+
+@pytest.fixture
+def make_q(model: CraneModel) -> Callable[[np.random.Generator], np.ndarray]:
+    """``make_q(rng)``: a random configuration with Phi = 0 (see ``random_q``)."""
+    return lambda rng: random_q(model, rng)
+
+
+@pytest.fixture
+def make_payload_position() -> Callable[[np.random.Generator], np.ndarray]:
+    """``make_payload_position(rng)``: see ``random_payload_position``."""
+    return random_payload_position
