@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from . import symbolic as sym
+from .model import _dynamics
 from .problem import Problem
 
 PAPER_ALPHAS = (1.0, 0.05, 0.0025)
@@ -59,6 +60,7 @@ class Iterate:
     X: np.ndarray
     V: np.ndarray
     cost: float  # with barrier
+    metrics: tuple[float, ...] = ()  # (cost, cost without barrier, max violation, max ||Phi||)
 
 
 @dataclass
@@ -84,6 +86,7 @@ class Derivatives:
     lux: np.ndarray
     lfx: np.ndarray
     lfxx: np.ndarray
+    scale: np.ndarray  # B is in physical units; B * scale acts on normalized controls
 
 
 def _stack(M: ca.DM, rows: int, n: int) -> np.ndarray:
@@ -103,7 +106,7 @@ def backward_pass(D: Derivatives, mu: float) -> tuple[np.ndarray, np.ndarray, fl
     dv1 = dv2 = 0.0
     eye = mu * np.eye(nu)
     for k in range(N - 1, -1, -1):
-        A, B = D.A[k], D.B[k]
+        A, B = D.A[k], D.B[k] * D.scale[None, :]
         VxxA = Vxx @ A
         Qx = D.lx[k] + A.T @ Vx
         Qu = D.lu[k] + B.T @ Vx
@@ -128,90 +131,181 @@ def backward_pass(D: Derivatives, mu: float) -> tuple[np.ndarray, np.ndarray, fl
     return K, d, dv1, dv2
 
 
+def _backward_step_function() -> ca.Function:
+    """One backward step as an SX function (inputs from k+1, outputs for k), for mapaccum.
+
+    The Cholesky factor of Q_uu is written out; its smallest pivot is returned so the caller
+    can detect a Q_uu that is not positive definite.
+    """
+    nx, nu = sym.NX, sym.NU
+    Vx = ca.SX.sym("Vx", nx)
+    Vxx = ca.SX.sym("Vxx", nx, nx)
+    A = ca.SX.sym("A", nx, nx)
+    Bp = ca.SX.sym("B", nx, nu)
+    scale = ca.SX.sym("scale", nu)
+    lx, lu = ca.SX.sym("lx", nx), ca.SX.sym("lu", nu)
+    lxx, luu, lux = ca.SX.sym("lxx", nx, nx), ca.SX.sym("luu", nu, nu), ca.SX.sym("lux", nu, nx)
+    mu = ca.SX.sym("mu")
+    B = Bp @ ca.diag(scale)
+    VxxA = Vxx @ A
+    Qx = lx + A.T @ Vx
+    Qu = lu + B.T @ Vx
+    Qxx = lxx + A.T @ VxxA
+    Qux = lux + B.T @ VxxA
+    Quu = luu + B.T @ Vxx @ B + mu * ca.SX.eye(nu)
+    Quu = 0.5 * (Quu + Quu.T)
+    # Cholesky of Quu with the pivots kept
+    Lc = [[0] * nu for _ in range(nu)]
+    pivots = []
+    for j in range(nu):
+        s = Quu[j, j] - sum(Lc[j][k] ** 2 for k in range(j))
+        pivots.append(s)
+        Lc[j][j] = ca.sqrt(ca.fmax(s, 1e-300))
+        for i in range(j + 1, nu):
+            Lc[i][j] = (Quu[i, j] - sum(Lc[i][k] * Lc[j][k] for k in range(j))) / Lc[j][j]
+    L = ca.SX.zeros(nu, nu)
+    for i in range(nu):
+        for j in range(i + 1):
+            L[i, j] = Lc[i][j]
+    sol = -ca.solve(L.T, ca.solve(L, ca.horzcat(Qu, Qux)))  # triangular: exact elimination
+    d, K = sol[:, 0], sol[:, 1:]
+    Vx_n = Qx + K.T @ Quu @ d + K.T @ Qu + Qux.T @ d
+    Vxx_n = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K
+    Vxx_n = 0.5 * (Vxx_n + Vxx_n.T)
+    dv = ca.vertcat(ca.dot(d, Qu), 0.5 * ca.dot(d, Quu @ d), ca.mmin(ca.vertcat(*pivots)))
+    return ca.Function("ddp_backward_step",
+                       [Vx, Vxx, A, Bp, scale, lx, lu, lxx, luu, lux, mu],
+                       [Vx_n, Vxx_n, K, d, dv])
+
+
 class DDPSolver:
-    """DDP on one Problem. Holds compiled, horizon-mapped functions; no per-solve state."""
+    """DDP on one Problem. Holds compiled, horizon-mapped functions; no per-solve state.
+
+    Each iteration makes one call for all derivatives and the backward pass and one call per
+    line-search trial, so no per-step Python work remains.
+    """
 
     def __init__(self, prob: Problem, opts: DDPOptions | None = None) -> None:
+        from .codegen import compile_functions
+
         self.prob = prob
         self.opts = opts or DDPOptions()
         N = prob.N
-        m = prob.model
-        step_jac = m.step_jac_function
-        step = m.step_function
-        c = prob.compiled
         self.N = N
-        self._jac_map = step_jac.map(N)
+        m = prob.model
+        c = prob.compiled
+        nx, nu = sym.NX, sym.NU
+        self._scale = prob.u_scale
+        scale = ca.DM(prob.u_scale)
+        P, Cc = ca.DM(m.p), ca.DM(m.c)
+        self._jac_map = m.step_jac_function.map(N)
         self._stage_map = c["stage_derivs"].map(N)
         self._terminal = c["terminal_derivs"]
-        self._terminal_val = c["terminal"]
-        self._stage_val_map = c["stage"].map(N)
-        sg = prob.symbolic
-        self._g_map = sg["g"].map(N)
-        self._gx = sg["g_state"]
-        # the feedback rollout, one call per line-search trial
-        x = ca.MX.sym("x", sym.NX)
-        xb = ca.MX.sym("xb", sym.NX)
-        vb = ca.MX.sym("vb", sym.NU)
-        Kf = ca.MX.sym("K", sym.NU * sym.NX)
-        dk = ca.MX.sym("d", sym.NU)
-        alpha = ca.MX.sym("alpha")
+        bstep = compile_functions("kbplan_ddp_backward", [_backward_step_function()])
+        bw = bstep["ddp_backward_step"].mapaccum("backward", N, 2)
+
+        def rev(M: ca.MX, width: int) -> ca.MX:
+            return ca.horzcat(*reversed(ca.horzsplit(M, width)))
+
+        # derivatives of the whole horizon and the backward pass, fused into one call; the
+        # inputs come in reverse time order (x_{N-1} .. x_0), so the backward recursion needs
+        # no reordering
+        Xr = ca.MX.sym("Xr", nx, N)
+        Vr = ca.MX.sym("Vr", nu, N)
+        xN = ca.MX.sym("xN", nx)
         w = ca.MX.sym("w", prob.layout.n)
-        vv = vb + ca.reshape(Kf, sym.NU, sym.NX) @ (x - xb) + alpha * dk
-        scale = ca.DM(prob.u_scale)
-        xn = step(x, vv * scale, ca.DM(m.p), ca.DM(m.c))
-        lk = c["stage"](x, vv, w)[0]
-        fb = ca.Function("fb", [x, xb, vb, Kf, dk, alpha, w], [xn, vv, lk])
+        mu = ca.MX.sym("mu")
+        _, A, B = self._jac_map(Xr, Vr * ca.repmat(scale, 1, N), P, Cc)
+        _, lx, lu, lxx, luu, lux = self._stage_map(Xr, Vr, w)
+        _, lfx, lfxx = self._terminal(xN, w)
+        _, _, K, d, dv = bw(lfx, lfxx, A, B, scale, lx, lu, lxx, luu, lux, mu)
+        Kf = ca.horzcat(*[ca.reshape(Kb, nu * nx, 1) for Kb in reversed(ca.horzsplit(K, nx))])
+        info = ca.vertcat(ca.sum2(dv[0, :]), ca.sum2(dv[1, :]), ca.mmin(dv[2, :]))
+        self._backward = ca.Function("ddp_iteration", [Xr, Vr, xN, w, mu],
+                                     [Kf, rev(d, 1), info])
+
+        # the feedback rollout with everything the iteration log needs, one call per trial
+        dyn = _dynamics()
+        phi_norm = ca.Function("phi_norm", [dyn.q, dyn.p], [ca.norm_2(dyn.phi)])
+        sg = prob.symbolic
+        x = ca.MX.sym("x", nx)
+        xb = ca.MX.sym("xb", nx)
+        vb = ca.MX.sym("vb", nu)
+        Kk = ca.MX.sym("K", nu * nx)
+        dk = ca.MX.sym("d", nu)
+        alpha = ca.MX.sym("alpha")
+        vv = vb + ca.reshape(Kk, nu, nx) @ (x - xb) + alpha * dk
+        xn = m.step_function(x, vv * scale, P, Cc)
+        lk, lnb = c["stage"](x, vv, w)
+        info_k = ca.vertcat(lk, lnb, ca.mmin(sg["g"](x, vv, w)), phi_norm(x[:10], P))
+        fb = ca.Function("fb", [x, xb, vb, Kk, dk, alpha, w], [xn, vv, info_k])
         self._roll = fb.mapaccum("roll", N)
-        phi = ca.Function("phi_only", [ca.MX.sym("q", 10)], [0])  # placeholder for typing
-        del phi
-        self._scale = prob.u_scale
+        lf, lfnb = c["terminal"](x, w)
+        self._terminal_info = ca.Function(
+            "terminal_info", [x, w],
+            [ca.vertcat(lf, lfnb, ca.mmin(sg["g_state"](x, w)), phi_norm(x[:10], P))])
 
     # ----------------------------------------------------------------------------------------
     def derivatives(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> Derivatives:
+        """All derivatives along a trajectory as numpy arrays (for tests and inspection)."""
         N, m = self.N, self.prob.model
         _, A, B = self._jac_map(X[:-1].T, (V * self._scale).T, m.p, m.c)
-        A = _stack(A, sym.NX, N)
-        B = _stack(B, sym.NX, N) * self._scale[None, None, :]
         out = self._stage_map(X[:-1].T, V.T, w)
-        lx = np.asarray(out[1].full()).T
-        lu = np.asarray(out[2].full()).T
-        lxx = _stack(out[3], sym.NX, N)
-        luu = _stack(out[4], sym.NU, N)
-        lux = _stack(out[5], sym.NU, N)
         _, lfx, lfxx = self._terminal(X[-1], w)
-        return Derivatives(A, B, lx, lu, lxx, luu, lux, np.asarray(lfx.full()).ravel(),
-                           np.asarray(lfxx.full()))
+        return Derivatives(_stack(A, sym.NX, N), _stack(B, sym.NX, N),
+                           np.asarray(out[1].full()).T, np.asarray(out[2].full()).T,
+                           _stack(out[3], sym.NX, N), _stack(out[4], sym.NU, N),
+                           _stack(out[5], sym.NU, N), np.asarray(lfx.full()).ravel(),
+                           np.asarray(lfxx.full()), self._scale)
 
-    def rollout(self, X: np.ndarray, V: np.ndarray, K: np.ndarray, d: np.ndarray,
-                alpha: float, w: np.ndarray) -> Iterate:
-        N = self.N
-        Kf = K.transpose(0, 2, 1).reshape(N, -1).T  # column-major flatten of each 4x20
-        Xn, Vn, L = self._roll(X[0], X[:-1].T, V.T, Kf, d.T, alpha, w)
+    def backward(self, X: np.ndarray, V: np.ndarray, w: np.ndarray,
+                 mu: float) -> tuple[ca.DM, ca.DM, float, float]:
+        """Derivatives and the compiled backward pass in one call.
+
+        Returns K (80 x N, each column a 4x20 gain flattened column-major), d (4 x N) and the
+        expected-decrease terms. Raises NotPositiveDefinite."""
+        Kf, d, info = self._backward(X[-2::-1].T, V[::-1].T, X[-1], w, mu)
+        dv1, dv2, piv = (float(v) for v in np.asarray(info.full()).ravel())
+        if not (piv > 0 and math.isfinite(dv1) and math.isfinite(dv2)):
+            raise NotPositiveDefinite("Q_uu not positive definite or not finite")
+        return Kf, d, dv1, dv2
+
+    @staticmethod
+    def gains(Kf: ca.DM) -> np.ndarray:
+        """K as (N, 4, 20) from the flattened layout."""
+        a = np.asarray(Kf.full())
+        return a.T.reshape(a.shape[1], sym.NX, sym.NU).transpose(0, 2, 1)
+
+    def rollout(self, X: np.ndarray, V: np.ndarray, Kf: ca.DM | np.ndarray,
+                d: ca.DM | np.ndarray, alpha: float, w: np.ndarray) -> Iterate:
+        """Closed-loop rollout v = v_bar + K (x - x_bar) + alpha d from X[0]."""
+        Xn, Vn, info = self._roll(X[0], X[:-1].T, V.T, Kf, d, alpha, w)
         Xn = np.vstack([X[0], np.asarray(Xn.full()).T])
-        lf = float(self._terminal_val(Xn[-1], w)[0])
-        return Iterate(Xn, np.asarray(Vn.full()).T, float(np.sum(L.full())) + lf)
+        info = np.asarray(info.full())
+        tinfo = np.asarray(self._terminal_info(Xn[-1], w).full()).ravel()
+        cost = float(info[0].sum() + tinfo[0])
+        metrics = (cost, float(info[1].sum() + tinfo[1]),
+                   float(max(0.0, -min(info[2].min(), tinfo[2]))),
+                   float(max(info[3].max(), tinfo[3])))
+        return Iterate(Xn, np.asarray(Vn.full()).T, cost, metrics)
 
     def initial(self, V0: np.ndarray, w: np.ndarray) -> Iterate:
         N = self.N
         X0 = np.tile(self.prob.x0, (N + 1, 1))
-        return self.rollout(X0, V0, np.zeros((N, sym.NU, sym.NX)), np.zeros((N, sym.NU)),
+        return self.rollout(X0, V0, np.zeros((sym.NU * sym.NX, N)), np.zeros((sym.NU, N)),
                             0.0, w)
 
-    def cost_parts(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> tuple[float, float]:
-        """(total with barrier, objective (10) without barrier)."""
-        ls, lnb = self._stage_val_map(X[:-1].T, V.T, w)
-        lf, lfnb = self._terminal_val(X[-1], w)
-        return float(np.sum(ls.full()) + lf), float(np.sum(lnb.full()) + lfnb)
+    def initial_from(self, cur: Iterate, w: np.ndarray) -> Iterate:
+        """The same trajectory re-evaluated with other barrier parameters."""
+        m = self.metrics(cur.X, cur.V, w)
+        return Iterate(cur.X, cur.V, m[0], m)
 
-    def violation(self, X: np.ndarray, V: np.ndarray) -> float:
-        """Worst normalized hard-constraint violation max(0, -min g_j), every node."""
-        g = np.asarray(self._g_map(X[:-1].T, V.T, self.prob.w).full())
-        gN = np.asarray(self._gx(X[-1], self.prob.w).full())
-        return float(max(0.0, -g.min(initial=np.inf), -gN.min(initial=np.inf)))
-
-    def max_phi(self, X: np.ndarray) -> float:
-        m = self.prob.model
-        return float(max(np.linalg.norm(m.constraints(x[:10])) for x in X))
+    def metrics(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> tuple[float, ...]:
+        """(cost with barrier, objective (10) without, worst normalized violation, max ||Phi||),
+        evaluated along the given trajectory (V open loop from X)."""
+        N = self.N
+        return self.rollout(X, V, np.zeros((sym.NU * sym.NX, N)), np.zeros((sym.NU, N)), 0.0,
+                            w).metrics
 
     # ----------------------------------------------------------------------------------------
     def solve(
@@ -242,10 +336,9 @@ class DDPSolver:
         status, message = "max_iter", f"reached max_iter = {o.max_iter}"
 
         def log(alpha: float) -> None:
-            tot, nb = self.cost_parts(cur.X, cur.V, w)
+            tot, nb, viol, mphi = cur.metrics
             row = {"iter": it, "cost": tot, "cost_no_barrier": nb,
-                   "max_violation": self.violation(cur.X, cur.V), "max_phi": self.max_phi(cur.X),
-                   "alpha": alpha, "reg": mu, "omega": float(w[prob.layout.slots["omega"]][0]),
+                   "max_violation": viol, "max_phi": mphi, "alpha": alpha, "reg": mu, "omega": float(w[prob.layout.slots["omega"]][0]),
                    "time_s": time.perf_counter() - t0}
             for k in hist:
                 hist[k].append(row[k])
@@ -256,9 +349,8 @@ class DDPSolver:
         log(0.0)
         try:
             while it < o.max_iter:
-                D = self.derivatives(cur.X, cur.V, w)
                 try:
-                    K, d, dv1, dv2 = backward_pass(D, mu)
+                    K, d, dv1, dv2 = self.backward(cur.X, cur.V, w, mu)
                 except NotPositiveDefinite:
                     mu = max(mu * 10, o.reg_init, o.reg_min)
                     if mu > o.reg_max:
@@ -283,7 +375,7 @@ class DDPSolver:
                         status, message = self._next_stage(w)
                         if status == "continue":
                             w = self._shrink(w)
-                            cur = Iterate(cur.X, cur.V, self.cost_parts(cur.X, cur.V, w)[0])
+                            cur = self.initial_from(cur, w)
                             continue
                         break
                     mu = max(mu * 10, o.reg_init)
@@ -301,14 +393,16 @@ class DDPSolver:
                     status, message = self._next_stage(w)
                     if status == "continue":
                         w = self._shrink(w)
-                        cur = Iterate(cur.X, cur.V, self.cost_parts(cur.X, cur.V, w)[0])
+                        cur = self.initial_from(cur, w)
                         continue
                     break
         except KeyboardInterrupt:
             status, message = "interrupted", f"interrupted by the user after {it} iterations"
         if status == "max_iter" and it < o.max_iter:
             status = "failed"
-        return DDPResult(cur.X, cur.V, K, status, message, it, time.perf_counter() - t0, hist)
+        gains = None if K is None else self.gains(K)
+        return DDPResult(cur.X, cur.V, gains, status, message, it, time.perf_counter() - t0,
+                         hist)
 
     def _next_stage(self, w: np.ndarray) -> tuple[str, str]:
         o = self.opts

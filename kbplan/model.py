@@ -100,7 +100,7 @@ def step_functions(integrator: str) -> tuple[ca.Function, ca.Function]:
         A = I20 + dt / 6 * (d1x + 2 * d2x + 2 * d3x + d4x)
         B = dt / 6 * (d1u + 2 * d2u + 2 * d3u + d4u)
     step = ca.Function("step", [xs, us, ps, c], [xn], ["x", "u", "p", "c"], ["xnext"])
-    step_jac = ca.Function("step_jac", [xs, us, ps, c], [xn, A, B],
+    step_jac = ca.Function("step_jac", [xs, us, ps, c], [xn, ca.densify(A), ca.densify(B)],
                            ["x", "u", "p", "c"], ["xnext", "A", "B"])
     return step, step_jac
 
@@ -261,6 +261,8 @@ class CraneModel:
         smaller of the two extensions that reach). Raises UnreachableError saying why.
         """
         px, py, pz = (float(v) for v in payload_xyz)
+        if not all(np.isfinite([px, py, pz])):
+            raise UnreachableError(f"the payload position ({px}, {py}, {pz}) is not finite")
         c = self.crane
         radius = float(np.hypot(px, py))
         if radius < 1e-6:
@@ -273,10 +275,11 @@ class CraneModel:
         ce = float(cvec @ e)
         disc = ce**2 - float(cvec @ cvec) + c.inner_boom.length**2
         if disc < 0:
+            gap = np.sqrt(float(cvec @ cvec) - ce**2) - c.inner_boom.length
             raise UnreachableError(
                 f"({px:g}, {py:g}, {pz:g}) is out of reach with the outer boom at "
-                f"{np.degrees(self.outer_angle):g} deg: the boom tip would be "
-                f"{np.sqrt(-disc):.3g} m beyond the inner boom's circle")
+                f"{np.degrees(self.outer_angle):g} deg: its line passes {gap:.3g} m beyond "
+                "the inner boom's reach")
         s = ce - np.sqrt(disc)
         d4 = s - c.outer_boom.length
         k = cvec - s * e

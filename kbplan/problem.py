@@ -262,10 +262,11 @@ def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
     nx = sym.NX
     stage_derivs = ca.Function(
         "stage_derivs", [x, v, w],
-        [lval, lgrad[:nx], lgrad[nx:], lH[:nx, :nx], lH[nx:, nx:], lH[nx:, :nx]],
+        [ca.densify(e) for e in (lval, lgrad[:nx], lgrad[nx:], lH[:nx, :nx], lH[nx:, nx:],
+                                 lH[nx:, :nx])],
         ["x", "v", "w"], ["l", "lx", "lu", "lxx", "luu", "lux"])
     fval, fgrad, fH = gn_derivs(cost_f, b_term, gsat_f, x)
-    terminal_derivs = ca.Function("terminal_derivs", [x, w], [fval, fgrad, fH],
+    terminal_derivs = ca.Function("terminal_derivs", [x, w], [fval, fgrad, ca.densify(fH)],
                                   ["x", "w"], ["lf", "lfx", "lfxx"])
     stage = ca.Function("stage", [x, v, w], [lval, cost_x + cost_u], ["x", "v", "w"],
                         ["l", "l_nobarrier"])

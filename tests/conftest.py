@@ -16,6 +16,7 @@ if str(_ROOT) not in sys.path:
 
 from kbplan.model import CraneModel  # noqa: E402
 
+
 @pytest.fixture(scope="session")
 def model() -> CraneModel:
     return CraneModel()
