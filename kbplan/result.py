@@ -1,0 +1,301 @@
+"""Planner runs and the HDF5 result file (format: README, "Result file").
+
+A ``Result`` holds one scenario and one or more ``Run``s (one per backend). ``make_run`` turns a
+trajectory of any backend into a Run with every derived quantity computed the same way, so
+backends compare on one definition. Files are written to a temporary name beside the target
+and renamed, so a crash never leaves a half-written file under the final name.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import platform
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import __version__
+from . import symbolic as sym
+from .errors import KbplanError
+from .model import POINT_NAMES
+
+FORMAT = "kbplan-result"
+FORMAT_VERSION = 1
+STATUSES = ("converged", "max_iter", "failed", "interrupted")
+FEAS_TOL = 1e-6  # absolute slack on hard constraints (m, rad, N) when judging feasibility
+
+
+@dataclass
+class Run:
+    """One planner run on one problem; arrays in physical units."""
+
+    backend: str  # "ddp" or "ipopt"
+    formulation: str  # "baumgarte-euler", "dae", ...
+    status: str
+    message: str
+    iterations: int
+    solve_time_s: float
+    setup_time_s: float
+    cost: float  # objective (10) without barrier terms
+    t: np.ndarray  # (N+1,)
+    x: np.ndarray  # (N+1, 20)
+    u: np.ndarray  # (N, 4)
+    payload: np.ndarray  # (N+1, 3)
+    constraint_violation: np.ndarray  # (N+1,) ||Phi(q_k)||
+    clearance: np.ndarray  # (N+1, n_obs)
+    crane_points: np.ndarray  # (N+1, 10, 3)
+    history: dict[str, np.ndarray] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+    violations: list[str] = field(default_factory=list)  # hard constraints not met, in words
+    gains: np.ndarray | None = None  # DDP feedback gains (N, 4, 20), physical units
+    name: str = ""  # group name in the file
+
+    @property
+    def feasible(self) -> bool:
+        return not self.violations
+
+    @property
+    def ok(self) -> bool:
+        """Solved: converged and every hard constraint met (exit code 0)."""
+        return self.status == "converged" and self.feasible
+
+
+@dataclass
+class Result:
+    scenario_name: str
+    scenario_yaml: str
+    runs: list[Run]
+    obstacles: dict[str, np.ndarray]  # center (n, 3), radius (n,), avoid (bool as 0/1)
+    limits: dict[str, np.ndarray]  # phi_max_rad, u_min, u_max, d_safe, goal, start
+    obstacle_names: list[str] = field(default_factory=list)
+    created: str = ""
+    versions: dict[str, str] = field(default_factory=dict)
+
+    def run(self, name: str) -> Run:
+        for r in self.runs:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+
+def versions() -> dict[str, str]:
+    import casadi
+    import h5py as _h5
+
+    return {"kbplan_version": __version__, "casadi_version": casadi.__version__,
+            "numpy_version": np.__version__, "h5py_version": _h5.__version__,
+            "python_version": platform.python_version()}
+
+
+def make_run(problem, backend: str, formulation: str, X: np.ndarray, U: np.ndarray, *,
+             status: str, message: str, iterations: int, solve_time_s: float,
+             setup_time_s: float, history: dict, gains: np.ndarray | None = None) -> Run:
+    """A Run with every derived quantity computed from (X, U) by one definition."""
+    if status not in STATUSES:
+        raise ValueError(f"status {status!r}")
+    sc = problem.scenario
+    m = problem.model
+    N = problem.N
+    t = np.arange(N + 1) * problem.dt
+    payload = np.array([m.payload_position(x[:10]) for x in X])
+    phi = np.array([np.linalg.norm(m.constraints(x[:10])) for x in X])
+    clearance = problem.clearance(X)
+    points = np.array([np.array(list(m.crane_points(x[:10]).values())) for x in X])
+    cost = problem.cost_without_barrier(X, U)
+    b = sc.bounds
+    goal = np.asarray(m.payload_position(problem.xg[:10]))
+    phi_max = math.radians(b.phi_max_deg)
+    viol: list[str] = []
+    for name, i in (("d4", 3), ("d6", 5), ("d8", 7)):
+        lo, hi = getattr(b, name)
+        if X[:, i].min() < lo - FEAS_TOL or X[:, i].max() > hi + FEAS_TOL:
+            viol.append(f"{name} leaves [{lo}, {hi}] m: range {X[:, i].min():.4g} .. "
+                        f"{X[:, i].max():.4g}")
+    sway = np.abs(X[:, 8:10]).max()
+    if sway > phi_max + FEAS_TOL:
+        viol.append(f"sway {math.degrees(sway):.4f} deg exceeds {b.phi_max_deg} deg")
+    for j in range(4):
+        if U[:, j].min() < b.u_min[j] - FEAS_TOL * max(1, abs(b.u_min[j])) or \
+                U[:, j].max() > b.u_max[j] + FEAS_TOL * max(1, abs(b.u_max[j])):
+            viol.append(f"{sym.U_NAMES[j]} leaves [{b.u_min[j]:g}, {b.u_max[j]:g}]")
+    d_safe = sc.obstacles.d_safe
+    if sc.obstacles.avoid:
+        for i, s in enumerate(sc.obstacles.spheres):
+            c = clearance[:, i].min()
+            if c < d_safe - FEAS_TOL:
+                viol.append(f"obstacle {s.name or i + 1}: clearance {c:.4f} m < d_safe "
+                            f"{d_safe} m")
+    if not np.all(np.isfinite(X)) or not np.all(np.isfinite(U)):
+        viol.append("the trajectory is not finite")
+    metrics = {
+        "cost": cost,
+        "terminal_error_m": float(np.linalg.norm(payload[-1] - goal)),
+        "max_sway_deg": float(np.degrees(sway)),
+        "final_sway_deg": float(np.degrees(np.abs(X[-1, 8:10]).max())),
+        "max_phi_m": float(phi.max()),
+        "iterations": float(iterations),
+    }
+    for i in range(clearance.shape[1]):
+        metrics[f"min_clearance_{i + 1}_m"] = float(clearance[:, i].min())
+    hist = {k: np.asarray(v, dtype=float) for k, v in history.items()}
+    return Run(backend, formulation, status, message, iterations, solve_time_s, setup_time_s,
+               cost, t, X, U, payload, phi, clearance, points, hist, metrics, viol, gains)
+
+
+def make_result(problem, runs: list[Run]) -> Result:
+    sc = problem.scenario
+    names: dict[str, int] = {}
+    for r in runs:
+        base = r.backend if r.formulation in ("dae", "baumgarte-euler", "baumgarte-rk4") \
+            else f"{r.backend}_{r.formulation}"
+        n = names.get(base, 0)
+        names[base] = n + 1
+        r.name = base if n == 0 else f"{base}_{n + 1}"
+    sph = sc.obstacles.spheres
+    b = sc.bounds
+    m = problem.model
+    return Result(
+        scenario_name=sc.name,
+        scenario_yaml=sc.to_yaml(),
+        runs=runs,
+        obstacles={"center": np.array([s.center for s in sph]).reshape(-1, 3),
+                   "radius": np.array([s.radius for s in sph], dtype=float),
+                   "avoid": np.array(bool(sc.obstacles.avoid))},
+        limits={"phi_max_rad": np.array(math.radians(b.phi_max_deg)),
+                "u_min": np.array(b.u_min, dtype=float), "u_max": np.array(b.u_max, dtype=float),
+                "d_safe": np.array(sc.obstacles.d_safe),
+                "goal": m.payload_position(problem.xg[:10]),
+                "start": m.payload_position(problem.x0[:10])},
+        obstacle_names=[s.name or f"obstacle {i + 1}" for i, s in enumerate(sph)],
+        created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        versions=versions(),
+    )
+
+
+_UNITS = {"t": "s", "payload": "m", "constraint_violation": "m", "clearance": "m",
+          "crane_points": "m"}
+
+
+def check_writable(path: Path) -> None:
+    """Fail early (before any solving) when ``path`` cannot be written."""
+    path = Path(path)
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise KbplanError(f"{path}: cannot create the folder {parent} ({err.strerror})") from None
+    if path.is_dir():
+        raise KbplanError(f"{path}: is a folder; give a file name ending in .h5")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise KbplanError(f"{path}: not writable")
+
+
+def write_result(result: Result, path: str | Path) -> Path:
+    """Write atomically: a temporary file beside ``path``, then a rename."""
+    path = Path(path)
+    check_writable(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            _write(f, result)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _write(f: h5py.File, res: Result) -> None:
+    a = f.attrs
+    a["format"] = FORMAT
+    a["format_version"] = FORMAT_VERSION
+    a["created"] = res.created
+    a["scenario_name"] = res.scenario_name
+    a["scenario_yaml"] = res.scenario_yaml
+    for k, v in res.versions.items():
+        a[k] = v
+    a["obstacle_names"] = np.array(res.obstacle_names, dtype=h5py.string_dtype())
+    a["runs"] = np.array([r.name for r in res.runs], dtype=h5py.string_dtype())
+    og = f.create_group("obstacles")
+    for k, v in res.obstacles.items():
+        ds = og.create_dataset(k, data=v)
+        ds.attrs["units"] = "m" if k != "avoid" else "1"
+    lg = f.create_group("limits")
+    for k, v in res.limits.items():
+        ds = lg.create_dataset(k, data=v)
+        ds.attrs["units"] = {"phi_max_rad": "rad", "u_min": "N, N m", "u_max": "N, N m"}.get(
+            k, "m")
+    for r in res.runs:
+        g = f.create_group(r.name)
+        ga = g.attrs
+        for k in ("backend", "formulation", "status", "message", "iterations", "solve_time_s",
+                  "setup_time_s", "cost"):
+            ga[k] = getattr(r, k)
+        ga["violations"] = np.array(r.violations, dtype=h5py.string_dtype())
+        for k, v in r.metrics.items():
+            ga[f"metric_{k}"] = v
+        for k in ("t", "payload", "constraint_violation", "clearance", "crane_points"):
+            ds = g.create_dataset(k, data=getattr(r, k))
+            ds.attrs["units"] = _UNITS[k]
+        ds = g.create_dataset("x", data=r.x)
+        ds.attrs["names"] = np.array(sym.X_NAMES, dtype=h5py.string_dtype())
+        ds.attrs["units"] = np.array(sym.X_UNITS, dtype=h5py.string_dtype())
+        ds = g.create_dataset("u", data=r.u)
+        ds.attrs["names"] = np.array(sym.U_NAMES, dtype=h5py.string_dtype())
+        ds.attrs["units"] = np.array(sym.U_UNITS, dtype=h5py.string_dtype())
+        g["crane_points"].attrs["names"] = np.array(POINT_NAMES, dtype=h5py.string_dtype())
+        if r.gains is not None:
+            ds = g.create_dataset("gains", data=r.gains)
+            ds.attrs["units"] = "N/(state unit)"
+        h = g.create_group("history")
+        for k, v in r.history.items():
+            ds = h.create_dataset(k, data=v)
+            ds.attrs["units"] = {"max_phi": "m", "time_s": "s"}.get(k, "1")
+
+
+def read_result(path: str | Path) -> Result:
+    """Read a result file written by :func:`write_result`."""
+    path = Path(path)
+    if not path.is_file():
+        raise KbplanError(f"{path}: no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise KbplanError(f"{path}: not an HDF5 file") from None
+    with f:
+        a = f.attrs
+        if a.get("format") != FORMAT:
+            raise KbplanError(f"{path}: not a kbplan result file (format = "
+                              f"{a.get('format')!r})")
+        runs = []
+        for name in a["runs"]:
+            name = name.decode() if isinstance(name, bytes) else str(name)
+            g = f[name]
+            ga = g.attrs
+            metrics = {k[7:]: float(v) for k, v in ga.items() if k.startswith("metric_")}
+            runs.append(Run(
+                backend=str(ga["backend"]), formulation=str(ga["formulation"]),
+                status=str(ga["status"]), message=str(ga["message"]),
+                iterations=int(ga["iterations"]), solve_time_s=float(ga["solve_time_s"]),
+                setup_time_s=float(ga["setup_time_s"]), cost=float(ga["cost"]),
+                t=g["t"][()], x=g["x"][()], u=g["u"][()], payload=g["payload"][()],
+                constraint_violation=g["constraint_violation"][()],
+                clearance=g["clearance"][()], crane_points=g["crane_points"][()],
+                history={k: v[()] for k, v in g["history"].items()},
+                metrics=metrics, violations=[str(v) for v in ga["violations"]],
+                gains=g["gains"][()] if "gains" in g else None, name=name))
+        return Result(
+            scenario_name=str(a["scenario_name"]), scenario_yaml=str(a["scenario_yaml"]),
+            runs=runs,
+            obstacles={k: v[()] for k, v in f["obstacles"].items()},
+            limits={k: v[()] for k, v in f["limits"].items()},
+            obstacle_names=[str(v) for v in a["obstacle_names"]],
+            created=str(a["created"]),
+            versions={k: str(a[k]) for k in a if k.endswith("_version") and k != "format_version"},
+        )
