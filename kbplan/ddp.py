@@ -51,7 +51,7 @@ class DDPOptions:
     reg_max: float = 1e9
     schedule: str = "fixed"  # "fixed" (the paper's) | "shrink" (omega, delta -> smaller)
     shrink_factor: float = 0.2
-    omega_min: float = 1e-4
+    omega_min: float = 1e-3
     armijo: float = 1e-4
 
 

@@ -124,7 +124,7 @@ class Barrier(_Strict):
     delta: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.01
     schedule: Literal["fixed", "shrink"] = "fixed"
     shrink_factor: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.2
-    omega_min: Pos = 1e-4
+    omega_min: Pos = Field(1e-3, description="the shrink schedule stops above this omega")
     clearance_scale: Pos = Field(1.0, description="m; clearance is saturated as s(y) = y/sqrt(1+y^2)")
 
 

@@ -1,0 +1,58 @@
+# kbplan: the two commands a new user needs are `make demo` and `make test`.
+# Both create (or reuse) the virtual environment .venv and install the project into it.
+
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+export MPLBACKEND := Agg
+
+.PHONY: all install demo test test-all regress regress-update bench compare lint clean
+
+all: test
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[test]"
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+## plan the paper's obstacle scenario (Sec. 4.2): HDF5 result and figures under results/
+demo: $(STAMP)
+	$(BIN)/kbplan validate scenarios/*.yaml
+	$(BIN)/kbplan solve scenarios/paper_no_obstacles.yaml --no-plots --quiet
+	$(BIN)/kbplan solve scenarios/paper_static_obstacles.yaml \
+		--reference results/paper_no_obstacles/ddp.h5
+
+## the test suite (physics, solver, CLI, bad input) and the CI regression suite
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+	$(BIN)/kbplan regress
+
+## everything, the slow cases too
+test-all: $(STAMP)
+	$(BIN)/python -m pytest -q -m ""
+	$(BIN)/kbplan regress --all
+
+regress: $(STAMP)
+	$(BIN)/kbplan regress --all
+
+regress-update: $(STAMP)
+	$(BIN)/kbplan regress --all --update
+
+## speed figures: DDP (and Ipopt beside it) on the paper's scenarios
+bench: $(STAMP)
+	$(BIN)/python -m kbplan.bench
+
+## the paper's Sec. 4.3: DDP against Ipopt on the DAE
+compare: $(STAMP)
+	$(BIN)/kbplan compare ddp ipopt ipopt:dae_index1 ipopt:baumgarte \
+		--scenario scenarios/paper_ipopt_comparison.yaml
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -1,0 +1,369 @@
+"""Figures of a planner result (the paper's Figs. 2-6).
+
+``plot_result`` writes one file per figure into a folder and returns the paths; ``make_figures``
+returns the matplotlib ``Figure`` objects without writing anything (for inspection and tests).
+Figures are built with ``matplotlib.figure.Figure`` directly, never through pyplot, so nothing
+touches pyplot's global state or needs a display.
+
+File names (stable): ``path3d``, ``sway``, ``cost``, ``controls``, ``violation`` and, when the
+scenario has obstacles, ``clearance``; each with the extension of ``fmt``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
+
+from . import symbolic as sym
+from .result import Result, Run
+
+FORMATS = ("png", "pdf", "svg")
+FIGURE_NAMES = ("path3d", "sway", "cost", "controls", "violation", "clearance")
+#: crane snapshots at these fractions of the horizon: t = 0, 2.7, 3.4, 5 s for the paper's 5 s
+SNAPSHOT_FRACTIONS = (0.0, 0.54, 0.68, 1.0)
+LOG_FLOOR = 1e-16  # ||Phi|| is clipped here on the log axis
+BOUND_RANGE_FACTOR = 5.0  # draw a control bound only if the axis then spans <= 5x the data
+DPI = 120
+
+# point indices in Run.crane_points (result.POINT_NAMES order)
+_BASE, _PIVOT, _KNUCKLE, _EXT, _TIP, _PAYLOAD, _ICB, _ICE, _OCB, _OCE = range(10)
+
+
+def _colour(i: int) -> str:
+    return f"C{i % 10}"
+
+
+def _run_label(run: Run) -> str:
+    return run.name or run.backend
+
+
+def _scalar(a, default: float = float("nan")) -> float:
+    try:
+        return float(np.asarray(a).reshape(-1)[0])
+    except (IndexError, TypeError, ValueError):
+        return default
+
+
+def _obstacles(result: Result) -> tuple[np.ndarray, np.ndarray, bool, list[str]]:
+    ob = result.obstacles or {}
+    centers = np.asarray(ob.get("center", np.zeros((0, 3))), dtype=float).reshape(-1, 3)
+    radii = np.asarray(ob.get("radius", np.zeros(0)), dtype=float).reshape(-1)
+    avoid = bool(np.asarray(ob.get("avoid", True)))
+    names = list(result.obstacle_names)
+    names += [f"obstacle {i + 1}" for i in range(len(names), len(radii))]
+    return centers, radii, avoid, names
+
+
+def _snapshot_indices(t: np.ndarray) -> list[int]:
+    """Nodes nearest to SNAPSHOT_FRACTIONS of the horizon, without repeats."""
+    if len(t) == 0:
+        return []
+    t0, t1 = float(t[0]), float(t[-1])
+    out: list[int] = []
+    for f in SNAPSHOT_FRACTIONS:
+        k = int(np.argmin(np.abs(t - (t0 + f * (t1 - t0)))))
+        if k not in out:
+            out.append(k)
+    return out
+
+
+# -- 1. 3D path --------------------------------------------------------------------------------
+def _sphere_mesh(c: np.ndarray, r: float, n: int = 24):
+    u = np.linspace(0, 2 * np.pi, n)
+    v = np.linspace(0, np.pi, n // 2)
+    return (c[0] + r * np.outer(np.cos(u), np.sin(v)),
+            c[1] + r * np.outer(np.sin(u), np.sin(v)),
+            c[2] + r * np.outer(np.ones_like(u), np.cos(v)))
+
+
+def _draw_crane(ax, P: np.ndarray, colour, alpha: float) -> None:
+    """One crane configuration from its 10 points (result.POINT_NAMES order)."""
+
+    def seg(idx, lw, **kw):
+        ax.plot(P[idx, 0], P[idx, 1], P[idx, 2], color=colour, lw=lw, alpha=alpha,
+                solid_capstyle="round", **kw)
+
+    seg([_BASE, _PIVOT], 3.0)  # column
+    seg([_PIVOT, _KNUCKLE, _EXT, _TIP], 3.0)  # inner boom, outer boom, extension
+    seg([_ICB, _ICE], 1.6)  # inner cylinder
+    seg([_OCB, _OCE], 1.6)  # outer cylinder
+    seg([_TIP, _PAYLOAD], 0.8)  # cable
+    ax.scatter(*P[_PAYLOAD], color=colour, s=22, alpha=alpha, depthshade=False)
+
+
+def _fig_path3d(result: Result) -> Figure:
+    fig = Figure(figsize=(9.5, 6.5), dpi=DPI)
+    ax = fig.add_subplot(projection="3d")
+    handles: list = []
+    pts = []  # everything drawn, for the axis ranges
+
+    runs = result.runs
+    for i, run in enumerate(runs):
+        p = np.asarray(run.payload, dtype=float)
+        (h,) = ax.plot(p[:, 0], p[:, 1], p[:, 2], color=_colour(i), lw=2.0,
+                       label=f"payload path: {_run_label(run)}")
+        handles.append(h)
+        pts.append(p)
+
+    if runs:
+        run = runs[0]
+        cp = np.asarray(run.crane_points, dtype=float)
+        idx = _snapshot_indices(np.asarray(run.t))
+        shades = np.linspace(0.65, 0.1, max(len(idx), 1))
+        whose = f" ({_run_label(run)})" if len(runs) > 1 else ""
+        for k, g in zip(idx, shades, strict=False):
+            col = (g, g, g)
+            _draw_crane(ax, cp[k], col, 0.9)
+            handles.append(Line2D([], [], color=col, lw=3,
+                                  label=f"crane{whose} at t = {run.t[k]:.1f} s"))
+            pts.append(cp[k])
+
+    lim = result.limits or {}
+    for key, marker, col, label in (("start", "o", "tab:green", "start"),
+                                    ("goal", "*", "tab:red", "goal")):
+        if key in lim:
+            q = np.asarray(lim[key], dtype=float).reshape(3)
+            handles.append(ax.scatter(*q, marker=marker, s=110, color=col, edgecolor="k",
+                                      depthshade=False, zorder=5, label=label))
+            pts.append(q[None])
+
+    centers, radii, avoid, names = _obstacles(result)
+    for j, (c, r) in enumerate(zip(centers, radii, strict=True)):
+        X, Y, Z = _sphere_mesh(c, r)
+        if avoid:
+            col = f"C{(j + len(runs) + 3) % 10}"
+            ax.plot_surface(X, Y, Z, color=col, alpha=0.35, linewidth=0, shade=True)
+            handles.append(Patch(facecolor=col, alpha=0.5, label=names[j]))
+        else:
+            ax.plot_wireframe(X, Y, Z, color="0.45", linewidth=0.5, alpha=0.6,
+                              rstride=2, cstride=2)
+            handles.append(Patch(facecolor="none", edgecolor="0.45", hatch="////",
+                                 label=f"{names[j]} (not avoided)"))
+        pts.append(c[None] - r)
+        pts.append(c[None] + r)
+
+    if pts:
+        allp = np.concatenate([np.asarray(p).reshape(-1, 3) for p in pts])
+        allp = allp[np.all(np.isfinite(allp), axis=1)]
+        if len(allp):
+            lo, hi = allp.min(0), allp.max(0)
+            span = np.maximum(hi - lo, 1e-3)
+            pad = 0.04 * span.max()
+            lo, hi = lo - pad, hi + pad
+            ax.set_xlim(lo[0], hi[0])
+            ax.set_ylim(lo[1], hi[1])
+            ax.set_zlim(lo[2], hi[2])
+            ax.set_box_aspect(tuple(hi - lo))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.view_init(elev=28, azim=-110)
+    ax.set_title(f"{result.scenario_name}: payload path and crane")
+    if handles:
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                  fontsize="small", frameon=False)
+    fig.subplots_adjust(left=0.0, right=0.72, bottom=0.02, top=0.95)
+    return fig
+
+
+# -- 2. sway -----------------------------------------------------------------------------------
+def _fig_sway(result: Result) -> Figure:
+    fig = Figure(figsize=(8, 5.5), dpi=DPI, layout="constrained")
+    axs = fig.subplots(2, 1, sharex=True)
+    phi_max = math.degrees(_scalar((result.limits or {}).get("phi_max_rad")))
+    for j, ax in enumerate(axs):
+        for i, run in enumerate(result.runs):
+            ax.plot(run.t, np.degrees(run.x[:, 8 + j]), color=_colour(i), lw=1.6,
+                    label=_run_label(run))
+        if math.isfinite(phi_max):
+            for s in (1, -1):
+                ax.axhline(s * phi_max, color="k", ls="--", lw=1.0,
+                           label=f"±φ_max = ±{phi_max:g}°" if s > 0 else "_nolegend_",
+                           gid="phi_max" if s > 0 else "-phi_max")
+            ax.set_ylim(-1.15 * phi_max, 1.15 * phi_max)
+        ax.set_ylabel(f"φ{j + 1} [deg]")
+        ax.grid(alpha=0.3)
+    axs[-1].set_xlabel("t [s]")
+    axs[0].legend(loc="upper right", fontsize="small", ncol=2)
+    axs[0].set_title(f"{result.scenario_name}: payload sway")
+    return fig
+
+
+# -- 3. cost -----------------------------------------------------------------------------------
+def _fig_cost(result: Result, reference: Result | None) -> Figure:
+    fig = Figure(figsize=(8, 4.5), dpi=DPI, layout="constrained")
+    ax = fig.add_subplot()
+    series = []
+    groups = [(result, reference is not None)]
+    if reference is not None:
+        groups.append((reference, True))
+    k = 0
+    for res, prefix in groups:
+        for run in res.runs:
+            c = run.history.get("cost")
+            label = f"{res.scenario_name}: {_run_label(run)}" if prefix else _run_label(run)
+            if c is not None and len(c):
+                series.append((np.asarray(c, dtype=float), label, _colour(k)))
+            k += 1
+    for c, label, col in series:
+        ax.plot(np.arange(len(c)), c, color=col, lw=1.6, marker="." if len(c) < 60 else None,
+                ms=4, label=label)
+    vals = np.concatenate([c for c, _, _ in series]) if series else np.zeros(0)
+    vals = vals[np.isfinite(vals)]
+    if len(vals) and vals.min() > 0:
+        ax.set_yscale("log")
+    if not series:
+        ax.text(0.5, 0.5, "no cost history in this result", transform=ax.transAxes,
+                ha="center", va="center")
+    else:
+        ax.legend(fontsize="small")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("cost (with barrier terms)")
+    ax.grid(alpha=0.3, which="both")
+    title = result.scenario_name if reference is None else \
+        f"{result.scenario_name} vs {reference.scenario_name}"
+    ax.set_title(f"{title}: cost over iterations")
+    return fig
+
+
+# -- 4. controls -------------------------------------------------------------------------------
+def _fmt_bound(v: float) -> str:
+    return f"{v:.3g}"
+
+
+def _fig_controls(result: Result) -> Figure:
+    fig = Figure(figsize=(11, 6.5), dpi=DPI, layout="constrained")
+    axs = fig.subplots(2, 2, sharex=True).ravel()
+    lim = result.limits or {}
+    u_min = np.asarray(lim.get("u_min", np.full(4, np.nan)), dtype=float).reshape(-1)
+    u_max = np.asarray(lim.get("u_max", np.full(4, np.nan)), dtype=float).reshape(-1)
+    for j, ax in enumerate(axs):
+        name = sym.U_NAMES[j].replace("_", " ")
+        unit = sym.U_UNITS[j]
+        data = []
+        for i, run in enumerate(result.runs):
+            u = np.asarray(run.u, dtype=float)
+            t = np.asarray(run.t, dtype=float)
+            if u.shape[0] == 0:
+                continue
+            ax.stairs(u[:, j], t[: u.shape[0] + 1], color=_colour(i), lw=1.4, baseline=None,
+                      label=_run_label(run))
+            data.append(u[:, j])
+        d = np.concatenate(data) if data else np.zeros(0)
+        d = d[np.isfinite(d)]
+        lo, hi = (d.min(), d.max()) if len(d) else (0.0, 0.0)
+        span = max(hi - lo, 1e-9 * max(abs(lo), abs(hi), 1.0))
+        off_scale = []
+        for b in (u_min[j] if j < len(u_min) else np.nan, u_max[j] if j < len(u_max) else np.nan):
+            if not math.isfinite(b):
+                continue
+            if max(hi, b) - min(lo, b) <= BOUND_RANGE_FACTOR * span:
+                ax.axhline(b, color="k", ls="--", lw=1.0, label="_bound")
+            else:
+                off_scale.append(b)
+        title = f"u{j + 1}: {name}"
+        if off_scale:
+            if len(off_scale) == 2 and off_scale[0] == -off_scale[1]:
+                txt = f"±{_fmt_bound(abs(off_scale[1]))}"
+            else:
+                txt = ", ".join(_fmt_bound(b) for b in off_scale)
+            title += f"\n(bound {txt} {unit} off scale)"
+        else:
+            title += "\n(dashed: bounds)"
+        ax.set_title(title, fontsize="medium")
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
+        ax.grid(alpha=0.3)
+        if j >= 2:
+            ax.set_xlabel("t [s]")
+    if len(result.runs) > 1:
+        axs[0].legend(fontsize="small")
+    fig.suptitle(f"{result.scenario_name}: controls")
+    return fig
+
+
+# -- 5. constraint violation -------------------------------------------------------------------
+def _fig_violation(result: Result) -> Figure:
+    fig = Figure(figsize=(8, 4.5), dpi=DPI, layout="constrained")
+    ax = fig.add_subplot()
+    for i, run in enumerate(result.runs):
+        phi = np.maximum(np.asarray(run.constraint_violation, dtype=float), LOG_FLOOR)
+        ax.plot(run.t, phi, color=_colour(i), lw=1.6, label=_run_label(run))
+    ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("‖Φ(q)‖ [m]")
+    ax.grid(alpha=0.3, which="both")
+    if result.runs:
+        ax.legend(fontsize="small")
+    ax.set_title(f"{result.scenario_name}: constraint violation (clipped at {LOG_FLOOR:g})")
+    return fig
+
+
+# -- 6. clearance ------------------------------------------------------------------------------
+def _fig_clearance(result: Result) -> Figure | None:
+    centers, radii, avoid, names = _obstacles(result)
+    n = len(radii)
+    if n == 0:
+        return None
+    d_safe = _scalar((result.limits or {}).get("d_safe"))
+    fig = Figure(figsize=(8, min(1.9 * n + 1.2, 12)), dpi=DPI, layout="constrained")
+    axs = np.atleast_1d(fig.subplots(n, 1, sharex=True, squeeze=False).ravel())
+    for j, ax in enumerate(axs):
+        for i, run in enumerate(result.runs):
+            c = np.asarray(run.clearance, dtype=float)
+            if c.ndim == 2 and c.shape[1] > j:
+                ax.plot(run.t, c[:, j], color=_colour(i), lw=1.6, label=_run_label(run))
+        ax.axhline(0.0, color="0.5", lw=0.8, label="surface")
+        if math.isfinite(d_safe):
+            ax.axhline(d_safe, color="k", ls="--", lw=1.0, label=f"d_safe = {d_safe:g} m")
+        ax.set_ylabel("clearance [m]")
+        ax.set_title(names[j] + ("" if avoid else " (not avoided)"), fontsize="medium")
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize="small", loc="best", ncol=2)
+    axs[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{result.scenario_name}: obstacle clearance (payload to sphere surface)")
+    return fig
+
+
+# -- public ------------------------------------------------------------------------------------
+def make_figures(result: Result, reference: Result | None = None) -> dict[str, Figure]:
+    """The figures of ``result`` by file stem, in FIGURE_NAMES order; nothing is written."""
+    figs: dict[str, Figure] = {
+        "path3d": _fig_path3d(result),
+        "sway": _fig_sway(result),
+        "cost": _fig_cost(result, reference),
+        "controls": _fig_controls(result),
+        "violation": _fig_violation(result),
+    }
+    clr = _fig_clearance(result)
+    if clr is not None:
+        figs["clearance"] = clr
+    return figs
+
+
+def plot_result(result: Result, out_dir: Path, fmt: str = "png",
+                reference: Result | None = None) -> list[Path]:
+    """Write the figures of ``result`` into ``out_dir`` as ``<name>.<fmt>``; return the paths.
+
+    ``reference`` (e.g. the no-obstacle run of the same task) adds its cost histories to the
+    cost figure. ``fmt`` is png, pdf or svg.
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown figure format {fmt!r}; use one of {', '.join(FORMATS)}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, fig in make_figures(result, reference).items():
+        path = out_dir / f"{name}.{fmt}"
+        try:
+            fig.savefig(path, format=fmt)
+        finally:
+            fig.clear()
+        paths.append(path)
+    return paths

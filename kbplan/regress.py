@@ -1,0 +1,188 @@
+"""Regression runs against stored baselines.
+
+A case is a scenario and a backend. Its key metrics are compared with the baseline JSON in
+``results/baselines/`` (one file per case), each with its own tolerance (``TOLERANCES``).
+``update=True`` rewrites the baselines, and only then.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from .errors import KbplanError
+
+DEFAULT_SUITE = Path("scenarios/suites/ci.yaml")
+
+
+@dataclass(frozen=True)
+class Tol:
+    abs: float = 0.0
+    rel: float = 0.0
+    exact: bool = False
+
+    def ok(self, base: object, new: object) -> bool:
+        if self.exact:
+            return base == new
+        b, n = float(base), float(new)  # type: ignore[arg-type]
+        return abs(n - b) <= self.abs + self.rel * abs(b)
+
+    def describe(self) -> str:
+        if self.exact:
+            return "exact"
+        parts = [f"{self.abs:g}" if self.abs else "", f"{100 * self.rel:g}%" if self.rel else ""]
+        return "±" + "+".join(p for p in parts if p)
+
+
+TOLERANCES: dict[str, Tol] = {
+    "status": Tol(exact=True),
+    "feasible": Tol(exact=True),
+    "cost": Tol(rel=1e-3, abs=1e-6),
+    "iterations": Tol(abs=3, rel=0.25),
+    "min_clearance_m": Tol(abs=5e-3),
+    "max_sway_deg": Tol(abs=0.05),
+    "max_phi_m": Tol(rel=0.25, abs=1e-9),
+    "terminal_error_m": Tol(abs=2e-3),
+}
+
+
+@dataclass
+class Case:
+    scenario: Path
+    backend: str
+    slow: bool = False
+
+    @property
+    def id(self) -> str:
+        return f"{self.scenario.stem}__{self.backend.replace(':', '_')}"
+
+
+def load_suite(path: Path | None) -> list[Case]:
+    """Cases of a suite file; without one, every scenario in scenarios/ with its default DDP."""
+    if path is None and DEFAULT_SUITE.exists():
+        path = DEFAULT_SUITE
+    if path is None:
+        return [Case(p, "ddp") for p in sorted(Path("scenarios").glob("*.yaml"))]
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise KbplanError(f"{path}: cannot read the suite ({err})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("cases"), list):
+        raise KbplanError(f"{path}: a suite is a mapping with a list 'cases'")
+    cases = []
+    for i, c in enumerate(data["cases"]):
+        if not isinstance(c, dict) or "scenario" not in c or set(c) - {"scenario", "backend",
+                                                                       "slow"}:
+            raise KbplanError(f"{path}: cases[{i}]: expected {{scenario, backend, slow}} "
+                              f"(got {c!r})")
+        cases.append(Case(Path(c["scenario"]), str(c.get("backend", "ddp")),
+                          bool(c.get("slow", False))))
+    return cases
+
+
+def case_metrics(case: Case) -> dict:
+    """Run one case and return its key metrics."""
+    from .planner import run_backend
+    from .problem import build_problem
+    from .scenario import load_scenario
+
+    sc = load_scenario(case.scenario)
+    problem = build_problem(sc)
+    run = run_backend(problem, case.backend)
+    m = run.metrics
+    out = {
+        "status": run.status,
+        "feasible": run.feasible,
+        "cost": run.cost,
+        "iterations": run.iterations,
+        "max_sway_deg": m["max_sway_deg"],
+        "max_phi_m": m["max_phi_m"],
+        "terminal_error_m": m["terminal_error_m"],
+    }
+    for i in range(run.clearance.shape[1]):
+        out[f"min_clearance_{i + 1}_m"] = float(run.clearance[:, i].min())
+    out["_solve_time_s"] = run.solve_time_s
+    return out
+
+
+def tolerance_for(key: str) -> Tol:
+    if key.startswith("min_clearance_"):
+        return TOLERANCES["min_clearance_m"]
+    return TOLERANCES[key]
+
+
+def compare_metrics(base: dict, new: dict) -> list[tuple[str, object, object, bool, str]]:
+    """(metric, baseline, new, ok, tolerance) for every metric of the baseline."""
+    rows = []
+    for k, b in base.items():
+        if k.startswith("_"):
+            continue
+        tol = tolerance_for(k)
+        if k not in new:
+            rows.append((k, b, None, False, tol.describe()))
+            continue
+        n = new[k]
+        ok = tol.ok(b, n) if not (isinstance(n, float) and math.isnan(n)) else False
+        rows.append((k, b, n, ok, tol.describe()))
+    for k in new:
+        if not k.startswith("_") and k not in base:
+            rows.append((k, None, new[k], False, "not in baseline"))
+    return rows
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return "-" if v is None else str(v)
+
+
+def run_regression(suite: Path | None = None, include_slow: bool = False, update: bool = False,
+                   baselines: Path = Path("results/baselines"),
+                   console: Console | None = None) -> bool:
+    """Run the suite; True when every case matches its baseline (or baselines were written)."""
+    console = console or Console()
+    cases = load_suite(suite)
+    todo = [c for c in cases if include_slow or not c.slow]
+    skipped = [c for c in cases if c not in todo]
+    all_ok = True
+    t0 = time.perf_counter()
+    for case in todo:
+        new = case_metrics(case)
+        path = baselines / f"{case.id}.json"
+        if update:
+            baselines.mkdir(parents=True, exist_ok=True)
+            clean = {k: v for k, v in new.items() if not k.startswith("_")}
+            path.write_text(json.dumps(clean, indent=2) + "\n")
+            console.print(f"{case.id}: baseline written to {path}")
+            continue
+        if not path.exists():
+            all_ok = False
+            console.print(f"[red]{case.id}: no baseline[/] {path} (run kbplan regress --update)")
+            continue
+        base = json.loads(path.read_text())
+        table = Table(title=f"{case.id}  ({new['_solve_time_s']:.2f} s)", title_justify="left")
+        for col in ("metric", "baseline", "now", "change", "tolerance", "result"):
+            table.add_column(col, justify="left" if col == "metric" else "right")
+        for k, b, n, ok, tol in compare_metrics(base, new):
+            all_ok &= ok
+            change = ""
+            if isinstance(b, int | float) and isinstance(n, int | float) and not isinstance(
+                    b, bool):
+                change = f"{n - b:+.3g}"
+            table.add_row(k, _fmt(b), _fmt(n), change, escape(tol),
+                          "[green]ok[/]" if ok else "[red]REGRESSION[/]")
+        console.print(table)
+    for c in skipped:
+        console.print(f"skipped (slow; run with --all): {c.id}")
+    console.print(f"{len(todo)} case(s) in {time.perf_counter() - t0:.1f} s: "
+                  + ("baselines written" if update else "all within tolerance" if all_ok
+                     else "[red]regressions found[/]"))
+    return all_ok
