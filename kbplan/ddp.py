@@ -34,6 +34,8 @@ from .model import _dynamics
 from .problem import Problem
 
 PAPER_ALPHAS = (1.0, 0.05, 0.0025)
+HISTORY_KEYS = ("cost", "cost_no_barrier", "max_violation", "max_phi", "alpha", "reg", "omega",
+                "time_s")
 BACKTRACK_ALPHAS = tuple(0.5**i for i in range(11))
 
 
@@ -295,11 +297,6 @@ class DDPSolver:
         return self.rollout(X0, V0, np.zeros((sym.NU * sym.NX, N)), np.zeros((sym.NU, N)),
                             0.0, w)
 
-    def initial_from(self, cur: Iterate, w: np.ndarray) -> Iterate:
-        """The same trajectory re-evaluated with other barrier parameters."""
-        m = self.metrics(cur.X, cur.V, w)
-        return Iterate(cur.X, cur.V, m[0], m)
-
     def metrics(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> tuple[float, ...]:
         """(cost with barrier, objective (10) without, worst normalized violation, max ||Phi||),
         evaluated along the given trajectory (V open loop from X)."""
@@ -313,39 +310,38 @@ class DDPSolver:
         V0: np.ndarray | None = None,
         progress: Callable[[dict], None] | None = None,
     ) -> DDPResult:
-        """Run DDP from the holding controls (or V0); Ctrl-C keeps the best iterate."""
+        """Run DDP from the holding controls (or V0); Ctrl-C keeps the best iterate.
+
+        A barrier stage ends when the relative cost change of an accepted step, or the
+        first-order expected decrease, is below ``tol``; the ``shrink`` schedule then lowers
+        omega (and delta) and goes on from the same trajectory until omega would fall below
+        ``omega_min``.
+        """
         o = self.opts
         prob = self.prob
         t0 = time.perf_counter()
         if V0 is None:
             V0 = np.tile(prob.u_hold / prob.u_scale, (self.N, 1))
-        omega = float(prob.scenario.barrier.omega)
-        delta = float(prob.scenario.barrier.delta)
-        w = prob.with_barrier(omega, delta)
-        hist: dict[str, list[float]] = {k: [] for k in (
-            "cost", "cost_no_barrier", "max_violation", "max_phi", "alpha", "reg", "omega",
-            "time_s")}
+        w = prob.with_barrier(prob.scenario.barrier.omega, prob.scenario.barrier.delta)
+        hist: dict[str, list[float]] = {k: [] for k in HISTORY_KEYS}
         cur = self.initial(V0, w)
         if not np.isfinite(cur.cost):
-            return DDPResult(cur.X, cur.V, None, "failed",
-                             "the initial rollout is not finite", 0, time.perf_counter() - t0,
-                             hist)
-        K = None
-        mu = 0.0
-        it = 0
+            return DDPResult(cur.X, cur.V, None, "failed", "the initial rollout is not finite",
+                             0, time.perf_counter() - t0, hist)
+        alphas = PAPER_ALPHAS if o.line_search == "paper" else BACKTRACK_ALPHAS
+        mu, it = 0.0, 0
         status, message = "max_iter", f"reached max_iter = {o.max_iter}"
 
         def log(alpha: float) -> None:
-            tot, nb, viol, mphi = cur.metrics
-            row = {"iter": it, "cost": tot, "cost_no_barrier": nb,
-                   "max_violation": viol, "max_phi": mphi, "alpha": alpha, "reg": mu, "omega": float(w[prob.layout.slots["omega"]][0]),
-                   "time_s": time.perf_counter() - t0}
+            row = dict(zip(("cost", "cost_no_barrier", "max_violation", "max_phi"),
+                           cur.metrics, strict=True))
+            row.update(iter=it, alpha=alpha, reg=mu, time_s=time.perf_counter() - t0,
+                       omega=float(w[prob.layout.slots["omega"]][0]))
             for k in hist:
                 hist[k].append(row[k])
             if progress is not None:
                 progress(row)
 
-        alphas = PAPER_ALPHAS if o.line_search == "paper" else BACKTRACK_ALPHAS
         log(0.0)
         try:
             while it < o.max_iter:
@@ -354,62 +350,61 @@ class DDPSolver:
                 except NotPositiveDefinite:
                     mu = max(mu * 10, o.reg_init, o.reg_min)
                     if mu > o.reg_max:
-                        status, message = "failed", "regularization exceeded reg_max"
+                        status, message = "failed", "Q_uu stays indefinite up to reg_max"
                         break
                     continue
-                accepted = None
-                for a in alphas:
-                    trial = self.rollout(cur.X, cur.V, K, d, a, w)
-                    expected = -(a * dv1 + a * a * dv2)
-                    actual = cur.cost - trial.cost
-                    if not np.isfinite(trial.cost):
-                        continue
-                    ok = actual > 0 if o.line_search == "paper" else (
-                        actual >= o.armijo * expected and actual > -1e-12 * abs(cur.cost))
-                    if ok and actual >= 0:
-                        accepted = (a, trial, actual, expected)
-                        break
-                small = -dv1 < o.tol * max(1.0, abs(cur.cost))
-                if accepted is None:
-                    if small:
-                        status, message = self._next_stage(w)
-                        if status == "continue":
-                            w = self._shrink(w)
-                            cur = self.initial_from(cur, w)
-                            continue
-                        break
+                stage_done = -dv1 < o.tol * max(1.0, abs(cur.cost))
+                step = self._line_search(cur, K, d, dv1, dv2, w, alphas)
+                if step is not None:
+                    alpha, trial = step
+                    rel = (cur.cost - trial.cost) / max(1e-12, abs(cur.cost))
+                    cur, it = trial, it + 1
+                    mu = mu / 10 if mu / 10 >= o.reg_min else 0.0
+                    log(alpha)
+                    stage_done |= rel < o.tol
+                elif not stage_done:
                     mu = max(mu * 10, o.reg_init)
                     if mu > o.reg_max:
-                        status, message = "failed", "line search failed at reg_max"
+                        status, message = "failed", "no descent step found up to reg_max"
                         break
                     continue
-                a, trial, actual, _ = accepted
-                it += 1
-                rel = actual / max(1e-12, abs(cur.cost))
-                cur = trial
-                mu = mu / 10 if mu / 10 >= o.reg_min else 0.0
-                log(a)
-                if rel < o.tol or small:
-                    status, message = self._next_stage(w)
-                    if status == "continue":
-                        w = self._shrink(w)
-                        cur = self.initial_from(cur, w)
-                        continue
-                    break
+                if stage_done:
+                    if self._last_stage(w):
+                        status = "converged"
+                        message = "converged: cost change and expected decrease below tol"
+                        break
+                    w = self._shrink(w)
+                    m = self.metrics(cur.X, cur.V, w)
+                    cur = Iterate(cur.X, cur.V, m[0], m)
         except KeyboardInterrupt:
             status, message = "interrupted", f"interrupted by the user after {it} iterations"
-        if status == "max_iter" and it < o.max_iter:
-            status = "failed"
-        gains = None if K is None else self.gains(K)
+        gains = None
+        try:  # feedback gains about the final trajectory
+            gains = self.gains(self.backward(cur.X, cur.V, w, max(mu, o.reg_min))[0])
+        except (NotPositiveDefinite, KeyboardInterrupt):
+            pass
         return DDPResult(cur.X, cur.V, gains, status, message, it, time.perf_counter() - t0,
                          hist)
 
-    def _next_stage(self, w: np.ndarray) -> tuple[str, str]:
+    def _line_search(self, cur: Iterate, K: ca.DM, d: ca.DM, dv1: float, dv2: float,
+                     w: np.ndarray, alphas: tuple[float, ...]) -> tuple[float, Iterate] | None:
+        """The first alpha whose rollout is finite and decreases the cost: by at least
+        ``armijo`` times the expected decrease (backtracking), or at all (the paper's set)."""
+        for a in alphas:
+            trial = self.rollout(cur.X, cur.V, K, d, a, w)
+            if not np.isfinite(trial.cost):
+                continue
+            actual = cur.cost - trial.cost
+            expected = -(a * dv1 + a * a * dv2)
+            if actual > 0 if self.opts.line_search == "paper" else (
+                    actual >= 0 and actual >= self.opts.armijo * expected):
+                return a, trial
+        return None
+
+    def _last_stage(self, w: np.ndarray) -> bool:
         o = self.opts
         om = float(w[self.prob.layout.slots["omega"]][0])
-        if o.schedule == "shrink" and om * o.shrink_factor >= o.omega_min * (1 - 1e-9):
-            return "continue", ""
-        return "converged", "converged: relative cost change and expected decrease below tol"
+        return o.schedule != "shrink" or om * o.shrink_factor < o.omega_min * (1 - 1e-9)
 
     def _shrink(self, w: np.ndarray) -> np.ndarray:
         o = self.opts
