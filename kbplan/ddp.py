@@ -30,7 +30,7 @@ import casadi as ca
 import numpy as np
 
 from . import symbolic as sym
-from .model import _dynamics
+from .model import _dynamics, step_functions
 from .problem import Problem
 
 PAPER_ALPHAS = (1.0, 0.05, 0.0025)
@@ -180,6 +180,35 @@ def _backward_step_function() -> ca.Function:
                        [Vx_n, Vxx_n, K, d, dv])
 
 
+class _Buffered:
+    """Calls a CasADi Function on numpy arrays through its zero-copy buffer interface.
+
+    A dense r x c CasADi matrix is column-major, i.e. the memory of a C-contiguous numpy array
+    of shape (c, r): inputs are passed, and outputs returned, in that transposed layout.
+    Outputs are views of buffers reused on the next call.
+    """
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = f
+        self.buf, self._eval = f.buffer()
+        self.out = [np.zeros((f.size2_out(i), f.size1_out(i))) for i in range(f.n_out())]
+        for i, a in enumerate(self.out):
+            assert f.sparsity_out(i).is_dense(), f"{f.name()}: output {i} must be dense"
+            self.buf.set_res(i, memoryview(a))
+        self._keep: list[np.ndarray] = [np.empty(0)] * f.n_in()
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        for i, a in enumerate(args):
+            a = np.ascontiguousarray(a, dtype=float)
+            if a.size != self.f.nnz_in(i):
+                raise ValueError(f"{self.f.name()}: input {i} has {a.size} values, "
+                                 f"needs {self.f.nnz_in(i)}")
+            self._keep[i] = a
+            self.buf.set_arg(i, memoryview(a))
+        self._eval()
+        return [o[0] if self.f.size2_out(i) == 1 else o for i, o in enumerate(self.out)]
+
+
 class DDPSolver:
     """DDP on one Problem. Holds compiled, horizon-mapped functions; no per-solve state.
 
@@ -221,31 +250,52 @@ class DDPSolver:
         _, lx, lu, lxx, luu, lux = self._stage_map(Xr, Vr, w)
         _, lfx, lfxx = self._terminal(xN, w)
         _, _, K, d, dv = bw(lfx, lfxx, A, B, scale, lx, lu, lxx, luu, lux, mu)
-        Kf = ca.horzcat(*[ca.reshape(Kb, nu * nx, 1) for Kb in reversed(ca.horzsplit(K, nx))])
         info = ca.vertcat(ca.sum2(dv[0, :]), ca.sum2(dv[1, :]), ca.mmin(dv[2, :]))
-        self._backward = ca.Function("ddp_iteration", [Xr, Vr, xN, w, mu],
-                                     [Kf, rev(d, 1), info])
+        # K (4 x 20N) and d (4 x N) in reverse time order; each 4x20 block is 80 contiguous
+        # numbers, so the buffer (N, 80) holds one column-major flattened gain per row
+        self._backward = _Buffered(ca.Function("ddp_iteration", [Xr, Vr, xN, w, mu],
+                                               [K, d, info]))
 
-        # the feedback rollout with everything the iteration log needs, one call per trial
+        # the feedback rollout with everything the iteration log needs: one compiled C
+        # function per step (dynamics inlined), mapped over the horizon, one call per trial
         dyn = _dynamics()
-        phi_norm = ca.Function("phi_norm", [dyn.q, dyn.p], [ca.norm_2(dyn.phi)])
         sg = prob.symbolic
-        x = ca.MX.sym("x", nx)
-        xb = ca.MX.sym("xb", nx)
-        vb = ca.MX.sym("vb", nu)
-        Kk = ca.MX.sym("K", nu * nx)
-        dk = ca.MX.sym("d", nu)
-        alpha = ca.MX.sym("alpha")
+        step_sx = step_functions(m.integrator)[0]
+        x = ca.SX.sym("x", nx)
+        xb = ca.SX.sym("xb", nx)
+        vb = ca.SX.sym("vb", nu)
+        Kk = ca.SX.sym("K", nu * nx)
+        dk = ca.SX.sym("d", nu)
+        alpha = ca.SX.sym("alpha")
+        ws = ca.SX.sym("w", prob.layout.n)
+        cs = ca.SX.sym("c", 3)
+        ps = prob.layout.sym(ws, "p")
+        phi_norm = ca.Function("phi_norm", [dyn.q, dyn.p], [ca.norm_2(dyn.phi)])
         vv = vb + ca.reshape(Kk, nu, nx) @ (x - xb) + alpha * dk
-        xn = m.step_function(x, vv * scale, P, Cc)
-        lk, lnb = c["stage"](x, vv, w)
-        info_k = ca.vertcat(lk, lnb, ca.mmin(sg["g"](x, vv, w)), phi_norm(x[:10], P))
-        fb = ca.Function("fb", [x, xb, vb, Kk, dk, alpha, w], [xn, vv, info_k])
-        self._roll = fb.mapaccum("roll", N)
-        lf, lfnb = c["terminal"](x, w)
-        self._terminal_info = ca.Function(
-            "terminal_info", [x, w],
-            [ca.vertcat(lf, lfnb, ca.mmin(sg["g_state"](x, w)), phi_norm(x[:10], P))])
+        xn = step_sx(x, vv * prob.layout.sym(ws, "u_scale"), ps, cs)
+        lk, lnb = sg["stage"](x, vv, ws)
+        info_k = ca.vertcat(lk, lnb, ca.mmin(sg["g"](x, vv, ws)), phi_norm(x[:10], ps))
+        fb = ca.Function("ddp_feedback_step", [x, xb, vb, Kk, dk, alpha, ws, cs],
+                         [xn, vv, info_k])
+        lf, lfnb = sg["terminal"](x, ws)
+        tinfo = ca.Function("ddp_terminal_info", [x, ws], [
+            ca.vertcat(lf, lfnb, ca.mmin(sg["g_state"](x, ws)), phi_norm(x[:10], ps))])
+        tag = (f"kbplan_roll_{m.integrator}_o{prob.n_obs}_c{prob.scenario.obstacles.cable_points}"
+               f"_{'avoid' if prob.avoid else 'report'}")
+        lib = compile_functions(tag, [fb, tinfo])
+        roll = lib["ddp_feedback_step"].mapaccum("roll", N)
+        x0 = ca.MX.sym("x0", nx)
+        Xb = ca.MX.sym("Xb", nx, N)
+        Vb = ca.MX.sym("Vb", nu, N)
+        Km = ca.MX.sym("K", nu * nx, N)
+        dm = ca.MX.sym("d", nu, N)
+        am = ca.MX.sym("alpha")
+        cm = ca.MX.sym("c", 3)
+        Xn, Vn, info = roll(x0, Xb, Vb, Km, dm, ca.repmat(am, 1, N), ca.repmat(w, 1, N),
+                            ca.repmat(cm, 1, N))
+        ti = lib["ddp_terminal_info"](Xn[:, N - 1], w)
+        self._roll = _Buffered(ca.Function("ddp_rollout", [x0, Xb, Vb, Km, dm, am, w, cm],
+                                           [Xn, Vn, info, ti]))
 
     # ----------------------------------------------------------------------------------------
     def derivatives(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> Derivatives:
@@ -261,47 +311,45 @@ class DDPSolver:
                            np.asarray(lfxx.full()), self._scale)
 
     def backward(self, X: np.ndarray, V: np.ndarray, w: np.ndarray,
-                 mu: float) -> tuple[ca.DM, ca.DM, float, float]:
+                 mu: float) -> tuple[np.ndarray, np.ndarray, float, float]:
         """Derivatives and the compiled backward pass in one call.
 
-        Returns K (80 x N, each column a 4x20 gain flattened column-major), d (4 x N) and the
-        expected-decrease terms. Raises NotPositiveDefinite."""
-        Kf, d, info = self._backward(X[-2::-1].T, V[::-1].T, X[-1], w, mu)
-        dv1, dv2, piv = (float(v) for v in np.asarray(info.full()).ravel())
+        Returns Kf (N, 80: row k is K_k flattened column-major), d (N, 4) and the
+        expected-decrease terms (sum d^T Q_u, sum d^T Q_uu d / 2). Raises NotPositiveDefinite.
+        """
+        K, d, info = self._backward(X[-2::-1], V[::-1], X[-1], w, np.array([mu]))
+        dv1, dv2, piv = (float(v) for v in info)
         if not (piv > 0 and math.isfinite(dv1) and math.isfinite(dv2)):
             raise NotPositiveDefinite("Q_uu not positive definite or not finite")
-        return Kf, d, dv1, dv2
+        return K.reshape(self.N, -1)[::-1].copy(), d[::-1].copy(), dv1, dv2
 
     @staticmethod
-    def gains(Kf: ca.DM) -> np.ndarray:
-        """K as (N, 4, 20) from the flattened layout."""
-        a = np.asarray(Kf.full())
-        return a.T.reshape(a.shape[1], sym.NX, sym.NU).transpose(0, 2, 1)
+    def gains(Kf: np.ndarray) -> np.ndarray:
+        """K as (N, 4, 20) from the flattened layout (N, 80)."""
+        return Kf.reshape(len(Kf), sym.NX, sym.NU).transpose(0, 2, 1).copy()
 
-    def rollout(self, X: np.ndarray, V: np.ndarray, Kf: ca.DM | np.ndarray,
-                d: ca.DM | np.ndarray, alpha: float, w: np.ndarray) -> Iterate:
+    def rollout(self, X: np.ndarray, V: np.ndarray, Kf: np.ndarray, d: np.ndarray,
+                alpha: float, w: np.ndarray) -> Iterate:
         """Closed-loop rollout v = v_bar + K (x - x_bar) + alpha d from X[0]."""
-        Xn, Vn, info = self._roll(X[0], X[:-1].T, V.T, Kf, d, alpha, w)
-        Xn = np.vstack([X[0], np.asarray(Xn.full()).T])
-        info = np.asarray(info.full())
-        tinfo = np.asarray(self._terminal_info(Xn[-1], w).full()).ravel()
-        cost = float(info[0].sum() + tinfo[0])
-        metrics = (cost, float(info[1].sum() + tinfo[1]),
-                   float(max(0.0, -min(info[2].min(), tinfo[2]))),
-                   float(max(info[3].max(), tinfo[3])))
-        return Iterate(Xn, np.asarray(Vn.full()).T, cost, metrics)
+        Xn, Vn, info, ti = self._roll(X[0], X[:-1], V, Kf, d, np.array([alpha]), w,
+                                      self.prob.model.c)
+        cost = float(info[:, 0].sum() + ti[0])
+        metrics = (cost, float(info[:, 1].sum() + ti[1]),
+                   float(max(0.0, -min(info[:, 2].min(), ti[2]))),
+                   float(max(info[:, 3].max(), ti[3])))
+        return Iterate(np.vstack([X[0], Xn]), Vn.copy(), cost, metrics)
 
     def initial(self, V0: np.ndarray, w: np.ndarray) -> Iterate:
         N = self.N
         X0 = np.tile(self.prob.x0, (N + 1, 1))
-        return self.rollout(X0, V0, np.zeros((sym.NU * sym.NX, N)), np.zeros((sym.NU, N)),
+        return self.rollout(X0, V0, np.zeros((N, sym.NU * sym.NX)), np.zeros((N, sym.NU)),
                             0.0, w)
 
     def metrics(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> tuple[float, ...]:
         """(cost with barrier, objective (10) without, worst normalized violation, max ||Phi||),
         evaluated along the given trajectory (V open loop from X)."""
         N = self.N
-        return self.rollout(X, V, np.zeros((sym.NU * sym.NX, N)), np.zeros((sym.NU, N)), 0.0,
+        return self.rollout(X, V, np.zeros((N, sym.NU * sym.NX)), np.zeros((N, sym.NU)), 0.0,
                             w).metrics
 
     # ----------------------------------------------------------------------------------------

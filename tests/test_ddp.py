@@ -73,7 +73,7 @@ def test_compiled_backward_pass_matches_numpy_reference(problem, solver, nominal
         K_ref, d_ref, dv1_ref, dv2_ref = backward_pass(D, mu)
         Kf, d, dv1, dv2 = solver.backward(X, V, problem.w, mu)
         np.testing.assert_allclose(solver.gains(Kf), K_ref, atol=1e-9 * np.abs(K_ref).max())
-        np.testing.assert_allclose(np.asarray(d.full()).T, d_ref, atol=1e-9)
+        np.testing.assert_allclose(d, d_ref, atol=1e-9)
         assert dv1 == pytest.approx(dv1_ref, rel=1e-9)
         assert dv2 == pytest.approx(dv2_ref, rel=1e-9)
 

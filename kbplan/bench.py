@@ -1,0 +1,157 @@
+"""Speed figures (``make bench``): prints, does not judge. Targets are in the README.
+
+1. The one-time setup, in a fresh cache (a subprocess): model derivation, code generation and
+   compilation of the DDP functions.
+2. DDP on the obstacle scenario with the paper's fixed barrier: iterations, solve time (median of
+   5), time per iteration split into derivatives, backward pass and forward pass.
+3. A second ``kbplan solve`` of each shipped scenario, end to end without plots (warm cache).
+4. Time per iteration for N = 50, 100, 200, 400 (the same 5 s horizon, dt = 5 / N).
+5. Ipopt's setup and solve times beside DDP's, measured in the same run, and the ratio.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+STATIC = "scenarios/paper_static_obstacles.yaml"
+COMPARISON = "scenarios/paper_ipopt_comparison.yaml"
+
+
+def _timeit(f, n: int = 50) -> float:
+    f()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        f()
+    return (time.perf_counter() - t0) / n
+
+
+def first_setup() -> None:
+    code = (
+        "import time; t0 = time.perf_counter()\n"
+        "from kbplan import load_scenario\n"
+        "from kbplan.problem import build_problem\n"
+        "from kbplan.ddp import DDPSolver\n"
+        "from kbplan.model import _dynamics\n"
+        "import kbplan.codegen as cg\n"
+        "t1 = time.perf_counter(); _dynamics(); t2 = time.perf_counter()\n"
+        f"p = build_problem(load_scenario('{STATIC}'))\n"
+        "s = DDPSolver(p); t3 = time.perf_counter()\n"
+        "print(f'{t1 - t0:.2f} {t2 - t1:.3f} {cg.stats[\"codegen_s\"]:.2f} "
+        "{cg.stats[\"compile_s\"]:.2f} {t3 - t0:.2f}')\n"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "KBPLAN_CACHE": tmp}
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, check=True).stdout.split()
+    imp, build, gen, comp, total = (float(v) for v in out)
+    print("one-time setup (fresh cache, Euler):")
+    print(f"  imports {imp:.2f} s, symbolic model {build:.3f} s, code generation {gen:.2f} s, "
+          f"gcc {comp:.2f} s; total {total:.2f} s   (target <= 30 s)")
+
+
+def ddp_breakdown(path: str = STATIC) -> float:
+    from kbplan import load_scenario
+    from kbplan.ddp import DDPOptions, DDPSolver
+    from kbplan.problem import build_problem
+
+    sc = load_scenario(path)
+    prob = build_problem(sc)
+    solver = DDPSolver(prob, DDPOptions(schedule="fixed", max_iter=sc.solver.ddp.max_iter,
+                                        tol=sc.solver.ddp.tol))
+    runs = [solver.solve() for _ in range(5)]
+    t = statistics.median(r.solve_time_s for r in runs)
+    res = runs[0]
+    X, V, w = res.X, res.V, prob.w
+    m = prob.model
+    Xr, Ur = X[-2::-1].T, (V[::-1] * prob.u_scale).T
+    t_deriv = _timeit(lambda: (solver._jac_map(Xr, Ur, m.p, m.c),
+                               solver._stage_map(Xr, V[::-1].T, w)))
+    t_fused = _timeit(lambda: solver.backward(X, V, w, 0.0))
+    Kf, d, _, _ = solver.backward(X, V, w, 0.0)
+    t_roll = _timeit(lambda: solver.rollout(X, V, Kf, d, 1.0, w))
+    alphas = np.array(res.history["alpha"][1:])
+    trials = float(np.mean(np.round(-np.log2(alphas)) + 1)) if len(alphas) else 1.0
+    per_it = t / max(res.iterations, 1)
+    print(f"DDP, {sc.name}, fixed barrier (the paper's), N = {prob.N}:")
+    print(f"  {res.status} in {res.iterations} iterations; solve {t:.4f} s (median of 5; "
+          f"target <= 0.05 s); {1e3 * per_it:.2f} ms per iteration")
+    print(f"  per iteration: derivatives {1e3 * t_deriv:.2f} ms, backward pass "
+          f"{1e3 * (t_fused - t_deriv):.2f} ms, forward pass {1e3 * t_roll:.2f} ms per trial x "
+          f"{trials:.2f} trials = {1e3 * t_roll * trials:.2f} ms")
+    return t
+
+
+def second_solve() -> None:
+    print("second `kbplan solve` end to end, no plots (warm cache; target <= 2 s):")
+    exe = Path(sys.executable).with_name("kbplan")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "kbplan"]
+    with tempfile.TemporaryDirectory() as tmp:
+        for f in sorted(Path("scenarios").glob("*.yaml")):
+            args = [*cmd, "solve", str(f), "--no-plots", "--quiet", "--out", f"{tmp}/r.h5"]
+            subprocess.run(args, capture_output=True)  # warm
+            t0 = time.perf_counter()
+            p = subprocess.run(args, capture_output=True)
+            print(f"  {f.name}: {time.perf_counter() - t0:.2f} s (exit {p.returncode})")
+
+
+def scaling() -> None:
+    from kbplan import load_scenario
+    from kbplan.ddp import DDPOptions, DDPSolver
+    from kbplan.problem import build_problem
+
+    print("time per iteration against N (5 s horizon, dt = 5/N, fixed barrier):")
+    for N in (50, 100, 200, 400):
+        sc = load_scenario(STATIC, [f"task.dt={5.0 / N}"])
+        prob = build_problem(sc)
+        solver = DDPSolver(prob, DDPOptions(schedule="fixed"))
+        res = solver.solve()
+        X, V, w = res.X, res.V, prob.w
+        t_b = _timeit(lambda: solver.backward(X, V, w, 0.0), 10)
+        Kf, d, _, _ = solver.backward(X, V, w, 0.0)
+        t_r = _timeit(lambda: solver.rollout(X, V, Kf, d, 1.0, w), 10)
+        print(f"  N = {N:4d}: {1e3 * res.solve_time_s / max(res.iterations, 1):6.2f} ms/iteration"
+              f" ({res.iterations} iterations, {res.status}); derivatives + backward "
+              f"{1e3 * t_b:.2f} ms, one rollout {1e3 * t_r:.2f} ms")
+
+
+def ipopt_beside(ddp_static: float) -> None:
+    from kbplan import load_scenario
+    from kbplan.planner import run_backend
+    from kbplan.problem import build_problem
+
+    print("Ipopt (DAE, the paper's comparison) beside DDP, measured in this run:")
+    for path in (STATIC, COMPARISON):
+        prob = build_problem(load_scenario(path))
+        ddp = [run_backend(prob, "ddp") for _ in range(3)]
+        t_ddp = statistics.median(r.solve_time_s for r in ddp)
+        try:
+            ip = run_backend(prob, "ipopt")
+        except ImportError as err:
+            print(f"  ipopt not available: {err}")
+            return
+        print(f"  {Path(path).stem}: ddp ({ddp[0].formulation}, schedule "
+              f"{prob.scenario.barrier.schedule}) setup {ddp[0].setup_time_s:.2f} s, solve "
+              f"{t_ddp:.3f} s; ipopt ({ip.formulation}) setup {ip.setup_time_s:.2f} s, solve "
+              f"{ip.solve_time_s:.3f} s, {ip.status}: ipopt/ddp solve time = "
+              f"{ip.solve_time_s / t_ddp:.0f}x")
+
+
+def main() -> None:
+    print(f"kbplan bench on {os.cpu_count()} cores, Python {sys.version.split()[0]}")
+    first_setup()
+    t = ddp_breakdown()
+    second_solve()
+    scaling()
+    ipopt_beside(t)
+
+
+if __name__ == "__main__":
+    main()
