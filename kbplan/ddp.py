@@ -133,20 +133,25 @@ def backward_pass(D: Derivatives, mu: float) -> tuple[np.ndarray, np.ndarray, fl
     return K, d, dv1, dv2
 
 
-def _backward_step_function() -> ca.Function:
+def _backward_step_function(patterns: dict[str, ca.Sparsity] | None = None) -> ca.Function:
     """One backward step as an SX function (inputs from k+1, outputs for k), for mapaccum.
 
-    The Cholesky factor of Q_uu is written out; its smallest pivot is returned so the caller
-    can detect a Q_uu that is not positive definite.
+    ``patterns`` gives the sparsity of A, B, lxx, luu, lux (default dense): structural zeros
+    (e.g. the identity blocks of an Euler step) then cost no arithmetic. The Cholesky factor of
+    Q_uu is written out; its smallest pivot is returned so the caller can detect a Q_uu that is
+    not positive definite.
     """
     nx, nu = sym.NX, sym.NU
+    pat = {"A": ca.Sparsity.dense(nx, nx), "B": ca.Sparsity.dense(nx, nu),
+           "lxx": ca.Sparsity.dense(nx, nx), "luu": ca.Sparsity.dense(nu, nu),
+           "lux": ca.Sparsity.dense(nu, nx), **(patterns or {})}
     Vx = ca.SX.sym("Vx", nx)
     Vxx = ca.SX.sym("Vxx", nx, nx)
-    A = ca.SX.sym("A", nx, nx)
-    Bp = ca.SX.sym("B", nx, nu)
+    A = ca.SX.sym("A", pat["A"])
+    Bp = ca.SX.sym("B", pat["B"])
     scale = ca.SX.sym("scale", nu)
     lx, lu = ca.SX.sym("lx", nx), ca.SX.sym("lu", nu)
-    lxx, luu, lux = ca.SX.sym("lxx", nx, nx), ca.SX.sym("luu", nu, nu), ca.SX.sym("lux", nu, nx)
+    lxx, luu, lux = (ca.SX.sym(n, pat[n]) for n in ("lxx", "luu", "lux"))
     mu = ca.SX.sym("mu")
     B = Bp @ ca.diag(scale)
     VxxA = Vxx @ A
@@ -232,7 +237,10 @@ class DDPSolver:
         self._jac_map = m.step_jac_function.map(N)
         self._stage_map = c["stage_derivs"].map(N)
         self._terminal = c["terminal_derivs"]
-        bstep = compile_functions("kbplan_ddp_backward", [_backward_step_function()])
+        sj, sd = m.step_jac_function, c["stage_derivs"]
+        patterns = {"A": sj.sparsity_out(1), "B": sj.sparsity_out(2), "lxx": sd.sparsity_out(3),
+                    "luu": sd.sparsity_out(4), "lux": sd.sparsity_out(5)}
+        bstep = compile_functions("kbplan_ddp_backward", [_backward_step_function(patterns)])
         bw = bstep["ddp_backward_step"].mapaccum("backward", N, 2)
 
         def rev(M: ca.MX, width: int) -> ca.MX:

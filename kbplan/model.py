@@ -100,7 +100,7 @@ def step_functions(integrator: str) -> tuple[ca.Function, ca.Function]:
         A = I20 + dt / 6 * (d1x + 2 * d2x + 2 * d3x + d4x)
         B = dt / 6 * (d1u + 2 * d2u + 2 * d3u + d4u)
     step = ca.Function("step", [xs, us, ps, c], [xn], ["x", "u", "p", "c"], ["xnext"])
-    step_jac = ca.Function("step_jac", [xs, us, ps, c], [xn, ca.densify(A), ca.densify(B)],
+    step_jac = ca.Function("step_jac", [xs, us, ps, c], [xn, A, B],
                            ["x", "u", "p", "c"], ["xnext", "A", "B"])
     return step, step_jac
 

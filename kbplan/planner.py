@@ -69,10 +69,13 @@ def run_backend(problem: Problem, spec: str,
                 progress: Callable[[dict], None] | None = None) -> Run:
     name, variant = parse_backend(spec)
     if name == "ddp":
-        return run_ddp(problem, variant, progress)
-    from .ipopt_backend import run_ipopt
+        run = run_ddp(problem, variant, progress)
+    else:
+        from .ipopt_backend import run_ipopt
 
-    return run_ipopt(problem, variant, progress)
+        run = run_ipopt(problem, variant, progress)
+    run.spec = spec.strip().lower()
+    return run
 
 
 def plan(scenario: Scenario, backend: str = "ddp",

@@ -18,6 +18,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from matplotlib.ticker import LogFormatterSciNotation
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
 from . import symbolic as sym
@@ -33,6 +34,10 @@ DPI = 120
 
 # point indices in Run.crane_points (result.POINT_NAMES order)
 _BASE, _PIVOT, _KNUCKLE, _EXT, _TIP, _PAYLOAD, _ICB, _ICE, _OCB, _OCE = range(10)
+
+
+#: sphere colours (ColorBrewer Set2), apart from the run colours C0..C9
+_OBSTACLE_COLOURS = ("#fc8d62", "#66c2a5", "#8da0cb", "#e78ac3", "#a6d854", "#ffd92f")
 
 
 def _colour(i: int) -> str:
@@ -137,7 +142,7 @@ def _fig_path3d(result: Result) -> Figure:
     for j, (c, r) in enumerate(zip(centers, radii, strict=True)):
         X, Y, Z = _sphere_mesh(c, r)
         if avoid:
-            col = f"C{(j + len(runs) + 3) % 10}"
+            col = _OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)]
             ax.plot_surface(X, Y, Z, color=col, alpha=0.35, linewidth=0, shade=True)
             handles.append(Patch(facecolor=col, alpha=0.5, label=names[j]))
         else:
@@ -163,12 +168,12 @@ def _fig_path3d(result: Result) -> Figure:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
-    ax.view_init(elev=28, azim=-110)
+    ax.view_init(elev=30, azim=-130)
     ax.set_title(f"{result.scenario_name}: payload path and crane")
     if handles:
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0),
                   fontsize="small", frameon=False)
-    fig.subplots_adjust(left=0.0, right=0.72, bottom=0.02, top=0.95)
+    fig.subplots_adjust(left=0.03, right=0.73, bottom=0.02, top=0.95)
     return fig
 
 
@@ -186,45 +191,66 @@ def _fig_sway(result: Result) -> Figure:
                 ax.axhline(s * phi_max, color="k", ls="--", lw=1.0,
                            label=f"±φ_max = ±{phi_max:g}°" if s > 0 else "_nolegend_",
                            gid="phi_max" if s > 0 else "-phi_max")
-            ax.set_ylim(-1.15 * phi_max, 1.15 * phi_max)
+            peak = max((np.nanmax(np.abs(np.degrees(r.x[:, 8 + j]))) for r in result.runs
+                        if len(r.x)), default=0.0)
+            top = max(1.15 * phi_max, 1.05 * peak) if math.isfinite(peak) else 1.15 * phi_max
+            ax.set_ylim(-top, top)
         ax.set_ylabel(f"φ{j + 1} [deg]")
         ax.grid(alpha=0.3)
     axs[-1].set_xlabel("t [s]")
-    axs[0].legend(loc="upper right", fontsize="small", ncol=2)
-    axs[0].set_title(f"{result.scenario_name}: payload sway")
+    fig.legend(handles=axs[0].get_legend_handles_labels()[0], loc="outside right center",
+               fontsize="small")
+    fig.suptitle(f"{result.scenario_name}: payload sway")
     return fig
 
 
 # -- 3. cost -----------------------------------------------------------------------------------
 def _fig_cost(result: Result, reference: Result | None) -> Figure:
+    """history["cost"] (with barrier terms, solid) and, where present, history["cost_no_barrier"]
+    (dashed), per iteration."""
     fig = Figure(figsize=(8, 4.5), dpi=DPI, layout="constrained")
     ax = fig.add_subplot()
-    series = []
     groups = [(result, reference is not None)]
     if reference is not None:
         groups.append((reference, True))
+    vals = []
     k = 0
+    dashed = False
     for res, prefix in groups:
         for run in res.runs:
-            c = run.history.get("cost")
-            label = f"{res.scenario_name}: {_run_label(run)}" if prefix else _run_label(run)
-            if c is not None and len(c):
-                series.append((np.asarray(c, dtype=float), label, _colour(k)))
+            col = _colour(k)
             k += 1
-    for c, label, col in series:
-        ax.plot(np.arange(len(c)), c, color=col, lw=1.6, marker="." if len(c) < 60 else None,
-                ms=4, label=label)
-    vals = np.concatenate([c for c, _, _ in series]) if series else np.zeros(0)
-    vals = vals[np.isfinite(vals)]
-    if len(vals) and vals.min() > 0:
+            label = f"{res.scenario_name}: {_run_label(run)}" if prefix else _run_label(run)
+            c = np.asarray(run.history.get("cost", []), dtype=float).reshape(-1)
+            if len(c) == 0:
+                continue
+            ax.plot(np.arange(len(c)), c, color=col, lw=1.6,
+                    marker="." if len(c) < 60 else None, ms=4, label=label)
+            vals.append(c)
+            nb = np.asarray(run.history.get("cost_no_barrier", []), dtype=float).reshape(-1)
+            if len(nb) and not np.allclose(nb, c, rtol=1e-9, atol=0, equal_nan=True):
+                ax.plot(np.arange(len(nb)), nb, color=col, lw=1.0, ls="--", alpha=0.8,
+                        label="_nolegend_")
+                vals.append(nb)
+                dashed = True
+    v = np.concatenate(vals) if vals else np.zeros(0)
+    v = v[np.isfinite(v)]
+    if len(v) and v.min() > 0:
         ax.set_yscale("log")
-    if not series:
+        ax.yaxis.set_minor_formatter(LogFormatterSciNotation(labelOnlyBase=False,
+                                                             minor_thresholds=(2, 0.5)))
+    if not vals:
         ax.text(0.5, 0.5, "no cost history in this result", transform=ax.transAxes,
                 ha="center", va="center")
     else:
-        ax.legend(fontsize="small")
+        handles = ax.get_legend_handles_labels()[0]
+        if dashed:
+            handles += [Line2D([], [], color="0.3", lw=1.6, label="with barrier terms"),
+                        Line2D([], [], color="0.3", lw=1.0, ls="--",
+                               label="without barrier terms")]
+        ax.legend(handles=handles, fontsize="small")
     ax.set_xlabel("iteration")
-    ax.set_ylabel("cost (with barrier terms)")
+    ax.set_ylabel("cost")
     ax.grid(alpha=0.3, which="both")
     title = result.scenario_name if reference is None else \
         f"{result.scenario_name} vs {reference.scenario_name}"
@@ -234,7 +260,8 @@ def _fig_cost(result: Result, reference: Result | None) -> Figure:
 
 # -- 4. controls -------------------------------------------------------------------------------
 def _fmt_bound(v: float) -> str:
-    return f"{v:.3g}"
+    """1e+06 -> 1e6, 2.5e-05 -> 2.5e-5."""
+    return f"{v:.3g}".replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
 
 
 def _fig_controls(result: Result) -> Figure:
@@ -315,17 +342,25 @@ def _fig_clearance(result: Result) -> Figure | None:
     fig = Figure(figsize=(8, min(1.9 * n + 1.2, 12)), dpi=DPI, layout="constrained")
     axs = np.atleast_1d(fig.subplots(n, 1, sharex=True, squeeze=False).ravel())
     for j, ax in enumerate(axs):
+        mins = []
         for i, run in enumerate(result.runs):
             c = np.asarray(run.clearance, dtype=float)
-            if c.ndim == 2 and c.shape[1] > j:
+            if c.ndim == 2 and c.shape[1] > j and c.shape[0]:
                 ax.plot(run.t, c[:, j], color=_colour(i), lw=1.6, label=_run_label(run))
+                k = int(np.nanargmin(c[:, j])) if np.isfinite(c[:, j]).any() else 0
+                ax.plot(run.t[k], c[k, j], "o", color=_colour(i), ms=4, label="_nolegend_")
+                mins.append(f"{_run_label(run)} {c[k, j]:.3g} m")
         ax.axhline(0.0, color="0.5", lw=0.8, label="surface")
         if math.isfinite(d_safe):
             ax.axhline(d_safe, color="k", ls="--", lw=1.0, label=f"d_safe = {d_safe:g} m")
         ax.set_ylabel("clearance [m]")
-        ax.set_title(names[j] + ("" if avoid else " (not avoided)"), fontsize="medium")
+        title = names[j] + ("" if avoid else " (not avoided)")
+        if mins:
+            title += "; min clearance: " + ", ".join(mins)
+        ax.set_title(title, fontsize="medium")
         ax.grid(alpha=0.3)
-    axs[0].legend(fontsize="small", loc="best", ncol=2)
+    fig.legend(handles=axs[0].get_legend_handles_labels()[0], loc="outside right center",
+               fontsize="small")
     axs[-1].set_xlabel("t [s]")
     fig.suptitle(f"{result.scenario_name}: obstacle clearance (payload to sphere surface)")
     return fig

@@ -54,6 +54,7 @@ class Run:
     violations: list[str] = field(default_factory=list)  # hard constraints not met, in words
     gains: np.ndarray | None = None  # DDP feedback gains (N, 4, 20), physical units
     name: str = ""  # group name in the file
+    spec: str = ""  # the backend as asked for, e.g. "ipopt:dae_index1"
 
     @property
     def feasible(self) -> bool:
@@ -151,8 +152,7 @@ def make_result(problem, runs: list[Run]) -> Result:
     sc = problem.scenario
     names: dict[str, int] = {}
     for r in runs:
-        base = r.backend if r.formulation in ("dae", "baumgarte-euler", "baumgarte-rk4") \
-            else f"{r.backend}_{r.formulation}"
+        base = (r.spec or r.backend).replace(":", "_")
         n = names.get(base, 0)
         names[base] = n + 1
         r.name = base if n == 0 else f"{base}_{n + 1}"
@@ -234,8 +234,8 @@ def _write(f: h5py.File, res: Result) -> None:
     for r in res.runs:
         g = f.create_group(r.name)
         ga = g.attrs
-        for k in ("backend", "formulation", "status", "message", "iterations", "solve_time_s",
-                  "setup_time_s", "cost"):
+        for k in ("backend", "spec", "formulation", "status", "message", "iterations",
+                  "solve_time_s", "setup_time_s", "cost"):
             ga[k] = getattr(r, k)
         ga["violations"] = np.array(r.violations, dtype=h5py.string_dtype())
         for k, v in r.metrics.items():
@@ -280,7 +280,8 @@ def read_result(path: str | Path) -> Result:
             ga = g.attrs
             metrics = {k[7:]: float(v) for k, v in ga.items() if k.startswith("metric_")}
             runs.append(Run(
-                backend=str(ga["backend"]), formulation=str(ga["formulation"]),
+                backend=str(ga["backend"]), spec=str(ga.get("spec", "")),
+                formulation=str(ga["formulation"]),
                 status=str(ga["status"]), message=str(ga["message"]),
                 iterations=int(ga["iterations"]), solve_time_s=float(ga["solve_time_s"]),
                 setup_time_s=float(ga["setup_time_s"]), cost=float(ga["cost"]),
