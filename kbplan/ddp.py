@@ -238,8 +238,10 @@ class DDPSolver:
         self._stage_map = c["stage_derivs"].map(N)
         self._terminal = c["terminal_derivs"]
         sj, sd = m.step_jac_function, c["stage_derivs"]
-        patterns = {"A": sj.sparsity_out(1), "B": sj.sparsity_out(2), "lxx": sd.sparsity_out(3),
-                    "luu": sd.sparsity_out(4), "lux": sd.sparsity_out(5)}
+        # the dynamics' structural zeros only: the cost Hessians stay dense, so one compiled
+        # backward step serves every cost (obstacle count, bounds) of an integrator
+        patterns = {"A": sj.sparsity_out(1), "B": sj.sparsity_out(2)}
+        assert all(sd.sparsity_out(i).is_dense() for i in (3, 4, 5))
         bstep = compile_functions("kbplan_ddp_backward", [_backward_step_function(patterns)])
         bw = bstep["ddp_backward_step"].mapaccum("backward", N, 2)
 

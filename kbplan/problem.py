@@ -262,8 +262,8 @@ def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
     nx = sym.NX
     stage_derivs = ca.Function(
         "stage_derivs", [x, v, w],
-        [ca.densify(lval), ca.densify(lgrad[:nx]), ca.densify(lgrad[nx:]), lH[:nx, :nx],
-         lH[nx:, nx:], lH[nx:, :nx]],
+        [ca.densify(e) for e in (lval, lgrad[:nx], lgrad[nx:], lH[:nx, :nx], lH[nx:, nx:],
+                                 lH[nx:, :nx])],
         ["x", "v", "w"], ["l", "lx", "lu", "lxx", "luu", "lux"])
     fval, fgrad, fH = gn_derivs(cost_f, b_term, gsat_f, x)
     terminal_derivs = ca.Function("terminal_derivs", [x, w], [fval, fgrad, ca.densify(fH)],
