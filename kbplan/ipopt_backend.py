@@ -1,0 +1,497 @@
+"""Ipopt on the same optimal control problem as DDP (paper Sec. 4.3), in three transcriptions.
+
+Same horizon N and step dt as DDP, the same objective (10) without barrier terms (controls
+normalized, v = u / u_scale) and the same inequalities, here as hard constraints::
+
+    min  sum_{k<N} l(x_k, v_k) + l_f(x_N)
+    s.t. g(x_k, v_k) >= 0  (k < N),   g_state(x_N) >= 0,   x_0 = problem.x0,   dynamics
+
+l, l_f are ``problem.symbolic["stage"]`` / ``["terminal"]`` output ``l_nobarrier``; g, g_state
+are ``problem.symbolic["g"]`` / ``["g_state"]`` (normalized, unsaturated; the obstacle rows exist
+only when the scenario's ``obstacles.avoid`` is true). The start x_0 is a constant, not a
+variable. The dynamics depend on the formulation:
+
+``dae`` (the paper's comparison): explicit Euler on the index-3 DAE (2)-(3), variables
+q_k, q'_k (k = 1..N), v_k and lambda_k (k < N)::
+
+    q_{k+1} = q_k + dt q'_k
+    M(q_k) (q'_{k+1} - q'_k) / dt + Phi_q(q_k)^T lambda_k = F(q_k, q'_k) + B u_k
+    Phi(q_k) = 0                                      for k = 2 .. N
+    Phi_q(q_N) q'_N = 0
+
+  Phi(q_0) = 0 is a constant row (x_0 is fixed) and Phi(q_1) is fixed as well, because
+  q_1 = q_0 + dt q'_0 is; imposing either makes the constraint Jacobian rank-deficient, so the
+  position constraints start at k = 2. lambda_k first acts on q_{k+2}; lambda_{N-1} would
+  reach only q'_N, an extra control that could move the terminal velocity off the constraint
+  manifold to lower the terminal cost. The velocity-level row at N (eq. 4) closes that gap.
+
+``dae_index1``: the same variables, with the acceleration-level constraint (5)
+Phi_q(q_k) q''_k + gamma(q_k, q'_k) = 0, q''_k = (q'_{k+1} - q'_k) / dt, for k < N in place of
+(3). Position and velocity constraints hold only at the fixed start: their violation drifts.
+
+``baumgarte``: the very discrete model DDP uses, x_{k+1} = step(x_k, v_k u_scale) (Baumgarte
+(6), explicit Euler (9) or RK4 as the scenario says), variables x_k and v_k only.
+
+Scaling (it does not change the solution): the multipliers are variables in units of
+``LAMBDA_SCALE`` N; each dynamic row i is multiplied by dt / M_ii(q_0), so it reads as a velocity
+change. Ipopt stops at ``tol`` (its scaled NLP error) with the unscaled constraint violation
+below ``tol`` too (``constr_viol_tol``).
+
+Derivatives: the NLP is a few kinds of blocks (first stage, stages, terminal), each an SX
+function of its few local variables. The exact sparse Jacobian, gradient and Hessian of the
+Lagrangian are derived per block once and mapped over the horizon in MX, then scattered into
+the global sparse matrices; they are handed to nlpsol as ``jac_g``, ``grad_f`` and ``hess_lag``.
+Symbolic work does not grow with N, and evaluation costs what the blocks cost (letting CasADi
+differentiate the whole MX problem instead is about 5x slower per iteration; expanding it to SX
+makes the setup seconds long).
+
+Start: the open-loop rollout of the holding controls (as DDP), lambda_k = multipliers(x_k, u_k)
+of the Baumgarte model along it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import symbolic as sym
+from .model import _basic_functions, step_functions
+from .problem import Problem
+from .result import Run, make_run
+from .scenario import IpoptSettings
+
+FORMULATIONS = ("dae", "dae_index1", "baumgarte")
+LAMBDA_SCALE = 1e5  # N; multipliers are optimized as lambda / LAMBDA_SCALE
+_STATUS = {
+    "Solve_Succeeded": "converged",
+    "Solved_To_Acceptable_Level": "converged",
+    "Maximum_Iterations_Exceeded": "max_iter",
+    "User_Requested_Stop": "interrupted",
+}
+
+
+@dataclass
+class _Block:
+    """A kind of NLP block: ``fun(y) -> (r, f)``, SX, with ``n`` instances.
+
+    ``idx`` (ny, n) holds the positions in z of each instance's local variables y; the rows r
+    of instance j are g[base + j * nr : base + (j + 1) * nr], bounded by ``lo`` / ``hi``.
+    """
+
+    name: str
+    fun: ca.Function
+    idx: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+@dataclass
+class IpoptNLP:
+    """One transcription, ready for ``ca.nlpsol``.
+
+    Variables z, stage by stage: [v_0, ell_0, x_1, v_1, ell_1, x_2, .., v_{N-1}, ell_{N-1}, x_N]
+    (ell only for the DAE formulations). ``nlp`` is the MX problem {x, f, g}; ``derivatives``
+    are the nlpsol options ``grad_f``, ``jac_g``, ``hess_lag``, assembled from per-block SX
+    derivatives (exact, sparse), so no symbolic work grows with N.
+    """
+
+    formulation: str
+    nlp: dict
+    derivatives: dict
+    z0: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    N: int
+    x0: np.ndarray
+    n_lambda: int
+
+    @property
+    def stage_width(self) -> int:
+        return sym.NU + self.n_lambda + sym.NX
+
+    def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(X (N+1, 20), V (N, 4) normalized, Lambda (N, 4) in N or None) from z."""
+        Z = np.asarray(z, dtype=float).reshape(self.N, self.stage_width)
+        nu, nl = sym.NU, self.n_lambda
+        X = np.vstack([self.x0, Z[:, nu + nl:]])
+        L = Z[:, nu:nu + nl] * LAMBDA_SCALE if nl else None
+        return X, Z[:, :nu].copy(), L
+
+    def pack(self, X: np.ndarray, V: np.ndarray, L: np.ndarray | None) -> np.ndarray:
+        parts = [np.asarray(V, dtype=float)]
+        if self.n_lambda:
+            parts.append(np.asarray(L, dtype=float) / LAMBDA_SCALE)
+        parts.append(np.asarray(X, dtype=float)[1:])
+        return np.hstack(parts).ravel()
+
+
+def _problem_functions(prob: Problem) -> tuple[ca.Function, ...]:
+    """Objective (10) terms and the inequalities with w fixed: l(x, v), lf(x), g(x, v),
+    g_state(x) (SX)."""
+    s = prob.symbolic
+    x, v = ca.SX.sym("x", sym.NX), ca.SX.sym("v", sym.NU)
+    w = ca.DM(prob.w)
+    l = ca.Function("l", [x, v], [s["stage"](x, v, w)[1]])
+    lf = ca.Function("lf", [x], [s["terminal"](x, w)[1]])
+    g = ca.Function("g", [x, v], [s["g"](x, v, w)])
+    gf = ca.Function("gf", [x], [s["g_state"](x, w)])
+    return l, lf, g, gf
+
+
+def _interval_function(prob: Problem, formulation: str) -> ca.Function:
+    """Per-interval equality residuals r(x_k, x_{k+1}, v_k, ell_k) = 0 (SX)."""
+    m = prob.model
+    f = _basic_functions()
+    p = ca.DM(m.p)
+    dt = prob.dt
+    x, xn = ca.SX.sym("x", sym.NX), ca.SX.sym("xn", sym.NX)
+    v, ell = ca.SX.sym("v", sym.NU), ca.SX.sym("ell", sym.NC)
+    u = v * ca.DM(prob.u_scale)
+    if formulation == "baumgarte":
+        step, _ = step_functions(m.integrator)
+        r = xn - step(x, u, p, ca.DM(m.c))
+        return ca.Function("interval", [x, xn, v, ell], [r])
+    q, qd, qn, qdn = x[:sym.NQ], x[sym.NQ:], xn[:sym.NQ], xn[sym.NQ:]
+    M = f["M"](q, p)
+    G = f["phi_q"](q, p)
+    qdd = (qdn - qd) / dt
+    row_scale = ca.DM(dt / np.diag(m.mass_matrix(prob.x0[:sym.NQ])))
+    dyn = row_scale * (M @ qdd + G.T @ (LAMBDA_SCALE * ell) - f["F"](q, qd, p)
+                       - ca.DM(m.B) @ u)
+    rows = [qn - q - dt * qd, dyn]
+    if formulation == "dae_index1":
+        rows.append(G @ qdd + f["gamma"](q, qd, p))
+    return ca.Function("interval", [x, xn, v, ell], [ca.vertcat(*rows)])
+
+
+def _blocks(prob: Problem, formulation: str) -> tuple[list[_Block], int]:
+    """The blocks of a transcription and the number of multiplier variables per stage."""
+    N, nx, nu, nc = prob.N, sym.NX, sym.NU, sym.NC
+    nl = 0 if formulation == "baumgarte" else nc
+    s = nu + nl + nx
+    p = ca.DM(prob.model.p)
+    f = _basic_functions()
+    l, lf, g, gf = _problem_functions(prob)
+    interval = _interval_function(prob, formulation)
+    n_eq = interval.size1_out(0)
+    n_in = g.size1_out(0)
+    iv = lambda k: k * s + np.arange(nu)  # noqa: E731
+    ie = lambda k: k * s + nu + np.arange(nl)  # noqa: E731
+    ix = lambda k: (k - 1) * s + nu + nl + np.arange(nx)  # noqa: E731  (k >= 1)
+
+    x, xn = ca.SX.sym("x", nx), ca.SX.sym("xn", nx)
+    v, ell = ca.SX.sym("v", nu), ca.SX.sym("ell", nl)
+    ell_in = ell if nl else ca.SX.zeros(nc)
+
+    def stage_block(name: str, ks: list[int], with_phi: bool, first: bool) -> _Block:
+        xk = ca.DM(prob.x0) if first else x
+        rows = [interval(xk, xn, v, ell_in)]
+        lo = [np.zeros(n_eq)]
+        if with_phi:
+            rows.append(f["phi"](xk[:sym.NQ], p))
+            lo.append(np.zeros(nc))
+        rows.append(g(xk, v))
+        lo.append(np.zeros(n_in))
+        lo = np.concatenate(lo)
+        hi = np.where(np.arange(lo.size) < lo.size - n_in, 0.0, np.inf)
+        y = ca.vertcat(v, ell, xn) if first else ca.vertcat(x, v, ell, xn)
+        fun = ca.Function(name, [y], [ca.vertcat(*rows), l(xk, v)])
+        idx = [np.concatenate(([] if first else [ix(k)]) + [iv(k), ie(k), ix(k + 1)])
+               for k in ks]
+        return _Block(name, fun, np.array(idx, dtype=int).T, lo, hi)
+
+    phi_from = 2 if formulation == "dae" else N + 1  # see the module docstring
+    blocks = [stage_block("stage_first", [0], False, True)]
+    if N > 1:
+        blocks.append(stage_block("stage_nophi", list(range(1, min(phi_from, N))), False,
+                                  False))
+    if phi_from < N:
+        blocks.append(stage_block("stage", list(range(phi_from, N)), True, False))
+    blocks = [b for b in blocks if b.idx.shape[1] > 0]
+    rows = []
+    if formulation == "dae":
+        if N >= phi_from:
+            rows.append(f["phi"](x[:sym.NQ], p))
+        rows.append(f["phi_q"](x[:sym.NQ], p) @ x[sym.NQ:])
+    n_term_eq = sum(r.shape[0] for r in rows)
+    rows.append(gf(x))
+    n_term = sum(r.shape[0] for r in rows)
+    lo = np.zeros(n_term)
+    hi = np.where(np.arange(n_term) < n_term_eq, 0.0, np.inf)
+    term = ca.Function("terminal", [x], [ca.vertcat(*rows), lf(x)])
+    blocks.append(_Block("terminal", term, ix(N)[:, None], lo, hi))
+    return blocks, nl
+
+
+def _nz(A: ca.SX) -> ca.SX:
+    """The structural nonzeros of A as a column, in column-major order."""
+    return ca.vertcat(ca.SX(0, 1), *A.nonzeros())
+
+
+def _scatter(n_out: int, targets: np.ndarray) -> ca.DM:
+    """Sparse 0/1 matrix S (n_out x len(targets)): (S v)[i] = sum of v[t] with targets[t] = i."""
+    t = np.asarray(targets, dtype=int)
+    sp = ca.Sparsity.triplet(n_out, t.size, t.tolist(), list(range(t.size)))
+    return ca.DM(sp, 1.0)
+
+
+def _assemble(blocks: list[_Block], nz: int) -> tuple[dict, dict, np.ndarray, np.ndarray]:
+    """MX problem and exact sparse derivative functions from the blocks."""
+    z = ca.MX.sym("x", nz)
+    p = ca.MX.sym("p", 0, 1)
+    lam_f = ca.MX.sym("lam_f")
+    ng = sum(b.lo.size * b.idx.shape[1] for b in blocks)
+    lam_g = ca.MX.sym("lam_g", ng)
+    f_tot = 0
+    g_parts, grad_vals, jac_vals, hess_vals = [], [], [], []
+    grad_t, jac_r, jac_c, hess_r, hess_c = [], [], [], [], []
+    base = 0
+    for b in blocks:
+        ny, n = b.idx.shape
+        nr = b.lo.size
+        y = ca.SX.sym("y", ny)
+        r, fb = b.fun(y)
+        sig = ca.SX.sym("sigma")
+        lam = ca.SX.sym("lam", nr)
+        J = ca.jacobian(r, y)
+        gr = ca.gradient(fb, y)
+        H = ca.triu(ca.hessian(sig * fb + ca.dot(lam, r), y)[0])
+        F0 = ca.Function(b.name + "_g", [y], [r, fb]).map(n)
+        Fg = ca.Function(b.name + "_grad", [y], [_nz(gr)]).map(n)
+        Fj = ca.Function(b.name + "_jac", [y], [_nz(J)]).map(n)
+        F2 = ca.Function(b.name + "_d2", [y, lam, sig], [_nz(H)]).map(n)
+        Y = ca.reshape(z[b.idx.ravel(order="F").tolist()], ny, n)
+        Lam = ca.reshape(lam_g[base:base + nr * n], nr, n)
+        rr, ff = F0(Y)
+        g_parts.append(ca.vec(rr))
+        f_tot += ca.sum2(ff)
+        if gr.nnz():
+            grad_vals.append(ca.vec(Fg(Y)))
+            grow = np.array(gr.sparsity().row())
+            grad_t.append(b.idx[grow, :].ravel(order="F"))
+        jac_vals.append(ca.vec(Fj(Y)))
+        jrow, jcol = np.array(J.sparsity().get_triplet())
+        jac_r.append((base + np.arange(n)[None, :] * nr + jrow[:, None]).ravel(order="F"))
+        jac_c.append(b.idx[jcol, :].ravel(order="F"))
+        hess_vals.append(ca.vec(F2(Y, Lam, lam_f)))
+        hrow, hcol = np.array(H.sparsity().get_triplet())
+        a, c = b.idx[hrow, :], b.idx[hcol, :]
+        hess_r.append(np.minimum(a, c).ravel(order="F"))
+        hess_c.append(np.maximum(a, c).ravel(order="F"))
+        base += nr * n
+    g_tot = ca.vertcat(*g_parts)
+
+    def sparse(nrow: int, ncol: int, rows: list, cols: list, vals: list) -> ca.MX:
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        sp, pos = ca.Sparsity.triplet(nrow, ncol, rows.tolist(), cols.tolist(), True)
+        return ca.MX(sp, _scatter(sp.nnz(), np.array(pos)) @ ca.vertcat(*vals))
+
+    jac = sparse(ng, nz, jac_r, jac_c, jac_vals)
+    hess = sparse(nz, nz, hess_r, hess_c, hess_vals)
+    grad = _scatter(nz, np.concatenate(grad_t)) @ ca.vertcat(*grad_vals)
+    derivs = {
+        "grad_f": ca.Function("nlp_grad_f", [z, p], [f_tot, grad], ["x", "p"],
+                              ["f", "grad_f_x"]),
+        "jac_g": ca.Function("nlp_jac_g", [z, p], [g_tot, jac], ["x", "p"],
+                             ["g", "jac_g_x"]),
+        "hess_lag": ca.Function("nlp_hess_l", [z, p, lam_f, lam_g], [hess],
+                                ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
+    }
+    lbg = np.concatenate([np.tile(b.lo, b.idx.shape[1]) for b in blocks])
+    ubg = np.concatenate([np.tile(b.hi, b.idx.shape[1]) for b in blocks])
+    return {"x": z, "p": p, "f": f_tot, "g": g_tot}, derivs, lbg, ubg
+
+
+def build_nlp(prob: Problem, formulation: str) -> IpoptNLP:
+    """The NLP of one transcription (see the module docstring) with its initial guess."""
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"formulation {formulation!r}: allowed {FORMULATIONS}")
+    blocks, nl = _blocks(prob, formulation)
+    N = prob.N
+    nz = N * (sym.NU + nl + sym.NX)
+    nlp, derivs, lbg, ubg = _assemble(blocks, nz)
+    out = IpoptNLP(formulation, nlp, derivs, np.empty(0), lbg, ubg, N, prob.x0.copy(), nl)
+    m = prob.model
+    V0 = np.tile(prob.u_hold / prob.u_scale, (N, 1))
+    X0 = m.rollout(prob.x0, V0 * prob.u_scale)
+    L0 = np.array([m.multipliers(X0[k], prob.u_hold) for k in range(N)]) if nl else None
+    out.z0 = out.pack(X0, V0, L0)
+    return out
+
+
+class _Monitor(ca.Callback):
+    """Ipopt's intermediate callback: keeps the latest iterate and its (objective, worst
+    constraint violation), reports progress, and turns a KeyboardInterrupt raised meanwhile
+    (Ctrl-C lands here, the next time Python runs) into a clean stop."""
+
+    def __init__(self, nz: int, lbg: np.ndarray, ubg: np.ndarray,
+                 progress: Callable[[dict], None] | None) -> None:
+        ca.Callback.__init__(self)
+        self.nz, self.lbg, self.ubg = nz, lbg, ubg
+        self.progress = progress
+        self.z: np.ndarray | None = None
+        self.cost: list[float] = []
+        self.violation: list[float] = []
+        self.interrupted = False
+        names = ca.nlpsol_out()
+        self._ix, self._if, self._ig = names.index("x"), names.index("f"), names.index("g")
+        self.construct("ipopt_monitor", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        n = ca.nlpsol_out(i)
+        if n == "f":
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nz)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.lbg.size)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg: list) -> list:
+        try:
+            self.z = np.asarray(arg[self._ix]).ravel().copy()
+            gv = np.asarray(arg[self._ig]).ravel()
+            viol = float(max(0.0, np.max(self.lbg - gv), np.max(gv - self.ubg)))
+            self.cost.append(float(arg[self._if]))
+            self.violation.append(viol)
+            if self.progress is not None:
+                self.progress({"iter": len(self.cost) - 1, "cost": self.cost[-1],
+                               "max_violation": viol})
+        except KeyboardInterrupt:
+            self.interrupted = True
+        return [1 if self.interrupted else 0]
+
+
+def _history(stats: dict, monitor: _Monitor) -> dict[str, list[float]]:
+    """Per iteration (iterations + 1 entries): Ipopt's objective and inf_pr (its unscaled
+    primal infeasibility), dual infeasibility, barrier parameter and step; the monitor's
+    record when Ipopt's is missing (a solve cut short)."""
+    it = stats.get("iterations") or {}
+    if not it.get("obj"):
+        return {"cost": monitor.cost, "max_violation": monitor.violation}
+    hist = {"cost": [float(v) for v in it["obj"]],
+            "max_violation": [float(v) for v in it["inf_pr"]]}
+    for key, name in (("inf_du", "dual_infeasibility"), ("mu", "mu"), ("alpha_pr", "alpha")):
+        if key in it:
+            hist[name] = [float(v) for v in it[key]]
+    return hist
+
+
+def ipopt_options(settings: IpoptSettings, monitor: ca.Callback | None = None) -> dict:
+    """nlpsol options from the scenario's ``solver.ipopt`` settings."""
+    opts = {
+        "ipopt.tol": float(settings.tol),
+        "ipopt.constr_viol_tol": float(settings.tol),  # unscaled: hard constraints to tol
+        "ipopt.max_iter": int(settings.max_iter),
+        "ipopt.print_level": int(settings.print_level),
+        "ipopt.sb": "yes",
+        "ipopt.linear_solver": settings.linear_solver,
+        "print_time": False,
+    }
+    if monitor is not None:
+        opts["iteration_callback"] = monitor
+    return opts
+
+
+def run_ipopt(problem: Problem, variant: str | None = None,
+              progress: Callable[[dict], None] | None = None) -> Run:
+    """Solve the problem with Ipopt in the transcription ``variant`` (default: the scenario's
+    ``solver.ipopt.formulation``); ``progress`` gets {"iter", "cost", "max_violation"} after
+    every iteration. Ctrl-C stops the solve and keeps the last iterate (status "interrupted").
+
+    ``setup_time_s`` counts building the problem, the NLP and the solver; ``solve_time_s`` the
+    Ipopt call alone.
+    """
+    s = problem.scenario.solver.ipopt
+    formulation = variant or s.formulation
+    t0 = time.perf_counter()
+    nlp = build_nlp(problem, formulation)
+    monitor = _Monitor(nlp.z0.size, nlp.lbg, nlp.ubg, progress)
+    solver = ca.nlpsol("ipopt_" + formulation, "ipopt", nlp.nlp,
+                       {**ipopt_options(s, monitor), **nlp.derivatives})
+    setup = problem.setup_time_s + time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    z, raw, error = None, "", ""
+    try:
+        with _sigint_to(monitor):
+            sol = solver(x0=nlp.z0, lbg=nlp.lbg, ubg=nlp.ubg)
+        z = np.asarray(sol["x"]).ravel()
+        raw = str(solver.stats().get("return_status", ""))
+    except KeyboardInterrupt:
+        monitor.interrupted = True
+    except RuntimeError as err:  # an evaluation error, or a Ctrl-C casadi caught itself
+        text = str(err).strip()
+        if "KeyboardInterrupt" in text:
+            monitor.interrupted = True
+        else:
+            error = text.splitlines()[-1] if text else repr(err)
+    solve_time = time.perf_counter() - t1
+    stats = _safe_stats(solver)
+
+    iterations = int(stats.get("iter_count", max(len(monitor.cost) - 1, 0)))
+    if monitor.interrupted or raw == "User_Requested_Stop":
+        status = "interrupted"
+        message = f"interrupted by the user after {iterations} iterations"
+    elif error:
+        status, message = "failed", f"Ipopt failed: {error}"
+    else:
+        status = _STATUS.get(raw, "failed")
+        message = {"converged": f"converged: Ipopt {raw}",
+                   "max_iter": f"reached max_iter = {s.max_iter} (Ipopt {raw})"}.get(
+            status, f"Ipopt failed: {raw}")
+    if z is None:  # cut short: the last iterate Ipopt reported, else the initial guess
+        z = monitor.z if monitor.z is not None else nlp.z0
+    X, V, _ = nlp.unpack(z)
+    return make_run(problem, "ipopt", formulation, X, V * problem.u_scale, status=status,
+                    message=message, iterations=iterations, solve_time_s=solve_time,
+                    setup_time_s=setup, history=_history(stats, monitor))
+
+
+@contextlib.contextmanager
+def _sigint_to(monitor: _Monitor) -> Iterator[None]:
+    """During the solve, Ctrl-C only sets ``monitor.interrupted``; the monitor then asks Ipopt
+    to stop at the end of the iteration. (Left to casadi, Ctrl-C aborts Ipopt with
+    NonIpopt_Exception_Thrown.) A second Ctrl-C acts as usual. Outside the main thread, where
+    no handler can be set, nothing changes."""
+    def handler(signum: int, frame: object) -> None:
+        monitor.interrupted = True
+        signal.signal(signal.SIGINT, previous)
+
+    try:
+        previous = signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    if previous is None:  # a handler not set from Python
+        previous = signal.default_int_handler
+    try:
+        yield
+    finally:
+        if signal.getsignal(signal.SIGINT) is handler:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _safe_stats(solver: ca.Function) -> dict:
+    try:
+        return solver.stats()
+    except RuntimeError:
+        return {}
