@@ -468,5 +468,5 @@ class DDPSolver:
         o = self.opts
         sl = self.prob.layout.slots
         om = float(w[sl["omega"]][0]) * o.shrink_factor
-        de = max(float(w[sl["delta"]][0]) * math.sqrt(o.shrink_factor), 1e-4)
+        de = max(float(w[sl["delta"]][0]) * o.shrink_factor, 1e-6)
         return self.prob.with_barrier(om, de)

@@ -59,10 +59,12 @@ class Case:
     scenario: Path
     backend: str
     slow: bool = False
+    overrides: tuple[str, ...] = ()
+    label: str = ""
 
     @property
     def id(self) -> str:
-        return f"{self.scenario.stem}__{self.backend.replace(':', '_')}"
+        return self.label or f"{self.scenario.stem}__{self.backend.replace(':', '_')}"
 
 
 def load_suite(path: Path | None) -> list[Case]:
@@ -79,12 +81,13 @@ def load_suite(path: Path | None) -> list[Case]:
         raise KbplanError(f"{path}: a suite is a mapping with a list 'cases'")
     cases = []
     for i, c in enumerate(data["cases"]):
-        if not isinstance(c, dict) or "scenario" not in c or set(c) - {"scenario", "backend",
-                                                                       "slow"}:
-            raise KbplanError(f"{path}: cases[{i}]: expected {{scenario, backend, slow}} "
-                              f"(got {c!r})")
+        keys = {"scenario", "backend", "slow", "set", "name"}
+        if not isinstance(c, dict) or "scenario" not in c or set(c) - keys:
+            raise KbplanError(f"{path}: cases[{i}]: expected a mapping with keys from "
+                              f"{sorted(keys)}, 'scenario' required (got {c!r})")
         cases.append(Case(Path(c["scenario"]), str(c.get("backend", "ddp")),
-                          bool(c.get("slow", False))))
+                          bool(c.get("slow", False)), tuple(c.get("set", [])),
+                          str(c.get("name", ""))))
     return cases
 
 
@@ -94,7 +97,7 @@ def case_metrics(case: Case) -> dict:
     from .problem import build_problem
     from .scenario import load_scenario
 
-    sc = load_scenario(case.scenario)
+    sc = load_scenario(case.scenario, list(case.overrides))
     problem = build_problem(sc)
     run = run_backend(problem, case.backend)
     m = run.metrics

@@ -1,9 +1,14 @@
 # The regression suite CI runs (through `make test`). `slow: true` cases run only with
-# `kbplan regress --all` (`make regress`).
+# `kbplan regress --all` (`make regress`). A case: scenario, backend, optional `set`
+# (overrides, as `kbplan solve --set`) and `name` (the baseline's file name).
 cases:
   - {scenario: scenarios/paper_static_obstacles.yaml, backend: ddp}
   - {scenario: scenarios/paper_static_obstacles.yaml, backend: "ddp:fixed"}
   - {scenario: scenarios/paper_no_obstacles.yaml, backend: ddp}
   - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: ddp}
-  - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: ipopt, slow: true}
-  - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: "ipopt:baumgarte", slow: true}
+  - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: ipopt}
+  - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: "ipopt:dae_index1"}
+  - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: "ipopt:baumgarte"}
+  # RK4: the first compile of its derivatives takes about 20 s, so it is kept out of CI
+  - {scenario: scenarios/paper_static_obstacles.yaml, backend: ddp, set: [task.integrator=rk4],
+     name: paper_static_obstacles__ddp_rk4, slow: true}
