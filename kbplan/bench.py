@@ -33,6 +33,13 @@ def _timeit(f, n: int = 50) -> float:
     return (time.perf_counter() - t0) / n
 
 
+def _pass_times(solver, X, V, w, n: int) -> tuple[float, float]:
+    """(derivatives + backward pass, one rollout) in seconds, at the trajectory (X, V)."""
+    t_b = _timeit(lambda: solver.backward(X, V, w, 0.0), n)
+    Kf, d, _, _ = solver.backward(X, V, w, 0.0)
+    return t_b, _timeit(lambda: solver.rollout(X, V, Kf, d, 1.0, w), n)
+
+
 def first_setup() -> None:
     code = (
         "import time; t0 = time.perf_counter()\n"
@@ -74,9 +81,7 @@ def ddp_breakdown(path: str = STATIC) -> float:
     Xr, Ur = X[-2::-1].T, (V[::-1] * prob.u_scale).T
     t_deriv = _timeit(lambda: (solver._jac_map(Xr, Ur, m.p, m.c),
                                solver._stage_map(Xr, V[::-1].T, w)))
-    t_fused = _timeit(lambda: solver.backward(X, V, w, 0.0))
-    Kf, d, _, _ = solver.backward(X, V, w, 0.0)
-    t_roll = _timeit(lambda: solver.rollout(X, V, Kf, d, 1.0, w))
+    t_fused, t_roll = _pass_times(solver, X, V, w, 50)
     alphas = np.array(res.history["alpha"][1:])
     trials = float(np.mean(np.round(-np.log2(alphas)) + 1)) if len(alphas) else 1.0
     per_it = t / max(res.iterations, 1)
@@ -113,10 +118,7 @@ def scaling() -> None:
         prob = build_problem(sc)
         solver = DDPSolver(prob, DDPOptions(schedule="fixed"))
         res = solver.solve()
-        X, V, w = res.X, res.V, prob.w
-        t_b = _timeit(lambda: solver.backward(X, V, w, 0.0), 10)
-        Kf, d, _, _ = solver.backward(X, V, w, 0.0)
-        t_r = _timeit(lambda: solver.rollout(X, V, Kf, d, 1.0, w), 10)
+        t_b, t_r = _pass_times(solver, res.X, res.V, prob.w, 10)
         print(f"  N = {N:4d}: {1e3 * res.solve_time_s / max(res.iterations, 1):6.2f} ms/iteration"
               f" ({res.iterations} iterations, {res.status}); derivatives + backward "
               f"{1e3 * t_b:.2f} ms, one rollout {1e3 * t_r:.2f} ms")
