@@ -436,6 +436,9 @@ class DDPSolver:
                     cur = Iterate(cur.X, cur.V, m[0], m)
         except KeyboardInterrupt:
             status, message = "interrupted", f"interrupted by the user after {it} iterations"
+            n = min(len(v) for v in hist.values())  # a row may have been half recorded
+            for v in hist.values():
+                del v[n:]
         gains = None
         try:  # feedback gains about the final trajectory
             gains = self.gains(self.backward(cur.X, cur.V, w, max(mu, o.reg_min))[0])

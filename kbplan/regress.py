@@ -116,10 +116,11 @@ def case_metrics(case: Case) -> dict:
     return out
 
 
-def tolerance_for(key: str) -> Tol:
+def tolerance_for(key: str) -> Tol | None:
+    """The tolerance of a metric; None for a metric this version does not know."""
     if key.startswith("min_clearance_"):
         return TOLERANCES["min_clearance_m"]
-    return TOLERANCES[key]
+    return TOLERANCES.get(key)
 
 
 def compare_metrics(base: dict, new: dict) -> list[tuple[str, object, object, bool, str]]:
@@ -129,6 +130,9 @@ def compare_metrics(base: dict, new: dict) -> list[tuple[str, object, object, bo
         if k.startswith("_"):
             continue
         tol = tolerance_for(k)
+        if tol is None:
+            rows.append((k, b, new.get(k), False, "unknown metric"))
+            continue
         if k not in new:
             rows.append((k, b, None, False, tol.describe()))
             continue
@@ -170,7 +174,12 @@ def run_regression(suite: Path | None = None, include_slow: bool = False, update
             all_ok = False
             console.print(f"[red]{case.id}: no baseline[/] {path} (run kbplan regress --update)")
             continue
-        base = json.loads(path.read_text())
+        try:
+            base = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            raise KbplanError(f"{path}: cannot read the baseline ({err})") from None
+        if not isinstance(base, dict):
+            raise KbplanError(f"{path}: a baseline is a JSON object of metrics")
         table = Table(title=f"{case.id}  ({new['_solve_time_s']:.2f} s)", title_justify="left")
         for col in ("metric", "baseline", "now", "change", "tolerance", "result"):
             table.add_column(col, justify="left" if col == "metric" else "right")

@@ -204,6 +204,9 @@ def write_result(result: Result, path: str | Path) -> Path:
     try:
         with h5py.File(tmp, "w") as f:
             _write(f, result)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; a result is an ordinary file
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -22,6 +22,7 @@ from .crane import CraneParams, preset_data, preset_names
 from .errors import KbplanError, ScenarioError, UnreachableError
 
 MAX_FILE_BYTES = 1_000_000
+MAX_YAML_NODES = 1_000_000  # after expanding aliases: a "billion laughs" file is refused
 
 Real = Annotated[float, Field(allow_inf_nan=False)]
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -125,12 +126,14 @@ class Barrier(_Strict):
     schedule: Literal["fixed", "shrink"] = "fixed"
     shrink_factor: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.2
     omega_min: Pos = Field(1e-3, description="the shrink schedule stops above this omega")
-    clearance_scale: Pos = Field(1.0, description="m; clearance is saturated as s(y) = y/sqrt(1+y^2)")
+    clearance_scale: Pos = Field(
+        1.0, description="m; clearance is saturated as s(y) = y/sqrt(1+y^2)")
 
 
 class DDPSettings(_Strict):
     max_iter: Annotated[int, Field(ge=1, le=100000)] = 2000
-    tol: Pos = Field(1e-6, description="stop when the relative cost change or expected decrease is below")
+    tol: Pos = Field(
+        1e-6, description="stop when the relative cost change or expected decrease is below")
     line_search: Literal["backtracking", "paper"] = "backtracking"
     reg_init: NonNeg = 1e-5
     reg_min: Pos = 1e-9
@@ -151,7 +154,8 @@ class Solver(_Strict):
 
 
 class Scenario(_Strict):
-    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,80}$")]
+    # starts with a letter or digit: the name becomes a folder (results/<name>/), never ".."
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,79}$")]
     description: str = ""
     crane: CraneRef = Field(default_factory=lambda: CraneRef(preset="default"))
     task: Task
@@ -190,15 +194,26 @@ def _fmt_value(v: Any) -> str:
 def _pydantic_problems(err: ValidationError, prefix: str = "") -> list[str]:
     out = []
     for e in err.errors():
-        path = ".".join(str(p) for p in e["loc"])
-        path = f"{prefix}{path}" if path else prefix.rstrip(".") or "(top level)"
+        loc = e["loc"]
+        # drop the tags pydantic adds for the members of a union (weights.Q.constrained-float)
+        keep_last = e["type"] == "extra_forbidden"  # an unknown key is the user's own text
+        loc = tuple(p for i, p in enumerate(loc) if not (
+            isinstance(p, str) and ("[" in p or p.startswith(("constrained-", "function-")))
+            and not (keep_last and i == len(loc) - 1)))
+        got = f" (got {_fmt_value(e.get('input'))})"
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling; see README, 'Scenario format')"
+        elif e["type"] == "missing" and loc and isinstance(loc[-1], int):
+            # a tuple with too few values: pydantic reports each absent position
+            loc, msg = loc[:-1], "too few values"
         elif e["type"] == "missing":
-            msg = "required field is missing"
-        got = "" if e["type"] == "missing" else f" (got {_fmt_value(e.get('input'))})"
-        out.append(f"{path}: {msg}{got}")
+            msg, got = "required field is missing", ""
+        path = ".".join(str(p) for p in loc)
+        path = f"{prefix}{path}" if path else prefix.rstrip(".") or "(top level)"
+        line = f"{path}: {msg}{got}"
+        if line not in out:
+            out.append(line)
     return out
 
 
@@ -220,9 +235,67 @@ def read_yaml(path: Path) -> Any:
     return parse_yaml(text, str(path))
 
 
+class _Loader(yaml.SafeLoader):
+    """The safe loader, refusing duplicate keys (YAML would silently keep the last one)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: dict[Any, yaml.Mark] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=True)
+            try:
+                first = seen.setdefault(key, key_node.start_mark)
+            except TypeError:  # unhashable: the base class reports it
+                continue
+            if first is not key_node.start_mark:
+                raise yaml.MarkedYAMLError(
+                    "while constructing a mapping", node.start_mark,
+                    f"duplicate key {key!r} (first given at line {first.line + 1})",
+                    key_node.start_mark)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _expanded_size(node: yaml.Node, memo: dict[int, int], active: set[int]) -> int:
+    """Nodes in the document with every alias expanded (shared nodes counted each time)."""
+    key = id(node)
+    if key in memo:
+        return memo[key]
+    if key in active:
+        raise yaml.MarkedYAMLError(None, None, "an alias refers to its own anchor (a "
+                                   "recursive structure)", node.start_mark)
+    active.add(key)
+    n = 1
+    if isinstance(node, yaml.SequenceNode):
+        n += sum(_expanded_size(v, memo, active) for v in node.value)
+    elif isinstance(node, yaml.MappingNode):
+        n += sum(_expanded_size(k, memo, active) + _expanded_size(v, memo, active)
+                 for k, v in node.value)
+    active.discard(key)
+    memo[key] = n = min(n, MAX_YAML_NODES + 1)
+    return n
+
+
+def _load_yaml(text: str) -> Any:
+    loader = _Loader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        if _expanded_size(node, {}, set()) > MAX_YAML_NODES:
+            raise yaml.MarkedYAMLError(None, None, f"the document expands to more than "
+                                       f"{MAX_YAML_NODES} nodes through aliases (*name)",
+                                       node.start_mark)
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
 def parse_yaml(text: str, source: str) -> Any:
     try:
-        return yaml.safe_load(text)
+        return _load_yaml(text)
+    except RecursionError:
+        raise ScenarioError(source, ["(yaml): nested too deeply"]) from None
     except yaml.constructor.ConstructorError as err:
         mark = err.problem_mark
         where = f"line {mark.line + 1}" if mark else "somewhere"
@@ -233,7 +306,8 @@ def parse_yaml(text: str, source: str) -> Any:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown place"
         problem = getattr(err, "problem", None) or str(err)
-        raise ScenarioError(source, [f"(yaml syntax, {where}): {problem}"]) from None
+        kind = "yaml" if type(err) is yaml.MarkedYAMLError else "yaml syntax"  # ours: not syntax
+        raise ScenarioError(source, [f"({kind}, {where}): {problem}"]) from None
 
 
 def apply_overrides(data: dict, sets: list[str], source: str = "--set") -> dict:
@@ -328,13 +402,14 @@ def crane_geometry_problems(c: CraneParams) -> list[str]:
 def _check_semantics(sc: Scenario, problems: list[str]) -> None:
     t = sc.task
     n = t.horizon / t.dt
-    if abs(n - round(n)) > 1e-9 * max(1.0, n):
+    if not n <= 5000.5:  # also an overflow to inf (a tiny dt)
+        problems.append(f"task.horizon: {t.horizon} s / task.dt = {t.dt} s gives {n:.4g} "
+                        "steps, more than the 5000 allowed")
+    elif abs(n - round(n)) > 1e-9 * max(1.0, n):
         problems.append(f"task.horizon: {t.horizon} s is not a whole multiple of task.dt = "
                         f"{t.dt} s ({n:.4g} steps)")
     elif round(n) < 2:
         problems.append(f"task.horizon: {t.horizon} s gives {round(n)} step(s); at least 2 needed")
-    elif round(n) > 5000:
-        problems.append(f"task.horizon: {round(n)} steps is more than the 5000 allowed")
     b = sc.bounds
     for name in ("d4", "d6", "d8"):
         lo, hi = getattr(b, name)
@@ -371,12 +446,28 @@ def _check_poses(sc: Scenario, problems: list[str]) -> None:
                        outer_angle=math.radians(sc.task.outer_boom_angle_deg))
     for which in ("start", "goal"):
         pose: Pose = getattr(sc.task, which)
+        field = "payload" if pose.payload is not None else "joints"
         try:
             x = pose_state(model, pose)
         except UnreachableError as err:
-            field = "payload" if pose.payload is not None else "joints"
             problems.append(f"task.{which}.{field}: unreachable: {err}")
             continue
+        except ArithmeticError as err:  # e.g. a coordinate of 1e200 m overflows the IK
+            value = pose.payload if pose.payload is not None else pose.joints
+            problems.append(f"task.{which}.{field}: unreachable: {_fmt_value(value)} cannot "
+                            f"be evaluated ({err})")
+            continue
+        u = model.holding_controls(x)
+        if not np.all(np.isfinite(u)):
+            problems.append(f"task.{which}: the crane cannot be held at rest in this pose (the "
+                            "static forces are not finite); check the crane's geometry")
+            continue
+        for j, name in enumerate(("slew torque", "extension force", "inner cylinder force",
+                                  "outer cylinder force")):
+            if not b.u_min[j] <= u[j] <= b.u_max[j]:
+                problems.append(f"task.{which}: holding the payload at rest needs a {name} of "
+                                f"{u[j]:.4g}, outside bounds.u_min/u_max[{j}] = "
+                                f"[{b.u_min[j]:g}, {b.u_max[j]:g}]")
         pay = model.payload_position(x[:10])
         for i, sph in enumerate(sc.obstacles.spheres if sc.obstacles.avoid else []):
             gap = float(np.linalg.norm(pay - np.array(sph.center))) - sph.radius
@@ -399,6 +490,9 @@ def pose_state(model: Any, pose: Pose) -> np.ndarray:
 
 def scenario_from_data(data: Any, source: str, base_dir: Path | None = None) -> Scenario:
     """Validate a raw mapping into a Scenario, or raise ScenarioError listing every problem."""
+    if data is None:
+        raise ScenarioError(source, ["(top level): the file is empty; a scenario is a mapping "
+                                     "of fields (name, task, ...)"])
     if not isinstance(data, dict):
         raise ScenarioError(source, [f"(top level): the file must hold a mapping of fields "
                                      f"(got {type(data).__name__})"])
