@@ -6,8 +6,8 @@ with v the controls normalized by their bounds and l, l_f holding the barrier te
 Backward pass (Gauss-Newton: no second derivatives of f), for k = N-1 .. 0::
 
     Q_x  = l_x  + A^T V'_x            Q_u  = l_u  + B^T V'_x
-    Q_xx = l_xx + A^T V'_xx A         Q_uu = l_uu + B^T V'_xx B + mu I     Q_ux = l_ux + B^T V'_xx A
-    K = -Q_uu^-1 Q_ux                 d = -Q_uu^-1 Q_u
+    Q_xx = l_xx + A^T V'_xx A         Q_uu = l_uu + B^T V'_xx B            Q_ux = l_ux + B^T V'_xx A
+    K = -(Q_uu + mu I)^-1 Q_ux        d = -(Q_uu + mu I)^-1 Q_u
     V_x  = Q_x + K^T Q_uu d + K^T Q_u + Q_ux^T d
     V_xx = Q_xx + K^T Q_uu K + K^T Q_ux + Q_ux^T K        (symmetrized)
 
@@ -114,9 +114,9 @@ def backward_pass(D: Derivatives, mu: float) -> tuple[np.ndarray, np.ndarray, fl
         Qu = D.lu[k] + B.T @ Vx
         Qxx = D.lxx[k] + A.T @ VxxA
         Qux = D.lux[k] + B.T @ VxxA
-        Quu = D.luu[k] + B.T @ Vxx @ B + eye
+        Quu = D.luu[k] + B.T @ Vxx @ B
         try:
-            Lc = np.linalg.cholesky(Quu)
+            Lc = np.linalg.cholesky(Quu + eye)
         except np.linalg.LinAlgError:
             raise NotPositiveDefinite(f"Q_uu not positive definite at k = {k}") from None
         rhs = np.column_stack([Qu, Qux])
@@ -157,19 +157,19 @@ def _backward_step_function(patterns: dict[str, ca.Sparsity] | None = None) -> c
     VxxA = Vxx @ A
     Qx = lx + A.T @ Vx
     Qu = lu + B.T @ Vx
-    Qxx = lxx + A.T @ VxxA
     Qux = lux + B.T @ VxxA
-    Quu = luu + B.T @ Vxx @ B + mu * ca.SX.eye(nu)
+    Quu = luu + B.T @ Vxx @ B
     Quu = 0.5 * (Quu + Quu.T)
-    # Cholesky of Quu with the pivots kept
+    Qr = Quu + mu * ca.SX.eye(nu)  # regularized: for the gains only
+    # Cholesky of the regularized Q_uu with the pivots kept
     Lc = [[0] * nu for _ in range(nu)]
     pivots = []
     for j in range(nu):
-        s = Quu[j, j] - sum(Lc[j][k] ** 2 for k in range(j))
+        s = Qr[j, j] - sum(Lc[j][k] ** 2 for k in range(j))
         pivots.append(s)
         Lc[j][j] = ca.sqrt(ca.fmax(s, 1e-300))
         for i in range(j + 1, nu):
-            Lc[i][j] = (Quu[i, j] - sum(Lc[i][k] * Lc[j][k] for k in range(j))) / Lc[j][j]
+            Lc[i][j] = (Qr[i, j] - sum(Lc[i][k] * Lc[j][k] for k in range(j))) / Lc[j][j]
     L = ca.SX.zeros(nu, nu)
     for i in range(nu):
         for j in range(i + 1):
@@ -177,8 +177,16 @@ def _backward_step_function(patterns: dict[str, ca.Sparsity] | None = None) -> c
     sol = -ca.solve(L.T, ca.solve(L, ca.horzcat(Qu, Qux)))  # triangular: exact elimination
     d, K = sol[:, 0], sol[:, 1:]
     Vx_n = Qx + K.T @ Quu @ d + K.T @ Qu + Qux.T @ d
-    Vxx_n = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K
-    Vxx_n = 0.5 * (Vxx_n + Vxx_n.T)
+    # Q_xx and V_xx are symmetric: only the lower triangle is computed, then mirrored
+    QuuK = Quu @ K
+    KtQux = K.T @ Qux
+    Vxx_n = ca.SX.zeros(nx, nx)
+    for i in range(nx):
+        for j in range(i + 1):
+            v = (lxx[i, j] + ca.dot(A[:, i], VxxA[:, j]) + ca.dot(K[:, i], QuuK[:, j])
+                 + KtQux[i, j] + KtQux[j, i])
+            Vxx_n[i, j] = v
+            Vxx_n[j, i] = v
     dv = ca.vertcat(ca.dot(d, Qu), 0.5 * ca.dot(d, Quu @ d), ca.mmin(ca.vertcat(*pivots)))
     return ca.Function("ddp_backward_step",
                        [Vx, Vxx, A, Bp, scale, lx, lu, lxx, luu, lux, mu],
