@@ -40,6 +40,22 @@ def _pass_times(solver, X, V, w, n: int) -> tuple[float, float]:
     return t_b, _timeit(lambda: solver.rollout(X, V, Kf, d, 1.0, w), n)
 
 
+def _derivatives_only(solver, X: np.ndarray, V: np.ndarray, w: np.ndarray):
+    """A zero-copy call of the horizon's dynamics and cost derivatives alone (as in the fused
+    iteration function), to split its time from the backward recursion's."""
+    import casadi as ca
+
+    from .ddp import _Buffered
+
+    N, m, prob = solver.N, solver.prob.model, solver.prob
+    Xs, Vs, ws = ca.MX.sym("X", 20, N), ca.MX.sym("V", 4, N), ca.MX.sym("w", prob.layout.n)
+    outs = [*solver._jac_map(Xs, Vs * ca.repmat(ca.DM(prob.u_scale), 1, N), ca.DM(m.p),
+                             ca.DM(m.c))[1:], *solver._stage_map(Xs, Vs, ws)[1:]]
+    f = _Buffered(ca.Function("derivatives", [Xs, Vs, ws], [ca.densify(o) for o in outs]))
+    Xr, Vr = X[-2::-1].copy(), V[::-1].copy()
+    return lambda: f(Xr, Vr, w)
+
+
 def first_setup() -> None:
     code = (
         "import time; t0 = time.perf_counter()\n"
@@ -77,13 +93,9 @@ def ddp_breakdown(path: str = STATIC) -> float:
     t = statistics.median(r.solve_time_s for r in runs)
     res = runs[0]
     X, V, w = res.X, res.V, prob.w
-    m = prob.model
-    Xr, Ur = X[-2::-1].T, (V[::-1] * prob.u_scale).T
-    t_deriv = _timeit(lambda: (solver._jac_map(Xr, Ur, m.p, m.c),
-                               solver._stage_map(Xr, V[::-1].T, w)))
+    t_deriv = _timeit(_derivatives_only(solver, X, V, w))
     t_fused, t_roll = _pass_times(solver, X, V, w, 50)
-    alphas = np.array(res.history["alpha"][1:])
-    trials = float(np.mean(np.round(-np.log2(alphas)) + 1)) if len(alphas) else 1.0
+    trials = float(np.mean(res.history["trials"][1:])) if res.iterations else 1.0
     per_it = t / max(res.iterations, 1)
     print(f"DDP, {sc.name}, fixed barrier (the paper's), N = {prob.N}:")
     print(f"  {res.status} in {res.iterations} iterations; solve {t:.4f} s (median of 5; "

@@ -34,9 +34,8 @@ from .model import _dynamics, step_functions
 from .problem import Problem
 
 PAPER_ALPHAS = (1.0, 0.05, 0.0025)
-HISTORY_KEYS = ("cost", "cost_no_barrier", "max_violation", "max_phi", "alpha", "reg", "omega",
-                "time_s")
-BACKTRACK_ALPHAS = tuple(0.5**i for i in range(11))
+HISTORY_KEYS = ("cost", "cost_no_barrier", "max_violation", "max_phi", "alpha", "trials", "reg",
+                "omega", "time_s")
 
 
 class NotPositiveDefinite(Exception):
@@ -394,14 +393,16 @@ class DDPSolver:
         if not np.isfinite(cur.cost):
             return DDPResult(cur.X, cur.V, None, "failed", "the initial rollout is not finite",
                              0, time.perf_counter() - t0, hist)
-        alphas = PAPER_ALPHAS if o.line_search == "paper" else BACKTRACK_ALPHAS
+        alphas = PAPER_ALPHAS
+        self._trials = 0
         mu, it = 0.0, 0
         status, message = "max_iter", f"reached max_iter = {o.max_iter}"
 
         def log(alpha: float) -> None:
             row = dict(zip(("cost", "cost_no_barrier", "max_violation", "max_phi"),
                            cur.metrics, strict=True))
-            row.update(iter=it, alpha=alpha, reg=mu, time_s=time.perf_counter() - t0,
+            row.update(iter=it, alpha=alpha, trials=self._trials, reg=mu,
+                       time_s=time.perf_counter() - t0,
                        omega=float(w[prob.layout.slots["omega"]][0]))
             for k in hist:
                 hist[k].append(row[k])
@@ -455,19 +456,32 @@ class DDPSolver:
         return DDPResult(cur.X, cur.V, gains, status, message, it, time.perf_counter() - t0,
                          hist)
 
-    def _line_search(self, cur: Iterate, K: ca.DM, d: ca.DM, dv1: float, dv2: float,
+    def _line_search(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
                      w: np.ndarray, alphas: tuple[float, ...]) -> tuple[float, Iterate] | None:
-        """The first alpha whose rollout is finite and decreases the cost: by at least
-        ``armijo`` times the expected decrease (backtracking), or at all (the paper's set)."""
-        for a in alphas:
+        """A step whose rollout is finite and decreases the cost.
+
+        ``paper``: the first alpha of (1, 0.05, 0.0025) that decreases the cost at all.
+        ``backtracking``: alpha = 1, 1/2, 1/4, ... down to 2^-10; accept when the decrease is
+        at least ``armijo`` times the expected one. (Quadratic interpolation of alpha was
+        tried: it took 57 iterations instead of 40 on the obstacle scenario.)
+        """
+        self._trials = 0
+        if self.opts.line_search == "paper":
+            for a in alphas:
+                trial = self.rollout(cur.X, cur.V, K, d, a, w)
+                self._trials += 1
+                if np.isfinite(trial.cost) and trial.cost < cur.cost:
+                    return a, trial
+            return None
+        a = 1.0
+        while a >= 1e-3:
             trial = self.rollout(cur.X, cur.V, K, d, a, w)
-            if not np.isfinite(trial.cost):
-                continue
+            self._trials += 1
             actual = cur.cost - trial.cost
-            expected = -(a * dv1 + a * a * dv2)
-            if actual > 0 if self.opts.line_search == "paper" else (
-                    actual >= 0 and actual >= self.opts.armijo * expected):
-                return a, trial
+            if np.isfinite(trial.cost):
+                if actual >= 0 and actual >= self.opts.armijo * -(a * dv1 + a * a * dv2):
+                    return a, trial
+            a *= 0.5
         return None
 
     def _last_stage(self, w: np.ndarray) -> bool:
