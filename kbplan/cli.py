@@ -123,8 +123,7 @@ def summary_table(result) -> Table:
     return t
 
 
-def _finish(result, out: Path, plots: bool, fmt: str, reference: Path | None,
-            quiet: bool) -> int:
+def _finish(result, out: Path, plots: bool, fmt: str, reference: Path | None) -> int:
     from .result import read_result, write_result
 
     write_result(result, out)
@@ -134,6 +133,11 @@ def _finish(result, out: Path, plots: bool, fmt: str, reference: Path | None,
             console.print(f"[yellow]{r.name}: {escape(v)}[/]")
         if r.status != "converged":
             console.print(f"[yellow]{r.name}: {r.status}: {escape(r.message)}[/]")
+        if not bool(result.obstacles["avoid"]):
+            for i, n in enumerate(result.obstacle_names):
+                if r.clearance[:, i].min() < 0:
+                    console.print(f"{r.name}: {escape(n)} (not avoided in this scenario): the "
+                                  f"payload passes {-r.clearance[:, i].min():.3f} m inside it")
     console.print(f"wrote {out}")
     if plots:
         from .plots import plot_result
@@ -203,7 +207,7 @@ def solve(
     except KeyboardInterrupt:
         err_console.print("interrupted before the solver started; nothing written")
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
-    code = _finish(make_result(problem, [run]), out, plots, fmt, reference, quiet)
+    code = _finish(make_result(problem, [run]), out, plots, fmt, reference)
     raise typer.Exit(code=code)
 
 
@@ -250,7 +254,7 @@ def compare(
     if not runs:
         err_console.print("interrupted before any run finished; nothing written")
         raise typer.Exit(code=EXIT_INTERRUPTED)
-    raise typer.Exit(code=_finish(make_result(problem, runs), out, plots, fmt, None, quiet))
+    raise typer.Exit(code=_finish(make_result(problem, runs), out, plots, fmt, None))
 
 
 @app.command()

@@ -13,8 +13,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-import numpy as np
-
 from .errors import KbplanError
 from .problem import Problem, build_problem
 from .result import Result, Run, make_result, make_run
@@ -96,8 +94,3 @@ def compare(scenario: Scenario, backends: list[str],
         cb = (lambda row, b=b: progress(b, row)) if progress else None
         runs.append(run_backend(problem, b, cb))
     return make_result(problem, runs)
-
-
-def replay(problem: Problem, run: Run) -> np.ndarray:
-    """The states the scenario's discrete model produces from x0 under the run's controls."""
-    return problem.model.rollout(problem.x0, run.u)

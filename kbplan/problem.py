@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import casadi as ca
@@ -81,11 +81,6 @@ class Problem:
     n_obs: int
     avoid: bool
     setup_time_s: float = 0.0
-    _fns: dict = field(default_factory=dict)
-
-    @property
-    def omega(self) -> float:
-        return float(self.w[self.layout.slots["omega"]][0])
 
     def with_barrier(self, omega: float, delta: float) -> np.ndarray:
         w = self.w.copy()
