@@ -28,8 +28,8 @@ demo: $(STAMP)
 
 ## the test suite (physics, solver, CLI, bad input) and the CI regression suite
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
 	$(BIN)/kbplan regress
+	$(BIN)/python -m pytest -q
 
 ## everything, the slow cases too
 test-all: $(STAMP)

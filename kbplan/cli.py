@@ -111,6 +111,10 @@ def summary_table(result) -> Table:
     for i, n in enumerate(names):
         rows.append((f"min clearance {n} [m]",
                      [f"{r.clearance[:, i].min():.4f}" for r in result.runs]))
+    if names:
+        rows.append(("min cable clearance [m]", [
+            f"{r.metrics['min_cable_clearance_m']:.4f}" if "min_cable_clearance_m" in r.metrics
+            else "-" for r in result.runs]))
     rows += [
         ("max |sway| [deg]", [f"{r.metrics['max_sway_deg']:.3f}" for r in result.runs]),
         ("final |sway| [deg]", [f"{r.metrics['final_sway_deg']:.3f}" for r in result.runs]),

@@ -50,8 +50,26 @@ def run_ddp(problem: Problem, schedule: str | None = None,
                       omega_min=b.omega_min)
     t0 = time.perf_counter()
     solver = DDPSolver(problem, opts)
+    V0, first = None, None
+    if sc.obstacles.cable_points and sc.obstacles.avoid:
+        # clearance along the cable is hard to reach from the holding controls: plan with the
+        # payload's clearance alone first (the paper's problem), then add the cable points
+        obs = sc.obstacles.model_copy(update={"cable_points": 0})
+        payload_only = build_problem(sc.model_copy(update={"obstacles": obs}))
+        warm = DDPSolver(payload_only, opts)
     setup = problem.setup_time_s + time.perf_counter() - t0
-    res = solver.solve(progress=progress)
+    if sc.obstacles.cable_points and sc.obstacles.avoid:
+        first = warm.solve(progress=progress)
+        V0 = first.V
+    if first is not None and first.status == "interrupted":
+        res = first
+    else:
+        res = solver.solve(V0=V0, progress=progress)
+    if first is not None and res is not first:
+        res.iterations += first.iterations
+        res.solve_time_s += first.solve_time_s
+        res.history = {k: first.history[k] + res.history[k][1:] for k in res.history}
+        res.message += f" (warm start: {first.iterations} iterations without the cable points)"
     U = res.V * problem.u_scale
     gains = None if res.K is None else res.K * problem.u_scale[None, :, None]
     formulation = f"baumgarte-{sc.task.integrator}"

@@ -219,7 +219,7 @@ def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
         ncab = prob.scenario.obstacles.cable_points
         for i in range(prob.n_obs):
             c, r = obs[4 * i: 4 * i + 3], obs[4 * i + 3]
-            pts = [pay] + [tip + (pay - tip) * (j + 1) / (ncab + 1) for j in range(ncab)]
+            pts = [pay] + [tip + (pay - tip) * j / ncab for j in range(ncab)]
             for pt in pts:
                 gobs.append((ca.norm_2(pt - c) - r - W("d_safe")) / W("clr_scale"))
     g_state = ca.vertcat(*gx)

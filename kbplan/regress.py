@@ -48,6 +48,7 @@ TOLERANCES: dict[str, Tol] = {
     "cost": Tol(rel=1e-3, abs=1e-6),
     "iterations": Tol(abs=3, rel=0.25),
     "min_clearance_m": Tol(abs=5e-3),
+    "min_cable_clearance_m": Tol(abs=5e-3),
     "max_sway_deg": Tol(abs=0.05),
     "max_phi_m": Tol(rel=0.25, abs=1e-9),
     "terminal_error_m": Tol(abs=2e-3),
@@ -112,6 +113,8 @@ def case_metrics(case: Case) -> dict:
     }
     for i in range(run.clearance.shape[1]):
         out[f"min_clearance_{i + 1}_m"] = float(run.clearance[:, i].min())
+    if "min_cable_clearance_m" in m:
+        out["min_cable_clearance_m"] = m["min_cable_clearance_m"]
     out["_solve_time_s"] = run.solve_time_s
     return out
 

@@ -143,9 +143,27 @@ def make_run(problem, backend: str, formulation: str, X: np.ndarray, U: np.ndarr
     }
     for i in range(clearance.shape[1]):
         metrics[f"min_clearance_{i + 1}_m"] = float(clearance[:, i].min())
+    if sc.obstacles.spheres:
+        metrics["min_cable_clearance_m"] = cable_clearance(problem, X)
     hist = {k: np.asarray(v, dtype=float) for k, v in history.items()}
     return Run(backend, formulation, status, message, iterations, solve_time_s, setup_time_s,
                cost, t, X, U, payload, phi, clearance, points, hist, metrics, viol, gains)
+
+
+def cable_clearance(problem, X: np.ndarray, points: int = 41) -> float:
+    """The least distance, m, from any sphere's surface to the straight cable (boom tip to
+    payload, ``points`` points) over the trajectory."""
+    m = problem.model
+    C = np.array([s.center for s in problem.scenario.obstacles.spheres])
+    R = np.array([s.radius for s in problem.scenario.obstacles.spheres])
+    s = np.linspace(0.0, 1.0, points)[:, None]
+    worst = np.inf
+    for x in X:
+        tip, pay = m.tip_position(x[:10]), m.payload_position(x[:10])
+        pts = tip + (pay - tip) * s
+        gap = np.linalg.norm(pts[:, None, :] - C[None], axis=2) - R[None]
+        worst = min(worst, float(gap.min()))
+    return worst
 
 
 def make_result(problem, runs: list[Run]) -> Result:

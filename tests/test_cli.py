@@ -283,7 +283,7 @@ def test_version_subprocess() -> None:
 
 # -- validate, scenarios -----------------------------------------------------------------------
 def test_validate_shipped_scenarios() -> None:
-    assert len(SHIPPED) == 3
+    assert len(SHIPPED) >= 3  # the paper's three, and any beyond
     result = invoke("validate", *SHIPPED)
     no_traceback(result)
     assert result.exit_code == 0, result.output

@@ -240,3 +240,19 @@ def test_paper_line_search_also_converges(problem):
 def test_casadi_functions_have_no_free_symbols(problem, solver):
     for f in problem.symbolic.values():
         assert isinstance(f, ca.Function) and not f.has_free()
+
+
+def test_cable_points_keep_the_cable_clear():
+    """Beyond the paper: with clearance points along the cable (and a payload-only warm start)
+    the whole cable clears every sphere by d_safe, where the paper's payload-only plan lets the
+    cable cut through a sphere."""
+    from kbplan.result import cable_clearance
+
+    sc = load_scenario("scenarios/static_obstacles_cable.yaml")
+    prob = build_problem(sc)
+    run = run_ddp(prob)
+    assert run.status == "converged" and run.violations == []
+    assert cable_clearance(prob, run.x, points=101) >= sc.obstacles.d_safe - 0.01
+    paper = run_ddp(build_problem(load_scenario(STATIC)))
+    assert cable_clearance(prob, paper.x) < 0
+    assert len(run.history["cost"]) == run.iterations + 1

@@ -5,6 +5,7 @@ cases:
   - {scenario: scenarios/paper_static_obstacles.yaml, backend: ddp}
   - {scenario: scenarios/paper_static_obstacles.yaml, backend: "ddp:fixed"}
   - {scenario: scenarios/paper_no_obstacles.yaml, backend: ddp}
+  - {scenario: scenarios/static_obstacles_cable.yaml, backend: ddp}
   - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: ddp}
   - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: ipopt}
   - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: "ipopt:dae_index1"}
