@@ -17,15 +17,20 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .ddp import DDPSolver
 
 STATIC = "scenarios/paper_static_obstacles.yaml"
 COMPARISON = "scenarios/paper_ipopt_comparison.yaml"
 
 
-def _timeit(f, n: int = 50) -> float:
+def _timeit(f: Callable[[], object], n: int = 50) -> float:
     f()
     t0 = time.perf_counter()
     for _ in range(n):
@@ -33,14 +38,16 @@ def _timeit(f, n: int = 50) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def _pass_times(solver, X, V, w, n: int) -> tuple[float, float]:
+def _pass_times(solver: DDPSolver, X: np.ndarray, V: np.ndarray, w: np.ndarray,
+                n: int) -> tuple[float, float]:
     """(derivatives + backward pass, one rollout) in seconds, at the trajectory (X, V)."""
     t_b = _timeit(lambda: solver.backward(X, V, w, 0.0), n)
     Kf, d, _, _ = solver.backward(X, V, w, 0.0)
     return t_b, _timeit(lambda: solver.rollout(X, V, Kf, d, 1.0, w), n)
 
 
-def _derivatives_only(solver, X: np.ndarray, V: np.ndarray, w: np.ndarray):
+def _derivatives_only(solver: DDPSolver, X: np.ndarray, V: np.ndarray,
+                      w: np.ndarray) -> Callable[[], object]:
     """A zero-copy call of the horizon's dynamics and cost derivatives alone (as in the fused
     iteration function), to split its time from the backward recursion's."""
     import casadi as ca

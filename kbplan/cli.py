@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -19,6 +19,9 @@ from rich.table import Table
 
 from . import __version__
 from .errors import KbplanError
+
+if TYPE_CHECKING:
+    from .result import Result
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, rich_markup_mode="rich",
@@ -95,7 +98,7 @@ class _Progress:
             self._print(self.pending)
 
 
-def summary_table(result) -> Table:
+def summary_table(result: Result) -> Table:
     names = result.obstacle_names
     t = Table(title=f"kbplan: {result.scenario_name}", show_lines=False)
     t.add_column("metric")
@@ -127,7 +130,7 @@ def summary_table(result) -> Table:
     return t
 
 
-def _finish(result, out: Path, plots: bool, fmt: str, reference: Path | None) -> int:
+def _finish(result: Result, out: Path, plots: bool, fmt: str, reference: Path | None) -> int:
     from .result import read_result, write_result
 
     write_result(result, out)

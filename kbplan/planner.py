@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 
 from .errors import KbplanError
+from .model import CraneModel
 from .problem import Problem, build_problem
 from .result import Result, Run, make_result, make_run
 from .scenario import Scenario
@@ -33,7 +34,7 @@ def parse_backend(spec: str) -> tuple[str, str | None]:
     return name, variant or None
 
 
-def build_model(scenario: Scenario):
+def build_model(scenario: Scenario) -> CraneModel:
     """The crane model of a scenario (dynamics, kinematics, constraints): a CraneModel."""
     return build_problem(scenario).model
 

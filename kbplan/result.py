@@ -15,6 +15,7 @@ import platform
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
@@ -23,6 +24,9 @@ from . import __version__
 from . import symbolic as sym
 from .errors import KbplanError
 from .model import POINT_NAMES
+
+if TYPE_CHECKING:
+    from .problem import Problem
 
 FORMAT = "kbplan-result"
 FORMAT_VERSION = 1
@@ -93,7 +97,7 @@ def versions() -> dict[str, str]:
             "python_version": platform.python_version()}
 
 
-def make_run(problem, backend: str, formulation: str, X: np.ndarray, U: np.ndarray, *,
+def make_run(problem: Problem, backend: str, formulation: str, X: np.ndarray, U: np.ndarray, *,
              status: str, message: str, iterations: int, solve_time_s: float,
              setup_time_s: float, history: dict, gains: np.ndarray | None = None) -> Run:
     """A Run with every derived quantity computed from (X, U) by one definition."""
@@ -150,7 +154,7 @@ def make_run(problem, backend: str, formulation: str, X: np.ndarray, U: np.ndarr
                cost, t, X, U, payload, phi, clearance, points, hist, metrics, viol, gains)
 
 
-def cable_clearance(problem, X: np.ndarray, points: int = 41) -> float:
+def cable_clearance(problem: Problem, X: np.ndarray, points: int = 41) -> float:
     """The least distance, m, from any sphere's surface to the straight cable (boom tip to
     payload, ``points`` points) over the trajectory."""
     m = problem.model
@@ -166,7 +170,7 @@ def cable_clearance(problem, X: np.ndarray, points: int = 41) -> float:
     return worst
 
 
-def make_result(problem, runs: list[Run]) -> Result:
+def make_result(problem: Problem, runs: list[Run]) -> Result:
     sc = problem.scenario
     names: dict[str, int] = {}
     for r in runs:
