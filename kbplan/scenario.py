@@ -525,14 +525,35 @@ def scenario_from_data(data: Any, source: str, base_dir: Path | None = None) -> 
 
 
 def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
-    """Load and fully validate a scenario file; ``overrides`` are ``key.path=value`` strings."""
+    """Load and fully validate a scenario file; ``overrides`` are ``key.path=value`` strings.
+
+    A kbplan result file (``.h5``) stands for the scenario it was planned from (its
+    ``scenario_yaml``, the crane written out in full), so a result can be rerun from itself.
+    """
     path = Path(path)
-    data = read_yaml(path)
+    data = _scenario_of_result(path) if path.suffix in (".h5", ".hdf5") else read_yaml(path)
     if overrides:
         if not isinstance(data, dict):
             raise ScenarioError(str(path), ["(top level): the file must hold a mapping"])
         data = apply_overrides(data, overrides)
     return scenario_from_data(data, str(path), path.parent)
+
+
+def _scenario_of_result(path: Path) -> Any:
+    import h5py  # lazy: only for result files
+
+    from .result import FORMAT
+
+    if not path.is_file():
+        raise KbplanError(f"{path}: no such file")
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != FORMAT:
+                raise KbplanError(f"{path}: not a kbplan result file")
+            text = str(f.attrs["scenario_yaml"])
+    except OSError:
+        raise KbplanError(f"{path}: not an HDF5 file") from None
+    return parse_yaml(text, f"{path} (scenario_yaml)")
 
 
 def loads_scenario(text: str, source: str = "<text>") -> Scenario:

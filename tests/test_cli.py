@@ -449,3 +449,22 @@ def test_regress_unreadable_baseline_is_input_error(tmp_path: Path) -> None:
 def test_compare_metrics_unknown_baseline_metric_fails_cleanly(baseline: dict) -> None:
     rows = compare_metrics(dict(baseline, energy_J=1.0), baseline)
     assert [r[3] for r in rows if r[0] == "energy_J"] == [False]
+
+
+def test_a_result_reruns_from_itself(tmp_path: Path) -> None:
+    """`kbplan solve RESULT.h5` replans the scenario stored in the file: same numbers."""
+    first = tmp_path / "a.h5"
+    second = tmp_path / "b.h5"
+    r1 = invoke("solve", str(ROOT / "scenarios" / "paper_no_obstacles.yaml"), "--no-plots",
+                "--quiet", "--out", str(first))
+    assert r1.exit_code == 0, r1.output
+    r2 = invoke("solve", str(first), "--no-plots", "--quiet", "--out", str(second))
+    assert r2.exit_code == 0, r2.output
+    with h5py.File(first, "r") as a, h5py.File(second, "r") as b:
+        assert a.attrs["scenario_yaml"] == b.attrs["scenario_yaml"]
+        np.testing.assert_array_equal(a["ddp/x"][()], b["ddp/x"][()])
+        np.testing.assert_array_equal(a["ddp/u"][()], b["ddp/u"][()])
+    bad = tmp_path / "not_a_result.h5"
+    bad.write_bytes(b"nonsense")
+    r3 = invoke("solve", str(bad), "--no-plots", "--out", str(tmp_path / "c.h5"))
+    assert r3.exit_code == 1 and "not an HDF5 file" in r3.output
