@@ -12,8 +12,10 @@ Backward pass (Gauss-Newton: no second derivatives of f), for k = N-1 .. 0::
     V_xx = Q_xx + K^T Q_uu K + K^T Q_ux + Q_ux^T K        (symmetrized)
 
 mu follows a Levenberg-Marquardt schedule: 0 while Q_uu is positive definite, the paper's
-eps = 1e-5 at the first failure, times 10 on every further failure, divided by 10 after a
-successful step, clamped to [reg_min, reg_max]. Forward pass:
+eps = 1e-5 at the first failure, times 10 on every further failure; after an accepted step
+divided by 10, or, when the step was short (alpha < 1/2: the quadratic model overreached),
+raised to at least 1e-2; clamped to [reg_min, reg_max]. A stage converges only on a step taken
+with mu <= eps. Forward pass:
 v_k = v_bar_k + K_k (x_k - x_bar_k) + alpha d_k, rolled out in one compiled call per alpha.
 
 Arrays: X (N+1, 20), V (N, 4), A (N, 20, 20), B (N, 20, 4), K (N, 4, 20), d (N, 4).
@@ -50,6 +52,8 @@ class DDPOptions:
     reg_init: float = 1e-5  # the paper's eps, the first regularization applied
     reg_min: float = 1e-9
     reg_max: float = 1e9
+    short_step: float = 0.5  # an accepted alpha below this raises the regularization ...
+    reg_step: float = 1e-2  # ... to at least this (Levenberg-Marquardt on short steps)
     schedule: str = "fixed"  # "fixed" (the paper's) | "shrink" (omega, delta -> smaller)
     shrink_factor: float = 0.2
     omega_min: float = 1e-3
@@ -422,14 +426,22 @@ class DDPSolver:
                     continue
                 stage_done = -dv1 < o.tol * max(1.0, abs(cur.cost))
                 step = self._line_search(cur, K, d, dv1, dv2, w, alphas)
+                mu_used = mu
                 if step is not None:
                     alpha, trial = step
                     rel = (cur.cost - trial.cost) / max(1e-12, abs(cur.cost))
                     cur, it = trial, it + 1
-                    mu = mu / 10 if mu / 10 >= o.reg_min else 0.0
+                    if alpha < o.short_step:  # the model overreached: damp the next step
+                        mu = min(max(mu * 10, o.reg_step), o.reg_max)
+                    else:
+                        mu = mu / 10 if mu / 10 >= o.reg_min else 0.0
                     log(alpha)
                     stage_done |= rel < o.tol
-                elif not stage_done:
+                if stage_done and mu_used > o.reg_init:
+                    # a small step of a damped model proves nothing: undamp, then judge again
+                    mu = mu_used / 10
+                    continue
+                if step is None and not stage_done:
                     mu = max(mu * 10, o.reg_init)
                     if mu > o.reg_max:
                         status, message = "failed", "no descent step found up to reg_max"

@@ -46,7 +46,7 @@ TOLERANCES: dict[str, Tol] = {
     "status": Tol(exact=True),
     "feasible": Tol(exact=True),
     "cost": Tol(rel=1e-3, abs=1e-6),
-    "iterations": Tol(abs=3, rel=0.25),
+    "iterations": Tol(abs=2, rel=0.10),
     "min_clearance_m": Tol(abs=5e-3),
     "min_cable_clearance_m": Tol(abs=5e-3),
     "max_sway_deg": Tol(abs=0.05),
