@@ -114,12 +114,11 @@ class Problem:
         Uc = np.vstack([U, U[-1:]]) / self.u_scale
         return np.array([np.asarray(f(X[k], Uc[k], self.w)).ravel() for k in range(self.N + 1)])
 
-    def clearance(self, X: np.ndarray) -> np.ndarray:
-        """Payload distance to each sphere's surface, m, (N+1, n_obs)."""
+    def clearance(self, P: np.ndarray) -> np.ndarray:
+        """Distance of payload positions P (n, 3) to each sphere's surface, m, (n, n_obs)."""
         spheres = self.scenario.obstacles.spheres
         if not spheres:
-            return np.zeros((len(X), 0))
-        P = np.array([self.model.payload_position(x[:10]) for x in X])
+            return np.zeros((len(P), 0))
         C = np.array([s.center for s in spheres])
         R = np.array([s.radius for s in spheres])
         return np.linalg.norm(P[:, None, :] - C[None], axis=2) - R[None] \

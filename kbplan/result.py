@@ -107,10 +107,10 @@ def make_run(problem: Problem, backend: str, formulation: str, X: np.ndarray, U:
     m = problem.model
     N = problem.N
     t = np.arange(N + 1) * problem.dt
-    payload = np.array([m.payload_position(x[:10]) for x in X])
-    phi = np.array([np.linalg.norm(m.constraints(x[:10])) for x in X])
-    clearance = problem.clearance(X)
     points = np.array([np.array(list(m.crane_points(x[:10]).values())) for x in X])
+    payload = points[:, POINT_NAMES.index("payload")]
+    phi = np.array([np.linalg.norm(m.constraints(x[:10])) for x in X])
+    clearance = problem.clearance(payload)
     cost = problem.cost_without_barrier(X, U)
     b = sc.bounds
     goal = np.asarray(m.payload_position(problem.xg[:10]))
