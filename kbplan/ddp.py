@@ -32,10 +32,12 @@ import casadi as ca
 import numpy as np
 
 from . import symbolic as sym
+from .codegen import compile_functions
 from .model import _dynamics, step_functions
 from .problem import Problem
 
 PAPER_ALPHAS = (1.0, 0.05, 0.0025)
+BACKTRACK_ALPHAS = tuple(0.5**i for i in range(10))  # 1 .. 2^-9
 HISTORY_KEYS = ("cost", "cost_no_barrier", "max_violation", "max_phi", "alpha", "trials", "reg",
                 "omega", "time_s")
 
@@ -64,8 +66,12 @@ class DDPOptions:
 class Iterate:
     X: np.ndarray
     V: np.ndarray
-    cost: float  # with barrier
-    metrics: tuple[float, ...] = ()  # (cost, cost without barrier, max violation, max ||Phi||)
+    metrics: tuple[float, ...]  # (cost, cost without barrier, max violation, max ||Phi||)
+
+    @property
+    def cost(self) -> float:
+        """The cost with barrier terms."""
+        return self.metrics[0]
 
 
 @dataclass
@@ -233,8 +239,6 @@ class DDPSolver:
     """
 
     def __init__(self, prob: Problem, opts: DDPOptions | None = None) -> None:
-        from .codegen import compile_functions
-
         self.prob = prob
         self.opts = opts or DDPOptions()
         N = prob.N
@@ -358,20 +362,21 @@ class DDPSolver:
         metrics = (cost, float(info[:, 1].sum() + ti[1]),
                    float(max(0.0, -min(info[:, 2].min(), ti[2]))),
                    float(max(info[:, 3].max(), ti[3])))
-        return Iterate(np.vstack([X[0], Xn]), Vn.copy(), cost, metrics)
+        return Iterate(np.vstack([X[0], Xn]), Vn.copy(), metrics)
 
-    def initial(self, V0: np.ndarray, w: np.ndarray) -> Iterate:
+    def open_loop(self, x0: np.ndarray, V: np.ndarray, w: np.ndarray) -> Iterate:
+        """The trajectory of the controls V from x0, with its metrics under w."""
         N = self.N
-        X0 = np.tile(self.prob.x0, (N + 1, 1))
-        return self.rollout(X0, V0, np.zeros((N, sym.NU * sym.NX)), np.zeros((N, sym.NU)),
-                            0.0, w)
+        return self.rollout(np.tile(x0, (N + 1, 1)), V, np.zeros((N, sym.NU * sym.NX)),
+                            np.zeros((N, sym.NU)), 0.0, w)
 
     def metrics(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> tuple[float, ...]:
-        """(cost with barrier, objective (10) without, worst normalized violation, max ||Phi||),
-        evaluated along the given trajectory (V open loop from X)."""
-        N = self.N
-        return self.rollout(X, V, np.zeros((N, sym.NU * sym.NX)), np.zeros((N, sym.NU)), 0.0,
-                            w).metrics
+        """(cost with barrier, objective (10) without, worst normalized violation, max ||Phi||)
+        of the controls V from X[0]."""
+        return self.open_loop(X[0], V, w).metrics
+
+    def _omega(self, w: np.ndarray) -> float:
+        return float(w[self.prob.layout.slots["omega"]][0])
 
     # ----------------------------------------------------------------------------------------
     def solve(
@@ -393,21 +398,18 @@ class DDPSolver:
             V0 = np.tile(prob.u_hold / prob.u_scale, (self.N, 1))
         w = prob.with_barrier(prob.scenario.barrier.omega, prob.scenario.barrier.delta)
         hist: dict[str, list[float]] = {k: [] for k in HISTORY_KEYS}
-        cur = self.initial(V0, w)
+        cur = self.open_loop(prob.x0, V0, w)
         if not np.isfinite(cur.cost):
             return DDPResult(cur.X, cur.V, None, "failed", "the initial rollout is not finite",
                              0, time.perf_counter() - t0, hist)
-        alphas = PAPER_ALPHAS
-        self._trials = 0
-        mu, it = 0.0, 0
+        mu, it, trials = 0.0, 0, 0
         status, message = "max_iter", f"reached max_iter = {o.max_iter}"
 
         def log(alpha: float) -> None:
             row = dict(zip(("cost", "cost_no_barrier", "max_violation", "max_phi"),
                            cur.metrics, strict=True))
-            row.update(iter=it, alpha=alpha, trials=self._trials, reg=mu,
-                       time_s=time.perf_counter() - t0,
-                       omega=float(w[prob.layout.slots["omega"]][0]))
+            row.update(iter=it, alpha=alpha, trials=trials, reg=mu,
+                       time_s=time.perf_counter() - t0, omega=self._omega(w))
             for k in hist:
                 hist[k].append(row[k])
             if progress is not None:
@@ -425,10 +427,9 @@ class DDPSolver:
                         break
                     continue
                 stage_done = -dv1 < o.tol * max(1.0, abs(cur.cost))
-                step = self._line_search(cur, K, d, dv1, dv2, w, alphas)
+                alpha, trial, trials = self._line_search(cur, K, d, dv1, dv2, w)
                 mu_used = mu
-                if step is not None:
-                    alpha, trial = step
+                if trial is not None:
                     rel = (cur.cost - trial.cost) / max(1e-12, abs(cur.cost))
                     cur, it = trial, it + 1
                     if alpha < o.short_step:  # the model overreached: damp the next step
@@ -441,7 +442,7 @@ class DDPSolver:
                     # a small step of a damped model proves nothing: undamp, then judge again
                     mu = mu_used / 10
                     continue
-                if step is None and not stage_done:
+                if trial is None and not stage_done:
                     mu = max(mu * 10, o.reg_init)
                     if mu > o.reg_max:
                         status, message = "failed", "no descent step found up to reg_max"
@@ -453,8 +454,7 @@ class DDPSolver:
                         message = "converged: cost change and expected decrease below tol"
                         break
                     w = self._shrink(w)
-                    m = self.metrics(cur.X, cur.V, w)
-                    cur = Iterate(cur.X, cur.V, m[0], m)
+                    cur = self.open_loop(prob.x0, cur.V, w)
         except KeyboardInterrupt:
             status, message = "interrupted", f"interrupted by the user after {it} iterations"
             n = min(len(v) for v in hist.values())  # a row may have been half recorded
@@ -469,41 +469,35 @@ class DDPSolver:
                          hist)
 
     def _line_search(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
-                     w: np.ndarray, alphas: tuple[float, ...]) -> tuple[float, Iterate] | None:
-        """A step whose rollout is finite and decreases the cost.
+                     w: np.ndarray) -> tuple[float, Iterate | None, int]:
+        """(alpha, the accepted trial or None, rollouts made): a step whose rollout is finite
+        and decreases the cost.
 
         ``paper``: the first alpha of (1, 0.05, 0.0025) that decreases the cost at all.
-        ``backtracking``: alpha = 1, 1/2, 1/4, ... down to 2^-10; accept when the decrease is
+        ``backtracking``: alpha = 1, 1/2, 1/4, ... down to 2^-9; accept when the decrease is
         at least ``armijo`` times the expected one. (Quadratic interpolation of alpha was
         tried: it took 57 iterations instead of 40 on the obstacle scenario.)
         """
-        self._trials = 0
-        if self.opts.line_search == "paper":
-            for a in alphas:
-                trial = self.rollout(cur.X, cur.V, K, d, a, w)
-                self._trials += 1
-                if np.isfinite(trial.cost) and trial.cost < cur.cost:
-                    return a, trial
-            return None
-        a = 1.0
-        while a >= 1e-3:
+        paper = self.opts.line_search == "paper"
+        alphas = PAPER_ALPHAS if paper else BACKTRACK_ALPHAS
+        for n, a in enumerate(alphas, start=1):
             trial = self.rollout(cur.X, cur.V, K, d, a, w)
-            self._trials += 1
             actual = cur.cost - trial.cost
-            if np.isfinite(trial.cost):
-                if actual >= 0 and actual >= self.opts.armijo * -(a * dv1 + a * a * dv2):
-                    return a, trial
-            a *= 0.5
-        return None
+            if not np.isfinite(trial.cost):
+                continue
+            if actual > 0 if paper else (
+                    actual >= 0 and actual >= self.opts.armijo * -(a * dv1 + a * a * dv2)):
+                return a, trial, n
+        return 0.0, None, len(alphas)
 
     def _last_stage(self, w: np.ndarray) -> bool:
         o = self.opts
-        om = float(w[self.prob.layout.slots["omega"]][0])
-        return o.schedule != "shrink" or om * o.shrink_factor < o.omega_min * (1 - 1e-9)
+        return o.schedule != "shrink" or self._omega(w) * o.shrink_factor < o.omega_min * (
+            1 - 1e-9)
 
     def _shrink(self, w: np.ndarray) -> np.ndarray:
         o = self.opts
         sl = self.prob.layout.slots
-        om = float(w[sl["omega"]][0]) * o.shrink_factor
+        om = self._omega(w) * o.shrink_factor
         de = max(float(w[sl["delta"]][0]) * o.shrink_factor, 1e-6)
         return self.prob.with_barrier(om, de)

@@ -9,9 +9,11 @@ State x = (q, q') in R^20, control u in R^4 in physical units (N m, N, N, N).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -20,17 +22,21 @@ from . import symbolic as sym
 from .codegen import compile_functions
 from .crane import CraneParams, default_crane
 from .errors import UnreachableError
+from .scenario import Bounds
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 INTEGRATORS = ("euler", "rk4")
 
 
 @dataclass(frozen=True)
 class JointLimits:
-    """Bounds the inverse kinematics must respect (m for lengths, rad for angles)."""
+    """Stroke bounds the inverse kinematics must respect, m (defaults: the scenario's)."""
 
-    d4: tuple[float, float] = (0.0, 5.0)
-    d6: tuple[float, float] = (0.0, 2.0)
-    d8: tuple[float, float] = (0.0, 1.6)
+    d4: tuple[float, float] = Bounds().d4
+    d6: tuple[float, float] = Bounds().d6
+    d8: tuple[float, float] = Bounds().d8
 
 
 @cache
@@ -58,10 +64,7 @@ def _basic_functions() -> dict[str, ca.Function]:
     }
 
 
-POINT_NAMES = (
-    "base", "pivot", "knuckle", "ext_base", "tip", "payload",
-    "inner_cyl_base", "inner_cyl_end", "outer_cyl_base", "outer_cyl_end",
-)
+POINT_NAMES = sym.POINT_NAMES
 
 
 @cache
@@ -135,25 +138,26 @@ class CraneModel:
         self.c = np.array([self.dt, *self.xi])
         self._f = _basic_functions()
         self.B = np.asarray(sym.selection_B())
-        self._step: ca.Function | None = None
-        self._step_jac: ca.Function | None = None
 
-    # -- compiled step -------------------------------------------------------------------------
-    def _ensure_compiled(self) -> None:
-        if self._step is None:
-            self._step, self._step_jac = compiled_steps(self.integrator)
+    @classmethod
+    def for_scenario(cls, sc: Scenario) -> CraneModel:
+        """The model of a validated scenario: its crane, dt, Baumgarte gains, integrator,
+        stroke bounds and inverse-kinematics rule."""
+        b = sc.bounds
+        return cls(sc.crane_params, dt=sc.task.dt, xi=(sc.baumgarte.xi1, sc.baumgarte.xi2),
+                   integrator=sc.task.integrator, limits=JointLimits(b.d4, b.d6, b.d8),
+                   outer_angle=math.radians(sc.task.outer_boom_angle_deg))
 
+    # -- compiled step (compiled on first use, cached per integrator) --------------------------
     @property
     def step_function(self) -> ca.Function:
         """CasADi ``step(x, u, p, c)``, compiled."""
-        self._ensure_compiled()
-        return self._step  # type: ignore[return-value]
+        return compiled_steps(self.integrator)[0]
 
     @property
     def step_jac_function(self) -> ca.Function:
         """CasADi ``step_jac(x, u, p, c) -> (x+, A, B)``, compiled."""
-        self._ensure_compiled()
-        return self._step_jac  # type: ignore[return-value]
+        return compiled_steps(self.integrator)[1]
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One discrete step of the scenario's integrator: x_{k+1}, shape (20,)."""

@@ -36,7 +36,7 @@ def parse_backend(spec: str) -> tuple[str, str | None]:
 
 def build_model(scenario: Scenario) -> CraneModel:
     """The crane model of a scenario (dynamics, kinematics, constraints): a CraneModel."""
-    return build_problem(scenario).model
+    return CraneModel.for_scenario(scenario)
 
 
 def run_ddp(problem: Problem, schedule: str | None = None,
@@ -51,22 +51,20 @@ def run_ddp(problem: Problem, schedule: str | None = None,
                       omega_min=b.omega_min)
     t0 = time.perf_counter()
     solver = DDPSolver(problem, opts)
-    V0, first = None, None
+    warm = None
     if sc.obstacles.cable_points and sc.obstacles.avoid:
         # clearance along the cable is hard to reach from the holding controls: plan with the
         # payload's clearance alone first (the paper's problem), then add the cable points
         obs = sc.obstacles.model_copy(update={"cable_points": 0})
-        payload_only = build_problem(sc.model_copy(update={"obstacles": obs}))
-        warm = DDPSolver(payload_only, opts)
+        warm = DDPSolver(build_problem(sc.model_copy(update={"obstacles": obs})), opts)
     setup = problem.setup_time_s + time.perf_counter() - t0
-    if sc.obstacles.cable_points and sc.obstacles.avoid:
-        first = warm.solve(progress=progress)
-        V0 = first.V
-    if first is not None and first.status == "interrupted":
+    first = warm.solve(progress=progress) if warm is not None else None
+    if first is None:
+        res = solver.solve(progress=progress)
+    elif first.status == "interrupted":
         res = first
     else:
-        res = solver.solve(V0=V0, progress=progress)
-    if first is not None and res is not first:
+        res = solver.solve(V0=first.V, progress=progress)
         res.iterations += first.iterations
         res.solve_time_s += first.solve_time_s
         res.history = {k: first.history[k] + res.history[k][1:] for k in res.history}

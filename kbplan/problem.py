@@ -31,7 +31,7 @@ import numpy as np
 
 from . import symbolic as sym
 from .codegen import compile_functions
-from .model import CraneModel, JointLimits, _dynamics
+from .model import CraneModel, _dynamics
 from .scenario import Scenario, pose_state
 
 BOUNDED_STATES = {"d4": 3, "d6": 5, "d8": 7, "phi1": 8, "phi2": 9}
@@ -77,7 +77,6 @@ class Problem:
     dt: float
     w: np.ndarray
     layout: _Params
-    g_names: list[str]
     n_obs: int
     avoid: bool
     setup_time_s: float = 0.0
@@ -108,12 +107,6 @@ class Problem:
         s = sum(float(f["stage"](X[k], Vn[k], self.w)[1]) for k in range(self.N))
         return s + float(f["terminal"](X[self.N], self.w)[1])
 
-    def constraints_raw(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """Normalized, unsaturated g_j(x_k, u_k) for k < N (N, m); row N uses u_{N-1}."""
-        f = self.symbolic["g"]
-        Uc = np.vstack([U, U[-1:]]) / self.u_scale
-        return np.array([np.asarray(f(X[k], Uc[k], self.w)).ravel() for k in range(self.N + 1)])
-
     def clearance(self, P: np.ndarray) -> np.ndarray:
         """Distance of payload positions P (n, 3) to each sphere's surface, m, (n, n_obs)."""
         spheres = self.scenario.obstacles.spheres
@@ -129,14 +122,7 @@ def build_problem(scenario: Scenario) -> Problem:
     """Build the problem of a validated scenario (model, start and goal states, cost, w)."""
     t0 = time.perf_counter()
     b = scenario.bounds
-    model = CraneModel(
-        scenario.crane_params,
-        dt=scenario.task.dt,
-        xi=(scenario.baumgarte.xi1, scenario.baumgarte.xi2),
-        integrator=scenario.task.integrator,
-        limits=JointLimits(b.d4, b.d6, b.d8),
-        outer_angle=math.radians(scenario.task.outer_boom_angle_deg),
-    )
+    model = CraneModel.for_scenario(scenario)
     x0 = pose_state(model, scenario.task.start)
     xg = pose_state(model, scenario.task.goal)
     u_hold = model.holding_controls(x0)
@@ -147,7 +133,7 @@ def build_problem(scenario: Scenario) -> Problem:
     for name, size in (("p", sym.NP), ("xd", sym.NX), ("Q", sym.NX), ("Qf", sym.NX),
                        ("R", sym.NU), ("u_scale", sym.NU), ("x_lo", 5), ("x_hi", 5),
                        ("u_lo", sym.NU), ("u_hi", sym.NU), ("omega", 1), ("delta", 1),
-                       ("d_safe", 1), ("clr_scale", 1), ("obs", 4 * n_obs), ("avoid", 1)):
+                       ("d_safe", 1), ("clr_scale", 1), ("obs", 4 * n_obs)):
         L.add(name, size)
     w = np.zeros(L.n)
 
@@ -171,17 +157,8 @@ def build_problem(scenario: Scenario) -> Problem:
     put("d_safe", scenario.obstacles.d_safe + scenario.crane_params.payload.radius)
     put("clr_scale", scenario.barrier.clearance_scale)
     put("obs", [v for s in scenario.obstacles.spheres for v in (*s.center, s.radius)])
-    put("avoid", 1.0 if scenario.obstacles.avoid else 0.0)
-
-    g_names = [f"{n}_{side}" for n in BOUNDED_STATES for side in ("min", "max")]
-    g_names += [f"u{j + 1}_{side}" for j in range(4) for side in ("min", "max")]
-    if scenario.obstacles.avoid:
-        for i in range(n_obs):
-            g_names.append(f"obstacle{i + 1}")
-            g_names += [f"obstacle{i + 1}_cable{c + 1}"
-                        for c in range(scenario.obstacles.cable_points)]
     prob = Problem(scenario, model, x0, xg, u_hold, u_scale, scenario.task.N, scenario.task.dt,
-                   w, L, g_names, n_obs, scenario.obstacles.avoid)
+                   w, L, n_obs, scenario.obstacles.avoid)
     prob.setup_time_s = time.perf_counter() - t0
     return prob
 
@@ -226,7 +203,8 @@ def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
     omega, delta = W("omega"), W("delta")
 
     def barrier_terms(gvec: ca.SX, saturate_from: int) -> tuple[ca.SX, ca.SX]:
-        """Sum of barriers and the list of (curvature, g) with saturation applied."""
+        """The sum of the barriers of g, and g with the rows from ``saturate_from`` on
+        saturated (those are what the Gauss-Newton Hessian differentiates)."""
         total = 0
         gs = []
         for j in range(gvec.shape[0]):
@@ -271,4 +249,4 @@ def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
     for f in (stage_derivs, terminal_derivs, stage, terminal, g, g_x):
         assert not f.has_free()
     return {"stage_derivs": stage_derivs, "terminal_derivs": terminal_derivs, "stage": stage,
-            "terminal": terminal, "g": g, "g_state": g_x, "payload": kin_payload}
+            "terminal": terminal, "g": g, "g_state": g_x}

@@ -15,7 +15,6 @@ import platform
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
@@ -24,9 +23,7 @@ from . import __version__
 from . import symbolic as sym
 from .errors import KbplanError
 from .model import POINT_NAMES
-
-if TYPE_CHECKING:
-    from .problem import Problem
+from .problem import BOUNDED_STATES, Problem
 
 FORMAT = "kbplan-result"
 FORMAT_VERSION = 1
@@ -116,12 +113,14 @@ def make_run(problem: Problem, backend: str, formulation: str, X: np.ndarray, U:
     goal = np.asarray(m.payload_position(problem.xg[:10]))
     phi_max = math.radians(b.phi_max_deg)
     viol: list[str] = []
-    for name, i in (("d4", 3), ("d6", 5), ("d8", 7)):
+    for name in ("d4", "d6", "d8"):
+        i = BOUNDED_STATES[name]
         lo, hi = getattr(b, name)
         if X[:, i].min() < lo - FEAS_TOL or X[:, i].max() > hi + FEAS_TOL:
             viol.append(f"{name} leaves [{lo}, {hi}] m: range {X[:, i].min():.4g} .. "
                         f"{X[:, i].max():.4g}")
-    sway = np.abs(X[:, 8:10]).max()
+    sway_idx = [BOUNDED_STATES["phi1"], BOUNDED_STATES["phi2"]]
+    sway = np.abs(X[:, sway_idx]).max()
     if sway > phi_max + FEAS_TOL:
         viol.append(f"sway {math.degrees(sway):.4f} deg exceeds {b.phi_max_deg} deg")
     for j in range(4):
@@ -141,7 +140,7 @@ def make_run(problem: Problem, backend: str, formulation: str, X: np.ndarray, U:
         "cost": cost,
         "terminal_error_m": float(np.linalg.norm(payload[-1] - goal)),
         "max_sway_deg": float(np.degrees(sway)),
-        "final_sway_deg": float(np.degrees(np.abs(X[-1, 8:10]).max())),
+        "final_sway_deg": float(np.degrees(np.abs(X[-1, sway_idx]).max())),
         "max_phi_m": float(phi.max()),
         "iterations": float(iterations),
     }

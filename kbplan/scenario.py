@@ -18,15 +18,12 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .crane import CraneParams, preset_data, preset_names
+from .crane import CraneParams, NonNeg, Pos, Real, preset_data, preset_names
 from .errors import KbplanError, ScenarioError, UnreachableError
 
 MAX_FILE_BYTES = 1_000_000
 MAX_YAML_NODES = 1_000_000  # after expanding aliases: a "billion laughs" file is refused
 
-Real = Annotated[float, Field(allow_inf_nan=False)]
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Vec3 = tuple[Real, Real, Real]
 Range = tuple[Real, Real]
 
@@ -437,13 +434,12 @@ def _check_semantics(sc: Scenario, problems: list[str]) -> None:
 
 
 def _check_poses(sc: Scenario, problems: list[str]) -> None:
-    from .model import CraneModel, JointLimits  # lazy: casadi import
+    from .model import CraneModel  # lazy: casadi import
 
     b = sc.bounds
     if any(p.startswith("bounds.") for p in problems):
         return
-    model = CraneModel(sc.crane_params, limits=JointLimits(b.d4, b.d6, b.d8),
-                       outer_angle=math.radians(sc.task.outer_boom_angle_deg))
+    model = CraneModel.for_scenario(sc)
     for which in ("start", "goal"):
         pose: Pose = getattr(sc.task, which)
         field = "payload" if pose.payload is not None else "joints"

@@ -46,6 +46,11 @@ U_UNITS = ("N m", "N", "N", "N")
 #: the coordinate each control acts on (B is a selection matrix)
 U_COORD = (0, 3, 5, 7)
 NP = len(PARAM_INDEX)
+#: the 3D points of ``Kinematics.points``, in this order (for drawing the crane)
+POINT_NAMES = (
+    "base", "pivot", "knuckle", "ext_base", "tip", "payload",
+    "inner_cyl_base", "inner_cyl_end", "outer_cyl_base", "outer_cyl_end",
+)
 
 
 def _rot(a: ca.SX) -> ca.SX:
@@ -122,18 +127,9 @@ def kinematics(q: ca.SX, p: ca.SX) -> Kinematics:
         ("outer_rod", P(oc + "rod_mass"), w(E + (P(oc + "rod_com") + d8) * _dir(a7)), a7,
          P(oc + "rod_inertia")),
     ]
-    points = {
-        "base": ca.vertcat(0, 0, 0),
-        "pivot": w(A),
-        "knuckle": w(K),
-        "ext_base": w(K + L3 * _dir(a3)),
-        "tip": tip,
-        "payload": payload,
-        "inner_cyl_base": w(Pp),
-        "inner_cyl_end": w(rod_end_i),
-        "outer_cyl_base": w(E),
-        "outer_cyl_end": w(rod_end_o),
-    }
+    points = dict(zip(POINT_NAMES, (
+        ca.vertcat(0, 0, 0), w(A), w(K), w(K + L3 * _dir(a3)), tip, payload,
+        w(Pp), w(rod_end_i), w(E), w(rod_end_o)), strict=True))
     return Kinematics(A, K, tip2d, tip, payload, bodies, phi, points)
 
 

@@ -120,11 +120,17 @@ def test_obstacle_terms_matter():
 
 
 # -- the transcriptions' own equations -----------------------------------------------------------
+def _euler_kinematics_hold(run, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Assert q_{k+1} = q_k + dt q'_k (both DAE transcriptions); return (q, q')."""
+    q, qd = run.x[:, :10], run.x[:, 10:]
+    np.testing.assert_allclose(q[1:], q[:-1] + dt * qd[:-1], rtol=0, atol=1e-8)
+    return q, qd
+
+
 def test_dae_satisfies_its_discrete_equations(problem, runs):
     run = runs("dae")
     m, dt = problem.model, problem.dt
-    q, qd = run.x[:, :10], run.x[:, 10:]
-    np.testing.assert_allclose(q[1:], q[:-1] + dt * qd[:-1], rtol=0, atol=1e-8)
+    q, qd = _euler_kinematics_hold(run, dt)
     # M (q'_{k+1} - q'_k) / dt - F - B u lies in the range of Phi_q^T (that is -Phi_q^T lambda)
     for k in range(problem.N):
         r = m.mass_matrix(q[k]) @ (qd[k + 1] - qd[k]) / dt - m.bias_forces(q[k], qd[k]) \
@@ -141,8 +147,7 @@ def test_dae_satisfies_its_discrete_equations(problem, runs):
 def test_dae_index1_holds_acceleration_constraint_and_drifts(problem, runs):
     run = runs("dae_index1")
     m, dt = problem.model, problem.dt
-    q, qd = run.x[:, :10], run.x[:, 10:]
-    np.testing.assert_allclose(q[1:], q[:-1] + dt * qd[:-1], rtol=0, atol=1e-8)
+    q, qd = _euler_kinematics_hold(run, dt)
     for k in range(problem.N):
         acc = m.constraint_jacobian(q[k]) @ (qd[k + 1] - qd[k]) / dt \
             + m.constraint_gamma(q[k], qd[k])
