@@ -216,3 +216,63 @@ def test_cli_simulate_writes_the_group(tmp_path: Path, monkeypatch: pytest.Monke
     assert r.exit_code == 1 and "no such run" in r.output
     r = runner.invoke(app, ["simulate", str(out), "--dt", "0.003"])
     assert r.exit_code == 1 and "must divide" in r.output
+
+
+def test_plant_run_is_the_step_by_step_plant_bit_for_bit(rng) -> None:
+    from kbplan.sim.execute import plant_intervals, plant_run, plant_step
+
+    pr = short_problem()
+    step, p = plant_step(), pr.model.p
+    c = np.array([1e-3, *pr.model.xi])
+    Ua = pr.u_hold + rng.normal(size=(3, 7, 4)) * 3e3
+    Ub = pr.u_hold + rng.normal(size=(3, 7, 4)) * 3e3
+    X0 = pr.x0 + rng.normal(size=(3, 20)) * 1e-3
+    ref = np.empty((3, 7, 20))
+    for k in range(3):
+        x = X0[k]
+        for i in range(7):
+            x = np.asarray(step(x, Ua[k, i], Ub[k, i], p, c)).ravel()
+            ref[k, i] = x
+    assert np.abs(ref[:, -1] - X0).max() > 1e-6  # the crane moved
+    np.testing.assert_array_equal(plant_run(X0[1], Ua[1], Ub[1], p, c), ref[1])
+    np.testing.assert_array_equal(plant_intervals(X0, Ua, Ub, p, c), ref)
+
+
+def test_feedback_execution_is_the_step_by_step_control_law_bit_for_bit(rng) -> None:
+    """simulate integrates each interval in one call; the same law written out step by step
+    (feedback at the nodes, clipped, one plant call per 1 ms) gives the same bits."""
+    from kbplan.sim.execute import plant_parameters, plant_step
+
+    pr = short_problem("rk4")
+    K = rng.normal(size=(pr.N, 4, 20)) * 2e5
+    run = a_plan(pr, rng, gains=K)
+    s = SimSettings(feedback="gains", mass_scale=1.3)
+    sim = simulate(run, pr, s)
+    step, p = plant_step(), plant_parameters(pr, 1.3)
+    c = np.array([1e-3, *pr.model.xi])
+    lo, hi = np.array(pr.scenario.bounds.u_min), np.array(pr.scenario.bounds.u_max)
+    x = pr.x0.copy()
+    X, U = [x], []
+    for k in range(pr.N):
+        u = np.clip(run.u[k] + K[k] @ (x - run.x[k]), lo, hi)
+        for _ in range(100):
+            x = np.asarray(step(x, u, u, p, c)).ravel()
+            X.append(x)
+            U.append(u)
+    assert np.abs(np.array(U) - run.u.repeat(100, axis=0)).max() > 1.0  # feedback acted
+    np.testing.assert_array_equal(sim.x, np.array(X))
+    np.testing.assert_array_equal(sim.u[:-1], np.array(U))
+
+
+def test_a_diverging_execution_ends_in_nan_after_the_first_bad_state(rng) -> None:
+    pr = short_problem(horizon=1.0)
+    run = a_plan(pr, rng)
+    run.u = pr.u_hold + (run.u - pr.u_hold) * 1e4  # far beyond what the crane survives
+    sim = simulate(run, pr, SimSettings(feedback="none", saturate=False, dt=0.01,
+                                        mass_scale=0.2))
+    finite = np.all(np.isfinite(sim.x), axis=1)
+    first = int(np.argmin(finite))
+    assert 0 < first < len(sim.t) - 1 and first % 10  # inside an interval (10 steps)
+    assert not finite[first:].any()
+    assert np.isfinite(sim.u[first - 1]).all() and np.isnan(sim.u[first:]).all()
+    assert sim.metrics["diverged_at_s"] == pytest.approx(sim.t[first])

@@ -7,7 +7,9 @@ Between the plan's samples the controls are held as the plan defines them (``Run
 plan's nodes t_k and adds ``K_k (x(t_k) - x_k)`` to the feedforward for that interval; a
 control delay shifts the whole command signal (before it arrives the crane is held with the
 static holding controls, as it was before the start); saturation clips the applied controls to
-the bounds.
+the bounds. The fine steps between two decisions of the controller run in one call of the
+compiled step accumulated over them (``plant_run``): the same step on the same numbers as one
+call per step, without the per-call cost.
 
 The executed motion is judged on the fine grid with the definitions of
 :mod:`kbplan.ocp.evaluate`, the plan's: every part's clearance from every obstacle verified by
@@ -160,6 +162,42 @@ def plant_step_forced() -> ca.Function:
     return compile_functions("kbplan_plant_forced", [fn])["plant_step_forced"]
 
 
+@cache
+def _plant_run(steps: int) -> ca.Function:
+    """``steps`` plant steps in one call: ``plant_step`` accumulated (``mapaccum``), so the
+    same compiled step runs on the same numbers as a Python loop, without its per-call cost
+    (about 0.3 ms against 0.02 ms for the step itself)."""
+    return plant_step().mapaccum(f"plant_run_{steps}", steps)
+
+
+def plant_run(x: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarray,
+              c: np.ndarray) -> np.ndarray:
+    """The states (m, 20) after each of m = len(Ua) plant steps from x, step i with the
+    control linear from Ua[i] to Ub[i] (m, 4): bit for bit the states of m calls of
+    ``plant_step``."""
+    out = _plant_run(len(Ua))(x, np.asarray(Ua, dtype=float).T, np.asarray(Ub, dtype=float).T,
+                             p, c)
+    return np.asarray(out).T
+
+
+@cache
+def _plant_intervals(steps: int, intervals: int) -> ca.Function:
+    """``intervals`` independent runs of ``steps`` plant steps each, in one call."""
+    return _plant_run(steps).map(intervals)
+
+
+def plant_intervals(X0: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarray,
+                    c: np.ndarray) -> np.ndarray:
+    """From each start X0[k] (K, 20), the states after each of the m plant steps of its
+    interval, step i with the control linear from Ua[k, i] to Ub[k, i] (K, m, 4): (K, m, 20),
+    bit for bit those of ``plant_step`` called step by step."""
+    K, m = Ua.shape[:2]
+    f = _plant_intervals(m, K)
+    out = f(np.asarray(X0, dtype=float).T, np.asarray(Ua, dtype=float).reshape(K * m, -1).T,
+            np.asarray(Ub, dtype=float).reshape(K * m, -1).T, p, c)
+    return np.asarray(out).T.reshape(K, m, -1)
+
+
 def plant_parameters(problem: Problem, mass_scale: float = 1.0,
                      cable_scale: float = 1.0) -> np.ndarray:
     """The crane parameter vector of the perturbed plant."""
@@ -169,9 +207,13 @@ def plant_parameters(problem: Problem, mass_scale: float = 1.0,
     return p
 
 
+@cache
+def _mapped(name: str, n: int) -> ca.Function:
+    return _basic_functions()[name].map(n)
+
+
 def _points(name: str, Q: np.ndarray, p: np.ndarray) -> np.ndarray:
-    f = _basic_functions()[name].map(len(Q))
-    return np.asarray(f(Q.T, p)).T
+    return np.asarray(_mapped(name, len(Q))(Q.T, p)).T
 
 
 def _reference(run: Run, hold: str, N: int) -> np.ndarray:
@@ -213,7 +255,6 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
 
     p = plant_parameters(problem, s.mass_scale, s.cable_scale)
     c = np.array([s.dt, *problem.model.xi])
-    step = plant_step()
     lo = np.asarray(problem.scenario.bounds.u_min, dtype=float)
     hi = np.asarray(problem.scenario.bounds.u_max, dtype=float)
     u_before = np.asarray(problem.u_hold, dtype=float)
@@ -237,10 +278,9 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
         """The controller's state estimate for node k, from the plant state at index i: the
         measurement, or (predict) the nominal model run on to k n under the committed
         commands."""
-        x = X[i]
-        for j in range(i, k * n):
-            x = np.asarray(step(x, cmd_a[j], cmd_b[j], nominal, c)).ravel()
-        return x
+        if i >= k * n:
+            return X[i]
+        return plant_run(X[i], cmd_a[i:k * n], cmd_b[i:k * n], nominal, c)[-1]
 
     def commit(k: int, xk: np.ndarray) -> None:
         nonlocal u_cmd
@@ -262,27 +302,37 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
             else:
                 seg = np.repeat(seg, n + 1, axis=0)
         i0 = k * n + shift
-        for j in range(n):
-            if 0 <= i0 + j < M:
-                cmd_a[i0 + j], cmd_b[i0 + j] = seg[j], seg[j + 1]
+        a0, a1 = max(i0, 0), min(i0 + n, M)
+        if a1 > a0:
+            cmd_a[a0:a1], cmd_b[a0:a1] = seg[a0 - i0:a1 - i0], seg[a0 - i0 + 1:a1 - i0 + 1]
 
     ub = u_before
     k_next = 0
-    for i in range(M):
+    i = 0
+    while i < M:
         while k_next < N and decide[k_next] == i:
             commit(k_next, measured(k_next, i) if s.predict else X[i])
             k_next += 1
-        ua, ub = cmd_a[i], cmd_b[i]
+        # the steps up to the next decision in one call: their commands are all committed
+        j = decide[k_next] if k_next < N else M
+        ua, ub_ = cmd_a[i:j], cmd_b[i:j]
         if s.saturate:
-            ca_, cb_ = np.clip(ua, lo, hi), np.clip(ub, lo, hi)
-            clipped += int(np.any(ca_ != ua))
-            ua, ub = ca_, cb_
-        Uapp[i] = ua
-        X[i + 1] = np.asarray(step(X[i], ua, ub, p, c)).ravel()
-        if not np.all(np.isfinite(X[i + 1])):
-            X[i + 1:] = np.nan
-            Uapp[i + 1:] = np.nan
+            ca_, cb_ = np.clip(ua, lo, hi), np.clip(ub_, lo, hi)
+            hit = np.any(ca_ != ua, axis=1)
+            ua, ub_ = ca_, cb_
+        Xs = plant_run(X[i], ua, ub_, p, c)
+        bad = ~np.all(np.isfinite(Xs), axis=1)
+        m = int(np.argmax(bad)) + 1 if bad.any() else j - i  # the steps that count
+        if s.saturate:
+            clipped += int(hit[:m].sum())
+        Uapp[i:i + m] = ua[:m]
+        X[i + 1:i + m + 1] = Xs[:m]
+        ub = ub_[m - 1]
+        if bad.any():  # diverged at step i + m - 1: nothing after it is a state
+            X[i + m:] = np.nan
+            Uapp[i + m:] = np.nan
             break
+        i = j
     Uapp[M] = ub if np.all(np.isfinite(Uapp[M - 1])) else np.nan
 
     t = np.arange(M + 1) * s.dt

@@ -8,7 +8,13 @@ import numpy as np
 
 from kbplan.ocp.evaluate import Run
 from kbplan.ocp.problem import Problem
-from kbplan.sim.execute import SimSettings, Simulation, _points, plant_parameters, plant_step
+from kbplan.sim.execute import (
+    SimSettings,
+    Simulation,
+    _points,
+    plant_intervals,
+    plant_parameters,
+)
 
 
 def verify_settings(problem: Problem) -> list[SimSettings]:
@@ -39,15 +45,13 @@ def model_error(problem: Problem, run: Run, dt: float = 1e-3) -> np.ndarray:
     n = int(round(problem.dt / dt))
     p = plant_parameters(problem)
     c = np.array([problem.dt / n, *problem.model.xi])
-    step = plant_step()
-    ends = np.empty((problem.N, run.x.shape[1]))
-    for k in range(problem.N):
-        x = run.x[k]
-        ua = run.u[k]
-        ub = run.u[k + 1] if run.hold == "foh" else ua
-        for i in range(n):
-            x = np.asarray(step(x, ua + (ub - ua) * i / n, ua + (ub - ua) * (i + 1) / n, p,
-                                c)).ravel()
-        ends[k] = x
+    N = problem.N
+    ua = np.asarray(run.u[:N], dtype=float)[:, None, :]
+    ub = np.asarray(run.u[1:N + 1], dtype=float)[:, None, :] if run.hold == "foh" else ua
+    i = np.arange(n)[None, :, None]
+    # the controls at the start and end of each fine step, as a loop over i would make them
+    Ua = ua + (ub - ua) * i / n
+    Ub = ua + (ub - ua) * (i + 1) / n
+    ends = plant_intervals(run.x[:N], Ua, Ub, p, c)[:, -1]
     pay = _points("payload", ends[:, :10], p)
     return np.linalg.norm(pay - run.payload[1:], axis=1)
