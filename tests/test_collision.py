@@ -242,3 +242,65 @@ def test_big_sphere_on_the_path_is_avoided_or_exits_3(tmp_path, whole_crane):
     else:
         assert run.violations and "VIOLATED" in res.output
         assert any(w in res.output for w in ("clearance", "goal missed", "ground"))
+
+
+def test_batched_verification_equals_coal_one_sample_at_a_time():
+    """verify builds every part's frames for all samples at once; the values are those of
+    coal called one sample, part and obstacle at a time with ``_coal_part`` (bit for bit),
+    on a motion that passes through obstacles, with a moving one, the ground (the column's
+    foot not checked) and samples that are not finite."""
+    from kbplan.ocp.verify import part_points, resample, verify
+
+    prob = build_problem(load_scenario("scenarios/moving_obstacle.yaml"))
+    obs = prob.obstacles
+    assert any(o.shape.motion.moves for o in obs) and any(o.is_ground for o in obs)
+    rng = np.random.default_rng(5)
+    t = prob.stage_times()
+    s = np.linspace(0, 1, len(t))[:, None]
+    Q = (prob.x0 + s * (prob.xg - prob.x0))[:, :10] + 0.2 * rng.normal(size=(len(t), 10))
+    Q[7, :] = np.nan
+    parts = obs[0].parts
+    cp = verify(parts, obs, prob.model, t, Q)
+    ts, Qs = resample(t, Q)
+    pts = part_points(prob.model, Qs)
+    ref = np.full(cp.values.shape, np.nan)
+    for k, time in enumerate(ts):
+        for j, n in enumerate(cp.parts):
+            part = parts[n]
+            a, b = pts[part.a][k], None if part.b is None else pts[part.b][k]
+            if not np.isfinite(a).all() or (b is not None and not np.isfinite(b).all()):
+                continue
+            pg, pt = _coal_part(part, a, b)
+            for i, o in enumerate(obs):
+                if o.is_ground and n == "column" and n not in o.kept:
+                    continue
+                og, ot = _coal_obstacle(o.shape, float(time))
+                ref[k, j, i] = coal.distance(pg, pt, og, ot, coal.DistanceRequest(),
+                                             coal.DistanceResult())
+    assert np.isnan(ref).any() and (ref < 0).any()  # unchecked pairs and penetrations
+    np.testing.assert_array_equal(cp.values, ref)
+
+
+def test_batched_part_frames_equal_those_made_one_at_a_time():
+    """The capsules' lengths, rotations and centres for many samples at once, against
+    ``_coal_part`` per sample (bit for bit): random directions, the z axis and its opposite,
+    and a capsule shrunk to a point (a ball)."""
+    from kbplan.crane.collision import Part
+    from kbplan.ocp.verify import _part_frames
+
+    rng = np.random.default_rng(8)
+    a = rng.normal(size=(40, 3))
+    d = rng.normal(size=(40, 3))
+    d[0], d[1], d[2], d[3] = [0, 0, 2.0], [0, 0, -3.0], [0, 0, 0], [1e-14, 0, 1.0]
+    b = a + d
+    part = Part("p", "a", "b", 0.3)
+    L, R, centre = _part_frames(part, a, b)
+    for k in range(len(a)):
+        pg, pt = _coal_part(part, a[k], b[k])
+        if isinstance(pg, coal.Capsule):
+            assert pg.halfLength == L[k] / 2 and L[k] > 0
+        else:
+            assert L[k] == 0
+        np.testing.assert_array_equal(R[k], pt.getRotation())
+        np.testing.assert_array_equal(centre[k], pt.getTranslation())
+    assert L[2] == 0 and (L > 0).sum() == len(a) - 1

@@ -70,13 +70,45 @@ def _coal_obstacle(shape: Shape, time: float):
 
 def _align_z(d: np.ndarray) -> np.ndarray:
     """A rotation taking the z axis to the unit vector d."""
+    return _align_z_many(np.asarray(d, dtype=float)[None])[0]
+
+
+def _align_z_many(D: np.ndarray) -> np.ndarray:
+    """Rotations (n, 3, 3) taking the z axis to the unit vectors D (n, 3): R = I + s K +
+    (1 - c) K^2, K the cross-product matrix of z x d / s, s = |z x d|, c = z . d (a half
+    turn about x where d is (anti)parallel to z); row by row the same operations as one
+    vector at a time, so the same bits."""
     z = np.array([0.0, 0.0, 1.0])
-    v = np.cross(z, d)
-    s, c = np.linalg.norm(v), float(z @ d)
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s
-    return np.eye(3) + s * K + (1 - c) * (K @ K)
+    V = np.cross(z, D)
+    S = np.sqrt(V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2])
+    C = D @ z
+    K = np.zeros((len(D), 3, 3))
+    K[:, 0, 1], K[:, 0, 2] = -V[:, 2], V[:, 1]
+    K[:, 1, 0], K[:, 1, 2] = V[:, 2], -V[:, 0]
+    K[:, 2, 0], K[:, 2, 1] = -V[:, 1], V[:, 0]
+    small = S < 1e-12
+    Ss = np.where(small, 1.0, S)[:, None, None]
+    K = K / Ss
+    R = np.eye(3)[None] + Ss * K + (1 - C)[:, None, None] * (K @ K)
+    R[small] = np.where((C[small] > 0)[:, None, None], np.eye(3), np.diag([1.0, -1.0, -1.0]))
+    return R
+
+
+def _part_frames(part: Part, a: np.ndarray, b: np.ndarray | None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For every sample of a part's points a, b (n, 3): its capsule's length (0: a ball),
+    rotation (n, 3, 3) and centre (n, 3), as ``_coal_part`` makes them one at a time."""
+    n = len(a)
+    if b is None:
+        return np.zeros(n), np.broadcast_to(np.eye(3), (n, 3, 3)), a
+    d = b - a
+    L = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+    cap = L >= 1e-9
+    R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    if cap.any():
+        R[cap] = _align_z_many(d[cap] / L[cap, None])
+    centre = np.where(cap[:, None], (a + b) / 2, a)
+    return np.where(cap, L, 0.0), R, centre
 
 
 def _coal_part(part: Part, a: np.ndarray, b: np.ndarray | None):
@@ -116,19 +148,30 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
     skip = [[o.is_ground and n in GROUND_EXEMPT and n not in o.kept for n in names]
             for o in obstacles]
     static = [None if o.shape.motion.moves else _coal_obstacle(o.shape, 0.0) for o in obstacles]
+    # every part's capsule frames at every sample in one go (numpy), then coal per sample
+    frames = []
+    for n in names:
+        part = parts[n]
+        a = pts[part.a]
+        b = None if part.b is None else pts[part.b]
+        ok = np.all(np.isfinite(a), axis=1)
+        if b is not None:
+            ok &= np.all(np.isfinite(b), axis=1)
+        L, R, centre = _part_frames(part, np.where(ok[:, None], a, 0.0),
+                                    None if b is None else np.where(ok[:, None], b, 0.0))
+        frames.append((part.radius, ok, L.tolist(), R, centre))
+    checked = [[i for i in range(len(obstacles)) if not skip[i][j]] for j in range(len(names))]
+    res = coal.DistanceResult()
     for s, time in enumerate(ts):
         geo = [g if g is not None else _coal_obstacle(o.shape, float(time))
                for g, o in zip(static, obstacles, strict=True)]
-        for j, n in enumerate(names):
-            part = parts[n]
-            a = pts[part.a][s]
-            b = None if part.b is None else pts[part.b][s]
-            if not np.all(np.isfinite(a)) or (b is not None and not np.all(np.isfinite(b))):
+        for j, (radius, ok, L, R, centre) in enumerate(frames):
+            if not ok[s]:
                 continue
-            pg, pt = _coal_part(part, a, b)
-            for i, (og, ot) in enumerate(geo):
-                if skip[i][j]:
-                    continue
-                res = coal.DistanceResult()
+            pg = coal.Capsule(radius, L[s]) if L[s] else coal.Sphere(radius)
+            pt = coal.Transform3s(R[s], centre[s])
+            for i in checked[j]:
+                og, ot = geo[i]
+                res.clear()
                 out[s, j, i] = coal.distance(pg, pt, og, ot, req, res)
     return PartClearance(ts, out, names, tuple(o.name for o in obstacles))
