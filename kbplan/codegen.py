@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable, Hashable
 from pathlib import Path
 
 import casadi as ca
@@ -26,7 +27,9 @@ import casadi as ca
 #: -march=x86-64 keeps FMA contraction out, so the numbers do not depend on the machine
 CFLAGS = ("-O1", "-fPIC", "-shared", "-march=x86-64", "-fno-math-errno")
 _loaded: dict[str, dict[str, ca.Function]] = {}
-stats: dict[str, float] = {"compile_s": 0.0, "codegen_s": 0.0, "compiled": 0, "loaded": 0}
+_memo: dict[tuple, dict[str, ca.Function]] = {}
+stats: dict[str, float] = {"compile_s": 0.0, "codegen_s": 0.0, "compiled": 0, "loaded": 0,
+                           "memo_hits": 0, "memo_misses": 0}
 
 
 def cache_dir() -> Path:
@@ -82,3 +85,23 @@ def compile_functions(tag: str, functions: list[ca.Function]) -> dict[str, ca.Fu
     compiled = {f.name(): ca.external(f.name(), str(lib)) for f in functions}
     _loaded[key] = compiled
     return compiled
+
+
+def compiled_once(tag: str, key: Hashable,
+                  build: Callable[[], list[ca.Function]]) -> dict[str, ca.Function]:
+    """``compile_functions(tag, build())``, remembered in this process under ``key``: a second
+    problem of the same structure gets the same compiled functions without building its
+    graphs or generating code (which takes longer than finding the library in the cache).
+
+    ``key`` must name everything the generated code depends on (every number baked into the
+    graphs included); the compiler, its flags and the cache folder are added here, so a test
+    that switches them gets its own entry.
+    """
+    full = (tag, key, compiler(), CFLAGS, str(cache_dir()))
+    hit = _memo.get(full)
+    if hit is None:
+        stats["memo_misses"] += 1
+        hit = _memo[full] = compile_functions(tag, build())
+    else:
+        stats["memo_hits"] += 1
+    return hit

@@ -29,7 +29,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from kbplan.codegen import compile_functions
+from kbplan.codegen import compiled_once
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import CraneModel, _dynamics, compiled_steps, foh_step_functions
 from kbplan.ocp.constraints import (
@@ -43,6 +43,9 @@ from kbplan.ocp.constraints import (
 from kbplan.ocp.scenario import Scenario, crane_model, pose_state
 
 __all__ = ["BOUNDED_STATES", "Problem", "build_problem"]
+
+#: the symbolic functions of every problem structure built in this process, by ``code_key``
+_SYMBOLIC: dict[tuple, dict[str, ca.Function]] = {}
 
 
 def relaxed_log_barrier(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
@@ -232,14 +235,39 @@ class Problem:
         return {}
 
     @cached_property
+    def code_key(self) -> tuple:
+        """Everything the generated cost and constraint code depends on: the hold (the
+        state's size), the layout of w, each constraint's kind, structure, flags and the size
+        of its numbers (an obstacle's kept parts, their points and pieces, its shape), the
+        sub-samples, and the one scenario number baked into the graphs, the rate scale of
+        first-order hold. Two problems with equal keys share their built and compiled
+        functions (``kbplan.codegen.compiled_once``); every other number is an input (w)."""
+        cons = []
+        for c in self.constraints:
+            k: tuple = (type(c).__name__, c.structure(), c.planned, c.terminal, c.subsampled,
+                        c.saturate, c.params().size)
+            if isinstance(c, Obstacle):
+                k += (type(c.shape).__name__, c.shape.structure(), tuple(c.kept),
+                      tuple((c.parts[n].a, c.parts[n].b, c.pieces[n]) for n in c.kept))
+            cons.append(k)
+        slots = tuple((n, s.start, s.stop) for n, s in self.layout.slots.items())
+        rate = tuple(np.asarray(self.v_scale, dtype=float).tolist()) if self.foh else None
+        return (self.hold, self.nx, slots, tuple(cons), SUBSAMPLES, rate)
+
+    @cached_property
     def symbolic(self) -> dict[str, ca.Function]:
-        return _build_symbolic(self)
+        hit = _SYMBOLIC.get(self.code_key)
+        if hit is None:
+            hit = _SYMBOLIC[self.code_key] = _build_symbolic(self)
+        return hit
 
     @cached_property
     def compiled(self) -> dict[str, ca.Function]:
-        s = self.symbolic
-        return compile_functions(self.cache_tag("kbplan_cost"), [
-            s["stage_derivs"], s["terminal_derivs"], s["stage"], s["terminal"]])
+        def build() -> list[ca.Function]:
+            s = self.symbolic
+            return [s["stage_derivs"], s["terminal_derivs"], s["stage"], s["terminal"]]
+
+        return compiled_once(self.cache_tag("kbplan_cost"), self.code_key, build)
 
     def cache_tag(self, prefix: str) -> str:
         """A readable file name for compiled code of this problem's structure (the cache is

@@ -36,7 +36,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from kbplan.codegen import compile_functions
+from kbplan.codegen import compiled_once
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import _dynamics
 from kbplan.ocp.evaluate import Run, make_run
@@ -310,8 +310,10 @@ def _iteration_function(prob: Problem) -> _Buffered:
     assert all(sd.sparsity_out(i).is_dense() for i in (3, 4, 5))
     if "backward" not in prob.step_cache:  # independent of N: shared by horizon copies
         tag = "kbplan_ddp_backward" + ("" if nx == sym.NX else f"_nx{nx}")
-        prob.step_cache["backward"] = compile_functions(
-            tag, [_backward_step_function(patterns, nx, nu)])
+        # the patterns are those of the planner's step: fixed by its integrator and hold
+        prob.step_cache["backward"] = compiled_once(
+            tag, (prob.dynamics_tag, nx, nu),
+            lambda: [_backward_step_function(patterns, nx, nu)])
     bstep = prob.step_cache["backward"]
     bw = bstep["ddp_backward_step"].mapaccum("backward", N, 2)
     Xr = ca.MX.sym("Xr", nx, N)
@@ -331,7 +333,13 @@ def _iteration_function(prob: Problem) -> _Buffered:
 
 def _rollout_step_library(prob: Problem) -> dict[str, ca.Function]:
     """The compiled feedback step and terminal info of ``_rollout_function`` (independent of
-    N: built once per problem and shared by its horizon copies)."""
+    N: built once per problem structure, ``code_key``, and shared by its horizon copies)."""
+    return compiled_once(prob.cache_tag(f"kbplan_roll_{prob.dynamics_tag}"),
+                         (prob.code_key, prob.dynamics_tag, len(prob.step_c)),
+                         lambda: _rollout_step_functions(prob))
+
+
+def _rollout_step_functions(prob: Problem) -> list[ca.Function]:
     nx, nu = prob.nx, prob.nv
     dyn = _dynamics()
     sg = prob.symbolic
@@ -357,7 +365,7 @@ def _rollout_step_library(prob: Problem) -> dict[str, ca.Function]:
     lf, lfnb = sg["terminal"](x, ws, ts)
     tinfo = ca.Function("ddp_terminal_info", [x, ws, ts], [
         ca.vertcat(lf, lfnb, ca.mmin(sg["g_state"](x, ws, ts)), phi_norm(x[:10], ps))])
-    return compile_functions(prob.cache_tag(f"kbplan_roll_{prob.dynamics_tag}"), [fb, tinfo])
+    return [fb, tinfo]
 
 
 def _rollout_function(prob: Problem) -> _Buffered:

@@ -1,0 +1,117 @@
+"""The in-process memo of built and compiled functions (``kbplan.codegen.compiled_once``,
+``Problem.code_key``): a second problem of the same structure does no code generation and
+plans exactly as a fresh build would; a structural difference gets its own functions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kbplan import codegen
+from kbplan.ocp import problem as problem_module
+from kbplan.ocp.problem import build_problem
+from kbplan.ocp.scenario import load_scenario
+from kbplan.solvers.ddp import DDPSolver, _rollout_step_library
+from kbplan.solvers.ddp import solve as ddp_solve
+
+STATIC = "scenarios/paper_static_obstacles.yaml"
+#: runtime numbers only: goal, an obstacle, weights, the barrier, bounds, the crane's payload
+RUNTIME = ["task.goal.payload[0]=-4.5", "obstacles.spheres[0].center[1]=9.0",
+           "obstacles.spheres[1].radius=0.8", "weights.R=[0.2, 0.2, 0.2, 0.2]",
+           "barrier.omega=0.2", "bounds.phi_max_deg=12", "crane.overrides.payload.mass=900"]
+
+
+def fresh() -> None:
+    """Forget every remembered function (the on-disk cache stays)."""
+    codegen._memo.clear()
+    codegen._loaded.clear()
+    problem_module._SYMBOLIC.clear()
+
+
+def values(prob, rng: np.random.Generator) -> list[np.ndarray]:
+    """The compiled cost and derivative functions at random points, with the problem's w."""
+    c = prob.compiled
+    out = []
+    for _ in range(3):
+        x = prob.x0 + rng.normal(size=prob.nx) * 0.05
+        v = rng.normal(size=4) * 0.1
+        out += [np.asarray(o) for o in c["stage_derivs"](x, v, prob.w, 0.7)]
+        out += [np.asarray(o) for o in c["terminal_derivs"](x, prob.w, 5.0)]
+    return out
+
+
+def test_same_structure_shares_functions_and_gives_fresh_numbers() -> None:
+    fresh()
+    a = build_problem(load_scenario(STATIC))
+    DDPSolver(a)
+    misses, dumped = codegen.stats["memo_misses"], codegen.stats["codegen_s"]
+    b = build_problem(load_scenario(STATIC, RUNTIME))
+    assert b.code_key == a.code_key and not np.array_equal(b.w, a.w)
+    DDPSolver(b)
+    # nothing built or generated for the second problem: the same objects
+    assert codegen.stats["memo_misses"] == misses and codegen.stats["codegen_s"] == dumped
+    assert b.compiled is a.compiled and b.symbolic is a.symbolic
+    assert _rollout_step_library(b) is _rollout_step_library(a)
+    run_shared = ddp_solve(b)
+    vals_shared = values(b, np.random.default_rng(1))
+    fresh()  # the same problem built from nothing
+    c = build_problem(load_scenario(STATIC, RUNTIME))
+    run_fresh = ddp_solve(c)
+    assert c.compiled is not b.compiled
+    assert codegen.stats["memo_misses"] > misses
+    for x, y in zip(vals_shared, values(c, np.random.default_rng(1)), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert run_shared.iterations == run_fresh.iterations > 1
+    np.testing.assert_array_equal(run_shared.x, run_fresh.x)
+    np.testing.assert_array_equal(run_shared.u, run_fresh.u)
+    assert run_shared.metrics == run_fresh.metrics
+
+
+@pytest.mark.parametrize(("override", "same"), [
+    ("bounds.u_min=[-1e6, -1e6, -1e6, -1e6]", True),  # a runtime bound
+    ("crane.overrides.collision.outer_boom=0.4", True),  # a part's radius (a number of w)
+    ("obstacles.spheres[0].avoid=false", False),  # a constraint no longer planned
+    ("obstacles.spheres[0].parts=[payload, cable]", False),  # another part kept
+    ("task.hold=foh", False),  # the state grows
+    ("weights.preset=smooth", False),  # more slots in w, another cost
+])
+def test_a_structural_difference_is_another_key(override: str, same: bool) -> None:
+    a = build_problem(load_scenario(STATIC))
+    b = build_problem(load_scenario(STATIC, [override]))
+    assert (b.code_key == a.code_key) == same
+
+
+def test_compiled_once_builds_once_per_key(tmp_path, monkeypatch) -> None:
+    import casadi as ca
+
+    monkeypatch.setenv("KBPLAN_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 2)
+    built = []
+
+    def build(k: float):
+        def make() -> list:
+            built.append(k)
+            return [ca.Function("f", [x], [k * x])]
+        return make
+
+    f1 = codegen.compiled_once("memo_test", ("k", 2.0), build(2.0))
+    f2 = codegen.compiled_once("memo_test", ("k", 2.0), build(2.0))
+    f3 = codegen.compiled_once("memo_test", ("k", 3.0), build(3.0))
+    assert f1 is f2 and f3 is not f1 and built == [2.0, 3.0]
+    assert float(f1["f"]([1.0, 2.0])[1]) == 4.0 and float(f3["f"]([1.0, 2.0])[1]) == 6.0
+    monkeypatch.setenv("KBPLAN_CACHE", str(tmp_path / "other"))  # another cache: rebuilt
+    codegen.compiled_once("memo_test", ("k", 2.0), build(2.0))
+    assert built == [2.0, 3.0, 2.0]
+
+
+def test_the_rate_scale_baked_into_the_code_is_in_the_key() -> None:
+    """With first-order hold the rates are scaled by a scenario number inside the graphs
+    (``rate = v * v_scale``): another rate limit is another key; the same one is shared."""
+    base = ["task.hold=foh", "bounds.u_rate_max=[2e5, 2e6, 2e6, 2e6]"]
+    a = build_problem(load_scenario(STATIC, base))
+    b = build_problem(load_scenario(STATIC, [*base, "task.goal.payload[0]=-4.5"]))
+    c = build_problem(load_scenario(STATIC, ["task.hold=foh",
+                                             "bounds.u_rate_max=[3e5, 2e6, 2e6, 2e6]"]))
+    assert a.code_key == b.code_key
+    assert c.code_key != a.code_key
+    assert not np.array_equal(c.v_scale, a.v_scale)
