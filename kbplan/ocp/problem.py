@@ -46,6 +46,16 @@ __all__ = ["BOUNDED_STATES", "Problem", "build_problem"]
 
 #: the symbolic functions of every problem structure built in this process, by ``code_key``
 _SYMBOLIC: dict[tuple, dict[str, ca.Function]] = {}
+_MAPPED: dict[tuple[int, int], tuple[ca.Function, ca.Function]] = {}
+
+
+def _mapped(f: ca.Function, n: int) -> ca.Function:
+    """``f.map(n)``, kept for the process by the function's identity (the entry holds f, so
+    its id cannot be reused by another function)."""
+    key = (id(f), n)
+    if key not in _MAPPED:
+        _MAPPED[key] = (f, f.map(n))
+    return _MAPPED[key][1]
 
 
 def relaxed_log_barrier(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
@@ -283,7 +293,10 @@ class Problem:
         f = self.symbolic
         X, Vn = self.decisions(X, U)
         t = self.stage_times()
-        s = sum(float(f["stage"](X[k], Vn[k], self.w, t[k])[1]) for k in range(self.N))
+        # every stage in one call of the mapped function, summed in stage order as before
+        stage = np.asarray(_mapped(f["stage"], self.N)(X[:self.N].T, Vn[:self.N].T, self.w,
+                                                        t[None, :self.N])[1]).ravel()
+        s = sum(float(v) for v in stage)
         return s + float(f["terminal"](X[self.N], self.w, t[self.N])[1])
 
     def clearance(self, P: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
