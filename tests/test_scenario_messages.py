@@ -137,3 +137,39 @@ def test_long_euler_horizon_diverges_and_the_message_says_what_helps() -> None:
             assert "task.integrator: rk4" in msg and "task.dt" in msg
     assert not ends["euler"] < 1e3  # nan, inf or huge
     assert ends["rk4"] < 1.0  # bounded (0.09 measured): RK4 stays near the rest state
+
+
+def test_the_fast_yaml_parser_reads_what_the_python_one_reads() -> None:
+    """libyaml's parser (when PyYAML has it) gives the same data for every shipped file, and
+    a document it refuses gets the pure-Python loader's message (duplicate key, its line)."""
+    import pickle
+
+    from kbplan.ocp import scenario as S
+
+    if S._CLoader is None:
+        pytest.skip("PyYAML without libyaml")
+    files = sorted(ROOT.glob("scenarios/**/*.yaml"))
+    assert len(files) > 10
+    for f in files:
+        text = f.read_text()
+        assert pickle.dumps(S._load_with(S._CLoader, text)) == \
+            pickle.dumps(S._load_with(S._Loader, text)), f
+    with pytest.raises(ScenarioError, match="duplicate key 'a' .first given at line 1"):
+        S.parse_yaml("a: 1\nb: 2\na: 3\n", "<dup>")
+
+
+def test_the_fast_yaml_emitter_writes_what_the_python_one_writes() -> None:
+    """A resolved scenario's text (what a sweep case's hash is of) is the same from libyaml's
+    emitter as from PyYAML's pure-Python safe dumper, for every shipped scenario and the
+    cases of every shipped sweep."""
+    from kbplan.ocp.scenario import loads_scenario
+    from kbplan.sweep import load_sweep
+
+    scs = [load_scenario(f) for f in sorted(ROOT.glob("scenarios/*.yaml"))]
+    for f in sorted(ROOT.glob("scenarios/sweeps/*.yaml")):
+        scs += [loads_scenario(c.scenario_yaml) for c in load_sweep(f).valid[:30]]
+    assert len(scs) > 40
+    for sc in scs:
+        data = sc.model_dump(mode="json")
+        data["crane"] = {"inline": sc.crane_params.model_dump(mode="json")}
+        assert sc.to_yaml() == yaml.safe_dump(data, sort_keys=False)

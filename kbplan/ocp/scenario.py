@@ -365,7 +365,7 @@ class Scenario(_Strict):
         """The fully resolved scenario (the crane written out in full) as YAML text."""
         data = self.model_dump(mode="json")
         data["crane"] = {"inline": self.crane_params.model_dump(mode="json")}
-        return yaml.safe_dump(data, sort_keys=False)
+        return yaml.dump(data, Dumper=_DUMPER, sort_keys=False)
 
 
 def _fmt_value(v: Any) -> str:
@@ -478,8 +478,8 @@ def read_yaml(path: Path) -> Any:
     return parse_yaml(text, str(path))
 
 
-class _Loader(yaml.SafeLoader):
-    """The safe loader, refusing duplicate keys (YAML would silently keep the last one)."""
+class _NoDuplicateKeys:
+    """Refuses duplicate keys (YAML would silently keep the last one)."""
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
         seen: dict[Any, yaml.Mark] = {}
@@ -496,7 +496,22 @@ class _Loader(yaml.SafeLoader):
                     "while constructing a mapping", node.start_mark,
                     f"duplicate key {key!r} (first given at line {first.line + 1})",
                     key_node.start_mark)
-        return super().construct_mapping(node, deep=deep)
+        return super().construct_mapping(node, deep=deep)  # type: ignore[misc]
+
+
+class _Loader(_NoDuplicateKeys, yaml.SafeLoader):
+    """The safe loader, refusing duplicate keys."""
+
+
+#: libyaml's emitter where PyYAML has it: the same text as the pure-Python safe dumper
+#: (tested on every shipped scenario and sweep case; a sweep case's hash is of this text),
+#: five times faster
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+#: the same with libyaml's parser (ten times faster) where PyYAML has it; a document it
+#: refuses is read again by the pure-Python loader, whose messages the errors quote
+_CLoader = (type("_CLoader", (_NoDuplicateKeys, yaml.CSafeLoader), {})
+            if getattr(yaml, "__with_libyaml__", False) else None)
 
 
 def _expanded_size(node: yaml.Node, memo: dict[int, int], active: set[int]) -> int:
@@ -520,7 +535,16 @@ def _expanded_size(node: yaml.Node, memo: dict[int, int], active: set[int]) -> i
 
 
 def _load_yaml(text: str) -> Any:
-    loader = _Loader(text)
+    if _CLoader is not None:
+        try:
+            return _load_with(_CLoader, text)
+        except (yaml.YAMLError, RecursionError):
+            pass  # read again below, for the pure-Python loader's message
+    return _load_with(_Loader, text)
+
+
+def _load_with(loader_class: type, text: str) -> Any:
+    loader = loader_class(text)
     try:
         node = loader.get_single_node()
         if node is None:
