@@ -388,6 +388,11 @@ def mpc_timing(path: str = STATIC) -> None:
               f"{err.fmt('cm', load=False)}")
 
 
+#: the time columns of a sweep row the bench splits a case's cost with
+TIMES = ("setup_time_s", "solve_time_s", "backend_time_s", "execute_time_s", "verify_time_s",
+         "case_time_s")
+
+
 def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
                      workers: int = 2) -> None:
     """The first ``n`` cases of a sweep: an in-process loop of the case function against
@@ -435,24 +440,42 @@ def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
     t_loop = summarize([s.values[0] for s in loops], load=load)
     rows = [r for s in loops for r in s.results[0]]
     n_rows = len(rows) // len(loops)
-    plan = summarize([r["setup_time_s"] + r["solve_time_s"] for r in rows], load=load)
-    solve = summarize([r["solve_time_s"] for r in rows], load=load)
-    execute = summarize([r["execute_time_s"] for r in rows], load=load)
-    case = summarize([r["case_time_s"] for r in rows], load=load)
+
+    def per_case(rs: list[dict], f: Callable[[dict], float]) -> Spread:
+        return summarize([f({k: float(r[k]) for k in TIMES}) for r in rs
+                          if all(k in r for k in TIMES)])
+
+    def ms(x: Spread) -> str:
+        return x.fmt("ms", 0, load=False)
+
+    # everything a case costs beyond the backend's solve, apart from the executions it asks
+    # for (verify cases); its parts: setup (problem, backend), the run's checks (metrics,
+    # coal), the model error, the rest (scenario text, result file, row)
+    solve = per_case(rows, lambda r: r["solve_time_s"])
+    verify = per_case(rows, lambda r: r["verify_time_s"])
+    over = per_case(rows, lambda r: r["case_time_s"] - r["solve_time_s"] - r["verify_time_s"])
+    setup = per_case(rows, lambda r: r["setup_time_s"])
+    checks = per_case(rows, lambda r: r["backend_time_s"] - r["setup_time_s"]
+                      - r["solve_time_s"])
+    merr = per_case(rows, lambda r: r["execute_time_s"] - r["verify_time_s"])
+    rest = per_case(rows, lambda r: r["case_time_s"] - r["backend_time_s"]
+                    - r["execute_time_s"])
     print(f"  in-process loop: {t_loop.fmt('s')}, "
           f"{summarize([n_rows / t for t in t_loop.values]).fmt('cases/s', load=False)}")
-    print(f"  per case (over all cases and runs): plan {plan.fmt(load=False)} (solve "
-          f"{solve.fmt(load=False)}), execution (model error, verify) "
-          f"{execute.fmt(load=False)}, whole case function {case.fmt(load=False)}")
+    print(f"  per case (over all cases and runs, medians): solve {ms(solve)}; verify cases "
+          f"executed {ms(verify)}; overhead beyond the solve and the verify cases "
+          f"{ms(over)} (target <= 50 ms): setup {ms(setup)}, the run's checks (metrics, "
+          f"coal) {ms(checks)}, model error {ms(merr)}, scenario text, result file and row "
+          f"{ms(rest)}")
     t_sweep = summarize([s[0] for s in sweeps], load=load)
     t_all = summarize([s[1] for s in sweeps], load=load)
     warm = summarize([s[2] for s in sweeps], load=load)
-    srows = [r for s in sweeps for r in s[3]]
     n_srows = len(sweeps[0][3])
-    sw_plan = summarize([float(r["setup_time_s"]) + float(r["solve_time_s"])
-                         + float(r["execute_time_s"]) for r in srows])
-    sw_case = summarize([float(r["case_time_s"]) for r in srows])
-    per_case = t_sweep.scaled(workers / n_srows)
+    srows = [r for s in sweeps for r in s[3] if r.get("verify_time_s")]  # planned cases
+    sw_solve = statistics.mean(float(r["solve_time_s"]) for r in srows)
+    sw_verify = statistics.mean(float(r["verify_time_s"]) for r in srows)
+    sw_case = statistics.mean(float(r["case_time_s"]) for r in srows)
+    worker_case = t_sweep.scaled(workers / n_srows)
     rate = summarize([n_srows / t for t in t_sweep.values])
     print(f"  kbplan sweep, {workers} workers: {t_sweep.fmt('s')} from the first submission to "
           f"the last row, {rate.fmt('cases/s', load=False)}; "
@@ -462,13 +485,12 @@ def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
     ratio = summarize([a / b for a, b in zip(t_loop.values, t_sweep.values, strict=True)])
     print(f"  throughput: {ratio.fmt('x', load=False)} the in-process loop (target >= 1.7x)")
     # wall x workers / cases is a mean per case: set it against the cases' means
-    pc, sp, sc = (per_case.median, statistics.mean(sw_plan.values),
-                  statistics.mean(sw_case.values))
-    print(f"  per case on a worker: plan + execution {sw_plan.fmt(load=False)}, case function "
-          f"{sw_case.fmt(load=False)}; worker time per case (wall x workers / cases) "
-          f"{per_case.fmt(load=False)}: {1e3 * (pc - sp):.0f} ms beyond the solve "
-          f"(target <= 50 ms): {1e3 * (sc - sp):.0f} ms in the case function (scenario text, "
-          f"result, HDF5 bytes) and {1e3 * (pc - sc):.0f} ms Dask and the table (means)")
+    wc = worker_case.median
+    print(f"  per case on a worker (means): solve {1e3 * sw_solve:.0f} ms, verify cases "
+          f"executed {1e3 * sw_verify:.0f} ms; worker time per case (wall x workers / cases) "
+          f"{worker_case.fmt('ms', 0, load=False)}: overhead beyond the solve and "
+          f"the verify cases {1e3 * (wc - sw_solve - sw_verify):.0f} ms (target <= 50 ms), of "
+          f"which {1e3 * (wc - sw_case):.0f} ms Dask and the table")
     # on a machine shared with other sessions (Linux shares CPU between sessions, not
     # processes), wall times cannot show the speed-up: the CPU time each case costs can
     cl = statistics.median(cpu_loop)

@@ -105,7 +105,9 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
         # what `kbplan solve` does: plan, then execute on the continuous crane (model error,
         # the scenario's verify cases), then the result file with its simulations
         problem = build_problem(loads_scenario(scenario_yaml, "sweep case"))
+        t_backend = time.perf_counter()
         run = run_backend(problem, backend)
+        t_backend = time.perf_counter() - t_backend
         result = make_result(problem, [run])
         t_exec = time.perf_counter()
         sims = execute(result, problem)
@@ -117,7 +119,11 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
             executed = _executed(path, run.name)
             h5 = path.read_bytes()
         row = run_row(run, executed)
+        # what the case asked to be executed (verify cases) apart from the rest of execute
+        # (the model error) and the backend's own time (setup, solve, the Run's checks)
+        row["backend_time_s"] = t_backend
         row["execute_time_s"] = t_exec
+        row["verify_time_s"] = sum(sm.wall_time_s for v in sims.values() for sm in v)
     except KbplanError as err:
         row = {"exit_class": "invalid", "exit_code": 1, "error": str(err)}
     except Exception as err:  # a case that raises is a row, never the end of the sweep
