@@ -256,13 +256,15 @@ def _destination(out: Path, force: bool) -> tuple[Path, Path | None]:
 
 def _clear_figures(folder: Path) -> None:
     """Remove the figures of an overwritten result (every figure format), so no stale figure
-    stays beside the new ones."""
+    stays beside the new ones. (matplotlib, which the figures module imports, only when
+    there is such a folder: its import alone took longer than a whole plan.)"""
+    if not folder.is_dir():
+        return
     from kbplan.io.plots import FORMATS
 
-    if folder.is_dir():
-        for f in folder.iterdir():
-            if f.is_file() and f.suffix.lstrip(".") in FORMATS:
-                f.unlink()
+    for f in folder.iterdir():
+        if f.is_file() and f.suffix.lstrip(".") in FORMATS:
+            f.unlink()
 
 
 def _finish(result: Result, out: Path, plots: bool, fmt: str, reference: Path | None,
