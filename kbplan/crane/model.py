@@ -172,7 +172,9 @@ def foh_step_functions(integrator: str, substeps: int = 1) -> tuple[ca.Function,
                                 lambda s: du0 + (s * dt) * dr, nw, dx_dw, ps, xi, dt)
     unn = un + dt * rs / us
     zn = ca.vertcat(xn, unn)
-    dun = ca.horzcat(ca.SX.zeros(nu, nx), ca.SX.eye(nu), ca.diag(dt / us))
+    # structural zeros (ca.SX(n, m), not the dense ca.SX.zeros): the backward pass then
+    # skips the products with the lower-left block of A
+    dun = ca.horzcat(ca.SX(nu, nx), ca.SX.eye(nu), ca.diag(dt / us))
     J = ca.vertcat(S, dun)
     A, B = J[:, :nz], J[:, nz:]
     step = ca.Function("step", [zs, rs, ps, c], [zn], ["x", "u", "p", "c"], ["xnext"])
