@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from kbplan.solvers.ddp import DDPResult, DDPSolver
+    from kbplan.solvers.ddp import DDPSolver
 
 STATIC = "scenarios/paper_static_obstacles.yaml"
 COMPARISON = "scenarios/paper_ipopt_comparison.yaml"
@@ -243,21 +243,25 @@ def ddp_breakdown(path: str = STATIC) -> float:
 
 
 def executable() -> None:
-    """DDP on the executable scenario as shipped (``REPEATS`` solves)."""
+    """DDP on the executable scenario as shipped (``REPEATS`` solves), as ``kbplan solve``
+    runs it (the DDP backend's ``solve``: its settings, warm start or not)."""
     from kbplan import load_scenario
     from kbplan.ocp.problem import build_problem
-    from kbplan.solvers.ddp import DDPSolver
+    from kbplan.solvers import ddp
 
     prob = build_problem(load_scenario(EXECUTABLE))
-    solver = DDPSolver(prob)
-    runs = repeat(solver.solve, key=lambda r: r.solve_time_s)
-    res = runs.results[0]
+    runs = repeat(lambda: ddp.solve(prob), key=lambda r: r.solve_time_s, warmup=1)
+    run = runs.results[0]
     per_it = summarize([r.solve_time_s / max(r.iterations, 1) for r in runs.results],
                        load=runs.load)
     print(f"DDP, {prob.scenario.name} (state {prob.nx}, {prob.dynamics_tag}), N = {prob.N}:")
-    print(f"  {res.status} in {res.iterations} iterations; solve {runs.fmt('s', 4)} "
+    print(f"  {run.status} in {run.iterations} iterations; solve {runs.fmt('s', 4)} "
           f"(target <= 0.1 s); per iteration {per_it.fmt(load=False)}")
-    _iteration_split(solver, res, 1e3 * per_it.median)
+    solver = ddp.DDPSolver(prob)
+    X, V = prob.decisions(run.x, run.u)
+    trials = run.history["trials"][1:]
+    _iteration_split(solver, X, V, float(np.mean(trials)) if trials else 1.0,
+                     1e3 * per_it.median)
 
 
 def _recursion_only(solver: DDPSolver, X: np.ndarray, V: np.ndarray,
@@ -284,16 +288,16 @@ def _recursion_only(solver: DDPSolver, X: np.ndarray, V: np.ndarray,
     return lambda: f(*flat)
 
 
-def _iteration_split(solver: DDPSolver, res: DDPResult, per_it_ms: float) -> None:
-    """Where one iteration's time goes, at the solution, each compiled piece timed on its own:
-    the horizon's derivatives (step Jacobians and cost), the backward recursion, the rollouts
-    (per trial x the mean number of trials), against the measured time per iteration (the
-    rest: Python, backward passes without a step, barrier stages)."""
-    X, V, w = res.X, res.V, solver.prob.w
+def _iteration_split(solver: DDPSolver, X: np.ndarray, V: np.ndarray, trials: float,
+                     per_it_ms: float) -> None:
+    """Where one iteration's time goes, at the solution (X, V), each compiled piece timed on
+    its own: the horizon's derivatives (step Jacobians and cost), the backward recursion, the
+    rollouts (per trial x ``trials``, the mean number per iteration), against the measured
+    time per iteration (the rest: Python, backward passes without a step, barrier stages)."""
+    w = solver.prob.w
     t_deriv = _timeit(_derivatives_only(solver, X, V, w), 20)
     t_rec = _timeit(_recursion_only(solver, X, V, w), 20)
     t_fused, t_roll = _pass_times(solver, X, V, w, 20)
-    trials = float(np.mean(res.history["trials"][1:])) if res.iterations else 1.0
     calls = 1e3 * (t_fused.median + trials * t_roll.median)
     print(f"  per iteration: derivatives {t_deriv.fmt(load=False)}, backward recursion "
           f"{t_rec.fmt(load=False)} (both in one call {t_fused.fmt(load=False)}), rollout "

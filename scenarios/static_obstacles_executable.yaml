@@ -58,7 +58,13 @@ barrier:
   schedule: shrink
   omega_min: 1.0e-3
 solver:
-  ddp: {max_iter: 2000, tol: 1.0e-6, line_search: backtracking, reg_init: 1.0e-5}
+  # the stages before the last converge to 3e-2 only (they only start the next one), and
+  # full steps that beat the model's decrease are lengthened up to 4x (the Gauss-Newton
+  # model is too curved here: each step closed half the gap): 28 iterations instead of 42,
+  # the same final cost. The whole crane is planned from the start: the payload-only warm
+  # start took 50 + 29 iterations (README, speed)
+  ddp: {max_iter: 2000, tol: 1.0e-6, line_search: backtracking, reg_init: 1.0e-5,
+        tol_stage: 3.0e-2, max_alpha: 4.0, warm_start: false}
   ipopt: {formulation: baumgarte, tol: 1.0e-6}
 verify:                        # tracking TV-LQR on the rates (kbplan/sim/lqr.py), 1 ms RK4
   - {name: mass0.9, feedback: track, mass_scale: 0.9}

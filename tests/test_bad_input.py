@@ -260,6 +260,10 @@ CASES: list[Any] = [
                  id="weights-r-wrong-length"),
     pytest.param(put("solver.ddp.line_search", "wolfe"),
                  ["solver.ddp.line_search", "'wolfe'"], id="bad-line-search"),
+    pytest.param(put("solver.ddp.max_alpha", 0.5), ["solver.ddp.max_alpha", "0.5"],
+                 id="max-alpha-below-one"),
+    pytest.param(put("solver.ddp.extrapolate", 1.0), ["solver.ddp.extrapolate", "1.0"],
+                 id="extrapolate-not-above-one"),
     pytest.param(both(put("solver.ddp.reg_min", 1.0), put("solver.ddp.reg_max", 1e-3)),
                  ["solver.ddp.reg_min", "reg_max"], id="reg-min-above-reg-max"),
 ]

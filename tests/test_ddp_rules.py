@@ -11,6 +11,7 @@ from kbplan.ocp.scenario import Barrier, DDPSettings, load_scenario
 from kbplan.solvers.ddp import (
     BACKTRACK_ALPHAS,
     DDPSolver,
+    extrapolate,
     last_stage,
     reg_after_step,
     reg_increase,
@@ -57,6 +58,19 @@ def test_reg_after_a_short_step_rises_to_reg_step_clamped_to_reg_max() -> None:
 
 
 # --- stage convergence ----------------------------------------------------------------------
+def test_stages_before_the_last_converge_to_tol_stage() -> None:
+    s = DDPSettings(tol_stage=1e-2)
+    # an expected decrease of 0.5 % of the cost ends an early stage, not the last one
+    assert stage_converged(-0.005 * 50, 50.0, None, s, last=False)
+    assert not stage_converged(-0.005 * 50, 50.0, None, s, last=True)
+    assert not stage_converged(-0.011 * 50, 50.0, None, s, last=False)
+    assert stage_converged(-1.0, 50.0, 0.009, s, last=False)  # the cost change too
+    assert not stage_converged(-1.0, 50.0, 0.011, s, last=False)
+    # unset: every stage to tol
+    assert not stage_converged(-0.005 * 50, 50.0, None, S, last=False)
+    assert stage_converged(-0.9e-6 * 50, 50.0, None, S, last=False)
+
+
 def test_stage_converges_on_a_small_expected_decrease_relative_to_the_cost() -> None:
     assert stage_converged(-0.9e-6 * 50, 50.0, None, S)
     assert not stage_converged(-1.1e-6 * 50, 50.0, None, S)
@@ -117,6 +131,57 @@ def test_shrink_schedule_stops_before_omega_min() -> None:
 
 
 # --- the Armijo test binding in the real line search ----------------------------------------
+# --- extrapolation ----------------------------------------------------------------------------
+def test_extrapolate_doubles_a_full_step_that_beat_the_model() -> None:
+    s = DDPSettings(max_alpha=4.0, extrapolate=1.5)
+    dv1, dv2 = -2.0, 0.5  # expected decrease at alpha: 2 alpha - alpha^2 / 2: 1.5 at 1, 2 at 2
+    assert extrapolate(1.0, 1.5 * 1.5 * 1.01, dv1, dv2, s) == 2.0
+    assert extrapolate(1.0, 1.5 * 1.5 * 0.99, dv1, dv2, s) is None  # not enough
+    assert extrapolate(2.0, 1.5 * 2.0 * 1.01, dv1, dv2, s) == 4.0
+    assert extrapolate(4.0, 1e3, dv1, dv2, s) is None  # max_alpha reached
+    assert extrapolate(0.5, 1e3, dv1, dv2, s) is None  # only full steps are lengthened
+    assert extrapolate(1.0, 1e3, dv1, dv2, DDPSettings()) is None  # max_alpha 1: never
+    assert extrapolate(1.0, 1e3, 0.0, 0.0, s) is None  # the model expects nothing
+
+
+def test_lengthened_step_is_the_rollout_at_the_longer_alpha() -> None:
+    """On the executable scenario's first stage (where the Gauss-Newton steps stop short),
+    ``lengthen`` returns a trial that is the rollout at its alpha, with a lower cost than the
+    full step, and stops at the first longer step that does not lower the cost."""
+    prob = build_problem(load_scenario("scenarios/static_obstacles_executable.yaml",
+                                       ["solver.ddp.max_alpha=16"]))
+    sv = DDPSolver(prob)
+    cur = sv.open_loop(prob.z0, prob.start_controls(), prob.w)
+    refused = 0
+    for _ in range(40):
+        K, d, dv1, dv2 = sv.backward(cur.X, cur.V, prob.w, 0.0)
+        a, trial, _ = sv.line_search(cur, K, d, dv1, dv2, prob.w)
+        assert trial is not None
+        if a == 1.0 and extrapolate(1.0, cur.cost - trial.cost, dv1, dv2, sv.settings):
+            alpha, longer, n = sv.lengthen(cur, K, d, dv1, dv2, prob.w, a, trial)
+            if alpha > 1.0:
+                break
+            # refused: one rollout at alpha 2, not lower, and the full step kept
+            assert n == 1 and longer is trial
+            assert not sv.rollout(cur.X, cur.V, K, d, 2.0, prob.w).cost < trial.cost
+            refused += 1
+        cur = trial
+    else:
+        pytest.fail("no full step was lengthened")
+    assert longer.cost < trial.cost
+    again = sv.rollout(cur.X, cur.V, K, d, alpha, prob.w)
+    assert again.cost == longer.cost and np.array_equal(again.V, longer.V)
+    half = sv.rollout(cur.X, cur.V, K, d, alpha / 2, prob.w)
+    assert longer.cost < half.cost  # every doubling lowered the cost
+    doublings = round(np.log2(alpha))
+    more = extrapolate(alpha, cur.cost - longer.cost, dv1, dv2, sv.settings)
+    if more is None:  # it stopped because the rule asked for no longer step
+        assert n == doublings
+    else:  # or because the longer one was refused
+        assert n == doublings + 1
+        assert not sv.rollout(cur.X, cur.V, K, d, more, prob.w).cost < longer.cost
+
+
 @pytest.fixture(scope="module")
 def solver() -> DDPSolver:
     # the light crane: its first step from the holding controls falls short of the model
@@ -171,3 +236,20 @@ def test_solver_reads_its_options_from_the_scenario() -> None:
     assert (s.settings.armijo, s.settings.short_step, s.settings.reg_step) == (0.25, 0.3, 0.5)
     assert s.barrier.omega_min == 0.05
     assert np.array_equal(prob.start_controls()[3], prob.u_hold / prob.u_scale)
+
+
+def test_warm_start_off_plans_the_whole_crane_from_the_start() -> None:
+    """The executable scenario sets solver.ddp.warm_start: false: ``kbplan solve``'s backend
+    then runs exactly the direct solve of the whole-crane problem; with it on, the
+    payload-only solve comes first."""
+    from kbplan.solvers import ddp
+
+    path = "scenarios/static_obstacles_executable.yaml"
+    prob = build_problem(load_scenario(path))
+    assert prob.whole_crane and not prob.scenario.solver.ddp.warm_start
+    run = ddp.solve(prob)
+    direct = DDPSolver(prob).solve()
+    assert run.iterations == direct.iterations and "warm start" not in run.message
+    assert np.array_equal(run.X, prob.controls(direct.X, direct.V)[0])
+    warm = ddp.solve(build_problem(load_scenario(path, ["solver.ddp.warm_start=true"])))
+    assert "warm start" in warm.message and warm.iterations > direct.iterations

@@ -299,6 +299,19 @@ class DDPSettings(_Strict):
     armijo: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = Field(
         1e-4, description="backtracking accepts a decrease of at least armijo times the "
         "expected one, 0 <= armijo < 1")
+    warm_start: bool = Field(
+        True, description="with clearance kept for parts beside the payload: solve with the "
+        "payload's clearance alone first and start from that solution")
+    tol_stage: Pos | None = Field(
+        None, description="tol of the barrier stages before the last (shrink schedule); "
+        "the last stage converges to tol. Unset: tol")
+    max_alpha: Annotated[float, Field(ge=1, le=64, allow_inf_nan=False)] = Field(
+        1.0, description="longest step, 1 .. 64: an accepted full step whose decrease beat "
+        "the model's by extrapolate times is doubled while the cost falls, up to max_alpha "
+        "(1: never)")
+    extrapolate: Annotated[float, Field(gt=1, allow_inf_nan=False)] = Field(
+        1.3, description="> 1: how much a step's decrease must beat the expected one before "
+        "a longer step is tried (with max_alpha > 1)")
 
 
 class IpoptSettings(_Strict):

@@ -18,7 +18,10 @@ failure; after an accepted step divided by 10, or, when the step was short (alph
 ``short_step``: the quadratic model overreached), raised to at least ``reg_step``; clamped to
 [reg_min, reg_max]), ``stage_converged`` and ``undamp`` (a stage converges only on a step taken
 with mu <= eps), ``step_accepted`` (the line search's acceptance, Armijo on the expected
-decrease) and ``last_stage`` / ``shrink_barrier`` (the barrier schedule). Every option comes from
+decrease), ``extrapolate`` (an accepted full step whose decrease beat the model's is doubled
+while the cost falls, up to ``max_alpha``: the Gauss-Newton model can be too curved along d) and
+``last_stage`` / ``shrink_barrier`` (the barrier schedule; stages before the last converge to
+``tol_stage``). Every option comes from
 the scenario schema (``DDPSettings``, ``Barrier``). Forward pass:
 v_k = v_bar_k + K_k (x_k - x_bar_k) + alpha d_k, rolled out in one compiled call per alpha.
 
@@ -254,12 +257,15 @@ def reg_after_step(mu: float, alpha: float, s: DDPSettings) -> float:
 
 
 def stage_converged(expected: float, cost: float, rel_change: float | None,
-                    s: DDPSettings) -> bool:
+                    s: DDPSettings, last: bool = True) -> bool:
     """A barrier stage is done when the first-order expected change ``expected`` (sum d^T Q_u,
-    <= 0) is below ``tol`` relative to the cost (at least 1), or the relative cost change of
-    an accepted step (None: no step) is below ``tol``."""
-    return -expected < s.tol * max(1.0, abs(cost)) or (
-        rel_change is not None and rel_change < s.tol)
+    <= 0) is below the tolerance relative to the cost (at least 1), or the relative cost
+    change of an accepted step (None: no step) is below it. The tolerance is ``tol`` for the
+    last stage (``last``), ``tol_stage`` (when set) for the stages before it: their solution
+    is only the next stage's start."""
+    tol = s.tol if last or s.tol_stage is None else s.tol_stage
+    return -expected < tol * max(1.0, abs(cost)) or (
+        rel_change is not None and rel_change < tol)
 
 
 def undamp(mu_used: float, s: DDPSettings) -> float | None:
@@ -280,6 +286,18 @@ def step_accepted(actual: float, alpha: float, dv1: float, dv2: float, rule: Lin
     if rule == "paper":
         return actual > 0
     return actual >= 0 and actual >= armijo * -(alpha * dv1 + alpha * alpha * dv2)
+
+
+def extrapolate(alpha: float, actual: float, dv1: float, dv2: float,
+                s: DDPSettings) -> float | None:
+    """The longer step to try after an accepted one of length ``alpha`` >= 1 whose cost
+    decrease ``actual`` beat the quadratic model's, -(alpha dv1 + alpha^2 dv2), by more than
+    ``extrapolate`` times (the Gauss-Newton model's curvature is too high along d: the step
+    stops short): 2 alpha, up to ``max_alpha``; None when no longer step is tried."""
+    if alpha < 1.0 or 2 * alpha > s.max_alpha * (1 + 1e-12):
+        return None
+    expected = -(alpha * dv1 + alpha * alpha * dv2)
+    return 2 * alpha if expected > 0 and actual > s.extrapolate * expected else None
 
 
 def last_stage(omega: float, b: Barrier) -> bool:
@@ -543,6 +561,9 @@ class DDPSolver:
             return None
         cost = st.cur.cost
         alpha, trial, st.trials = self.line_search(st.cur, K, d, dv1, dv2, st.w)
+        if trial is not None and s.max_alpha > 1:
+            alpha, trial, more = self.lengthen(st.cur, K, d, dv1, dv2, st.w, alpha, trial)
+            st.trials += more
         mu_used = st.mu
         rel = None
         if trial is not None:
@@ -550,7 +571,8 @@ class DDPSolver:
             st.cur, st.it = trial, st.it + 1
             st.mu = reg_after_step(st.mu, alpha, s)
             log(alpha)
-        done = stage_converged(dv1, cost, rel, s)
+        last = last_stage(self._omega(st.w), self.barrier)
+        done = stage_converged(dv1, cost, rel, s, last)
         if done:
             lower = undamp(mu_used, s)
             if lower is not None:
@@ -563,12 +585,25 @@ class DDPSolver:
             return None
         if not done:
             return None
-        if last_stage(self._omega(st.w), self.barrier):
+        if last:
             return "converged", "converged: cost change and expected decrease below tol"
         st.w = self.prob.with_barrier(*shrink_barrier(self._omega(st.w), self._delta(st.w),
                                                       self.barrier))
         st.cur = self.open_loop(self.prob.z0, st.cur.V, st.w)
         return None
+
+    def lengthen(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
+                 w: np.ndarray, alpha: float, trial: Iterate) -> tuple[float, Iterate, int]:
+        """(alpha, trial, extra rollouts): the accepted step lengthened while ``extrapolate``
+        asks for a longer one and its rollout is finite with a lower cost."""
+        n = 0
+        while (a := extrapolate(alpha, cur.cost - trial.cost, dv1, dv2, self.settings)):
+            longer = self.rollout(cur.X, cur.V, K, d, a, w)
+            n += 1
+            if not longer.cost < trial.cost:  # also not finite
+                break
+            alpha, trial = a, longer
+        return alpha, trial, n
 
     def line_search(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
                      w: np.ndarray) -> tuple[float, Iterate | None, int]:
@@ -589,14 +624,15 @@ class DDPSolver:
 def solve(problem: Problem, variant: str | None = None,
           progress: Callable[[dict], None] | None = None) -> Run:
     """The DDP backend: ``variant`` is the barrier schedule (``fixed`` | ``shrink``; default the
-    scenario's). With cable points, a payload-only solve warm-starts the full one."""
+    scenario's). With clearance kept for parts beside the payload, a payload-only solve
+    warm-starts the full one (unless ``solver.ddp.warm_start`` is false)."""
     sc = problem.scenario
     barrier = sc.barrier if variant is None else sc.barrier.model_copy(
         update={"schedule": variant})
     t0 = time.perf_counter()
     solver = DDPSolver(problem, sc.solver.ddp, barrier)
     warm = None
-    if problem.whole_crane:
+    if problem.whole_crane and sc.solver.ddp.warm_start:
         # clearance of the cable and the booms is hard to reach from the holding controls:
         # plan with the payload's clearance alone first (the paper's problem), then the rest
         warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
