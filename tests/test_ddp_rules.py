@@ -250,6 +250,22 @@ def test_warm_start_off_plans_the_whole_crane_from_the_start() -> None:
     run = ddp.solve(prob)
     direct = DDPSolver(prob).solve()
     assert run.iterations == direct.iterations and "warm start" not in run.message
-    assert np.array_equal(run.X, prob.controls(direct.X, direct.V)[0])
+    assert np.array_equal(run.x, prob.controls(direct.X, direct.V)[0])
     warm = ddp.solve(build_problem(load_scenario(path, ["solver.ddp.warm_start=true"])))
     assert "warm start" in warm.message and warm.iterations > direct.iterations
+
+
+def test_threads_change_no_number() -> None:
+    """solver.ddp.threads evaluates the stages' derivatives on several threads: the gains,
+    steps and expected decrease are exactly those of one thread."""
+    path = "scenarios/static_obstacles_executable.yaml"
+    one, two = (DDPSolver(build_problem(load_scenario(path, [f"solver.ddp.threads={n}"])))
+                for n in (1, 2))
+    assert (one.settings.threads, two.settings.threads) == (1, 2)
+    prob = one.prob
+    cur = one.open_loop(prob.z0, 0.3 * np.sin(np.arange(prob.N * 4)).reshape(prob.N, 4),
+                        prob.w)
+    a = one.backward(cur.X, cur.V, prob.w, 1e-3)
+    b = two.backward(cur.X, cur.V, prob.w, 1e-3)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert a[2:] == b[2:]

@@ -299,6 +299,9 @@ class DDPSettings(_Strict):
     armijo: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = Field(
         1e-4, description="backtracking accepts a decrease of at least armijo times the "
         "expected one, 0 <= armijo < 1")
+    threads: Annotated[int, Field(ge=1, le=64)] = Field(
+        1, description="threads evaluating the stages' derivatives, 1 .. 64 (the same "
+        "numbers on any count; more than the free cores only costs)")
     warm_start: bool = Field(
         True, description="with clearance kept for parts beside the payload: solve with the "
         "payload's clearance alone first and start from that solution")

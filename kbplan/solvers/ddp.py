@@ -313,11 +313,13 @@ def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float
 
 # --- compiled pieces ---------------------------------------------------------------------
 
-def _iteration_function(prob: Problem) -> _Buffered:
+def _iteration_function(prob: Problem, threads: int = 1) -> _Buffered:
     """Derivatives of the whole horizon and the backward pass, fused into one call:
     (Xr, Vr, xN, w, mu) -> (K, d, info). The inputs come in reverse time order
     (x_{N-1} .. x_0), so the backward recursion needs no reordering; K (4 x 20N) and d (4 x N)
-    come back in reverse time order too, each 4x20 block 80 contiguous numbers."""
+    come back in reverse time order too, each 4x20 block 80 contiguous numbers. The stages'
+    derivatives are evaluated on ``threads`` threads (each stage on its own: the same numbers
+    on any count)."""
     N, m, c = prob.N, prob.model, prob.compiled
     nx, nu = prob.nx, prob.nv
     scale = ca.DM(prob.v_scale)
@@ -337,10 +339,16 @@ def _iteration_function(prob: Problem) -> _Buffered:
     xN = ca.MX.sym("xN", nx)
     w = ca.MX.sym("w", prob.layout.n)
     mu = ca.MX.sym("mu")
-    _, A, B = sj.map(N)(Xr, Vr * ca.repmat(scale, 1, N), ca.DM(m.p), ca.DM(prob.step_c))
+    threads = min(threads, N)
+
+    def over_stages(f: ca.Function) -> ca.Function:  # the same numbers on any thread count
+        return f.map(N, "thread", threads) if threads > 1 else f.map(N)
+
+    _, A, B = over_stages(sj)(Xr, Vr * ca.repmat(scale, 1, N), ca.DM(m.p),
+                              ca.DM(prob.step_c))
     times = prob.stage_times()
     Tr = ca.DM(times[N - 1::-1]).T  # stage times in the same reverse order
-    _, lx, lu, lxx, luu, lux = sd.map(N)(Xr, Vr, w, Tr)
+    _, lx, lu, lxx, luu, lux = over_stages(sd)(Xr, Vr, w, Tr)
     _, lfx, lfxx = c["terminal_derivs"](xN, w, times[N])
     _, _, K, d, dv = bw(lfx, lfxx, A, B, scale, lx, lu, lxx, luu, lux, mu)
     info = ca.vertcat(ca.sum2(dv[0, :]), ca.sum2(dv[1, :]), ca.mmin(dv[2, :]))
@@ -430,7 +438,7 @@ class DDPSolver:
         self.barrier = barrier if barrier is not None else prob.scenario.barrier
         self.N = prob.N
         self._scale = prob.v_scale
-        self._backward = _iteration_function(prob)
+        self._backward = _iteration_function(prob, self.settings.threads)
         self._roll = _rollout_function(prob)
 
     # ----------------------------------------------------------------------------------------
