@@ -259,8 +259,8 @@ def executable() -> None:
           f"(target <= 0.1 s); per iteration {per_it.fmt(load=False)}")
     solver = ddp.DDPSolver(prob)
     X, V = prob.decisions(run.x, run.u)
-    trials = run.history["trials"][1:]
-    _iteration_split(solver, X, V, float(np.mean(trials)) if trials else 1.0,
+    trials = np.asarray(run.history["trials"][1:], dtype=float)
+    _iteration_split(solver, X, V, float(trials.mean()) if trials.size else 1.0,
                      1e3 * per_it.median)
 
 
