@@ -655,6 +655,15 @@ def mpc(
     estimate_mass: Annotated[bool, typer.Option(
         "--estimate-mass/--no-estimate-mass", help="Estimate the payload mass online from the "
         "measured motion and plan with it.")] = True,
+    substeps: Annotated[int | None, typer.Option(
+        "--substeps", help="Integrator steps per plan interval of the controller's model "
+        "(default the scenario's task.substeps).")] = None,
+    predict: Annotated[float | None, typer.Option(
+        "--predict", help="A seen moving sphere is predicted along its velocity this long, "
+        "s, then held (default: over the whole horizon).")] = None,
+    replan_cycles: Annotated[int, typer.Option(
+        "--replan-cycles", help="Cycles of multi-start replanning (detours, a fallback to "
+        "rest) after a sphere appears or changes its motion; 0: none.")] = 5,
     name: Annotated[str | None, typer.Option(
         "--name", help="Group name under mpc/ (default from the settings).")] = None,
     out: Annotated[Path | None, typer.Option(
@@ -687,7 +696,8 @@ def mpc(
             gusts=[d for d in dist if isinstance(d, Gust)],
             spheres=[d for d in dist if not isinstance(d, Gust)], noise_q=nq, noise_qd=nqd,
             seed=seed, sway_margin_deg=sway_margin, clearance_margin_m=clearance_margin,
-            estimate_mass=estimate_mass, name=name or "")
+            estimate_mass=estimate_mass, substeps=substeps, predict_s=predict,
+            replan_cycles=replan_cycles, name=name or "")
         settings.validate(sc.task.dt)
         if settings.name and not settings.name.replace("_", "").replace(".", "").replace(
                 "-", "").isalnum():
@@ -722,6 +732,11 @@ def mpc(
     print_table(mpc_table(m))
     for v in m.sim.violations:
         console.print(f"[yellow]{m.name}: {escape(v)}[/]")
+    hold, unsafe = (int(m.sim.metrics.get(f"{k}_cycles", 0)) for k in ("hold", "unsafe"))
+    if hold or unsafe:
+        console.print(f"[yellow]{m.name}: no safe plan to the goal in {hold + unsafe} "
+                      f"cycle(s): {hold} came to rest instead, {unsafe} found no plan that "
+                      "keeps every bound (the least violating was sent)[/]")
     if "diverged_at_s" in m.sim.metrics:
         console.print(f"[yellow]{m.name}: the motion diverged at t = "
                       f"{m.sim.metrics['diverged_at_s']:.3f} s[/]")

@@ -20,6 +20,7 @@ from typer.testing import CliRunner
 
 from kbplan.cli import app
 from kbplan.crane import symbolic as sym
+from kbplan.errors import KbplanError
 from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import scenario_from_data
 from kbplan.sim import SimSettings, simulate
@@ -223,7 +224,6 @@ def test_moving_sphere_and_parsing():
     assert isinstance(g, Gust)
     assert g.at(1.49).sum() == 0 and g.at(1.5)[0] == 2000 and g.at(2.0).sum() == 0
     assert parse_noise("q=1e-3,qd=2e-3") == (1e-3, 2e-3)
-    from kbplan.errors import KbplanError
 
     for bad in ("gust:t=1", "wind:t=1", "sphere:center=1/2,radius=1", "gust:t=x,duration=1,"
                 "force=1/2/3", "gust:t=1,duration=1,force=1/2/3,colour=red"):
@@ -231,12 +231,24 @@ def test_moving_sphere_and_parsing():
             parse_disturbance(bad)
 
 
-def test_appearing_sphere_is_avoided(planned):
+def _least_part_clearance(m) -> float:  # noqa: ANN001
+    """The least clearance of any crane part from any obstacle at its true position, every
+    1 ms (the coal verification's metrics)."""
+    parts = [v for k, v in m.sim.metrics.items()
+             if k.startswith("min_clearance_") and not k[len("min_clearance_")].isdigit()]
+    assert len(parts) >= 6  # column, booms, cylinders, cable, payload
+    return min(parts)
+
+
+def test_appearing_sphere_is_avoided_by_the_whole_crane(planned):
     """A sphere that rises onto the planned path once the motion runs (unknown before) is
-    kept d_safe away from the payload at every 1 ms sample; the same sphere never seen by the
-    controller hits the payload (so the test has teeth)."""
+    kept d_safe away from every part of the crane at every 1 ms sample (coal, the sphere at
+    its true position): the controller replans from several starts when it appears. The same
+    sphere never seen hits the crane, and seen but without the multi-start replanning (one
+    DDP iteration per cycle) it is not kept d_safe away either: the test has teeth."""
     problem, run = planned
     target = run.payload[8]
+    d_safe = problem.scenario.obstacles.d_safe
 
     def sphere(appears_at: float) -> MovingSphere:
         return MovingSphere(center=tuple(target - [0.0, 0.0, 0.6]), radius=0.2,
@@ -245,12 +257,106 @@ def test_appearing_sphere_is_avoided(planned):
 
     np.testing.assert_allclose(sphere(0).center_at(1.0), target)
     m = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)]))
-    # the appearing sphere is the last sphere; the ground comes after it
-    assert np.nanmin(m.sim.clearance[:, -2]) >= problem.scenario.obstacles.d_safe
-    assert m.sim.feasible
+    assert _least_part_clearance(m) >= d_safe
+    assert not [v for v in m.sim.violations if "clearance" in v]
+    statuses = [c.status for c in m.cycles]
+    assert statuses[4] in ("replan", "hold", "unsafe") and "replan" in statuses
+    assert m.sim.metrics["replan_cycles"] == statuses.count("replan")
+    one = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)], replan_cycles=0))
+    assert _least_part_clearance(one) < d_safe
     blind = run_mpc(problem, run, MPCSettings(spheres=[sphere(99.0)]))
-    assert np.nanmin(blind.sim.clearance[:, -2]) < 0
-    assert not blind.sim.feasible
+    assert _least_part_clearance(blind) < 0
+    assert any("moving 1" in v and "inside it" in v for v in blind.sim.violations)
+
+
+def test_detour_starts_displace_the_seen_sphere_only(planned):
+    """The multi-start's detours move a seen sphere (its centre and both waypoints of its
+    predicted path) by detour_m up, out, sideways, in and down, and nothing else of w; an
+    unseen sphere gives no detours."""
+    from kbplan.sim.mpc import mpc_scenario
+
+    problem, run = planned
+    sp = MovingSphere(center=(2.0, 6.0, 3.0), radius=0.3, velocity=(0.0, 0.0, 1.0),
+                      moves_at=0.2, appears_at=0.3)
+    s = MPCSettings(spheres=[sp], detour_m=0.7)
+    ctl = Controller(build_problem(mpc_scenario(problem.scenario, [sp])), run, s)
+    assert ctl.detours(0.1, ctl.obstacle_w(0.1)) == []
+    w = ctl.obstacle_w(0.5)
+    sl = ctl.obs_slots[ctl.slot_of[0]]
+    radial = np.array([2.0, 6.0, 0.0]) / np.hypot(2.0, 6.0)
+    side = np.array([-radial[1], radial[0], 0.0])
+    want = [(0, 0, 1), radial, side, -side, -radial, (0, 0, -1)]
+    got = ctl.detours(0.5, w)
+    assert len(got) == len(want)
+    for wc, d in zip(got, want, strict=True):
+        diff = wc - w
+        for j in (0, 6, 9):
+            np.testing.assert_allclose(diff[sl.start + j:sl.start + j + 3],
+                                       0.7 * np.asarray(d, dtype=float), atol=1e-12)
+            diff[sl.start + j:sl.start + j + 3] = 0.0
+        assert not diff.any()
+
+
+def test_hold_goal_is_rest_where_the_crane_is():
+    """The safety fallback plans to come to rest at the crane's present configuration, on
+    the holding forces there (first-order hold: the forces the cost ends on), with the same
+    obstacles."""
+    problem = build_problem(scenario_from_data(FOH, "<test>"))
+    run = ddp.solve(problem)
+    ctl = Controller(problem, run, MPCSettings())
+    x = np.asarray(run.x)[6, :sym.NX]
+    w = ctl.obstacle_w(0.6)
+    wh = ctl.hold_w(x, w)
+    L = problem.layout
+    np.testing.assert_array_equal(wh[L.slots["xd"]][:10], x[:10])
+    assert not wh[L.slots["xd"]][10:].any()
+    xd = wh[L.slots["xd"]]
+    np.testing.assert_allclose(wh[L.slots["u_goal"]] * problem.u_scale,
+                               problem.model.holding_controls(xd), rtol=1e-12)
+    assert not np.allclose(wh[L.slots["u_goal"]], w[L.slots["u_goal"]])  # it moved
+    rest = np.ones(len(w), bool)
+    for k in ("xd", "u_goal", "v_ref"):
+        if k in L.slots:
+            rest[L.slots[k]] = False
+    np.testing.assert_array_equal(wh[rest], w[rest])
+
+
+def test_prediction_chain_equals_step_by_step(planned):
+    """The delay prediction and the mass fit chain the compiled step in one call: the same
+    state as RK4 steps one by one (zoh: runs of equal commands; foh: a ramp)."""
+    from kbplan.sim.mpc import PREDICT_STEP, _predict
+
+    problem, _ = planned
+    step = plant_step()
+    p, xi, h = problem.model.p, problem.model.xi, 1e-3
+    u = np.asarray(problem.u_hold, dtype=float)
+    rng = np.random.default_rng(3)
+    x0 = np.asarray(problem.x0) + np.r_[np.zeros(10), 0.01 * rng.normal(size=10)]
+    cmds = np.tile(u, (51, 1))
+    cmds[23:] *= 1.02  # a run of 23 and one of 27 plant steps
+    x = x0
+    for a, b in ((0, 23), (23, 50)):
+        n = int(np.ceil((b - a) * h / PREDICT_STEP - 1e-9))
+        for _ in range(n):
+            x = np.asarray(step(x, cmds[a], cmds[a], p, np.r_[(b - a) * h / n, xi])).ravel()
+    np.testing.assert_array_equal(_predict(x0, cmds, h, step, p, xi), x)
+    ramp = u[None, :] * (1 + 0.001 * np.arange(51)[:, None])
+    x = x0
+    for j in range(0, 50, 10):
+        x = np.asarray(step(x, ramp[j], ramp[j + 10], p, np.r_[10 * h, xi])).ravel()
+    np.testing.assert_array_equal(_predict(x0, ramp, h, step, p, xi, foh=True), x)
+
+
+@pytest.mark.slow  # compiles the finer model (minutes on an empty cache)
+def test_controller_model_substeps(planned):
+    """--substeps gives the controller a finer model than the scenario's (its own built
+    problem), warm-started from the same offline plan; the plant is unchanged."""
+    problem, run = planned
+    m = run_mpc(problem, run, MPCSettings(substeps=2))
+    assert m.settings.substeps == 2 and len(m.cycles) == 15
+    assert m.sim.metrics["terminal_error_m"] < 0.5  # the scenario's widened goal check
+    with pytest.raises(KbplanError, match="substeps"):
+        MPCSettings(substeps=0).validate(0.1)
 
 
 def test_cli_writes_the_mpc_group(tmp_path):
@@ -292,11 +398,17 @@ def test_seen_sphere_is_predicted_along_its_velocity():
     shape = prob.obstacles[i].shape
     t_meas, t_plan = 0.5, 0.6  # measured at 0.5 s, plan from 0.6 s (a 0.1 s delay)
     w = ctl.obstacle_w(t_meas, t_plan)
-    for tau in (0.0, 0.1, s.predict_s):  # along its velocity over the prediction time
+    T = ctl.predict_s
+    assert T == pytest.approx(problem_T := 1.5) and s.predict_s is None  # the whole horizon
+    for tau in (0.0, 0.1, T):  # along its velocity over the prediction time
         where = np.asarray(shape.where(NP, w[ctl.obs_slots[i]], np.asarray(tau)))
         np.testing.assert_allclose(where, sp.center_at(t_plan + tau), atol=1e-12)
-    held = np.asarray(shape.where(NP, w[ctl.obs_slots[i]], np.asarray(s.predict_s + 1.0)))
-    np.testing.assert_allclose(held, sp.center_at(t_plan + s.predict_s), atol=1e-12)
+    held = np.asarray(shape.where(NP, w[ctl.obs_slots[i]], np.asarray(problem_T + 1.0)))
+    np.testing.assert_allclose(held, sp.center_at(t_plan + T), atol=1e-12)
+    short = Controller(prob, run, MPCSettings(spheres=[sp], sphere_growth=0.0, predict_s=0.3))
+    w3 = short.obstacle_w(t_meas, t_plan)
+    held = np.asarray(shape.where(NP, w3[short.obs_slots[i]], np.asarray(1.0)))
+    np.testing.assert_allclose(held, sp.center_at(t_plan + 0.3), atol=1e-12)
     # before it appears it is parked far away, still
     w0 = ctl.obstacle_w(0.1)
     far = np.asarray(shape.where(NP, w0[ctl.obs_slots[i]], np.asarray(1.0)))

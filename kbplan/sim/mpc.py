@@ -46,6 +46,7 @@ from kbplan.ocp.verify import verify
 from kbplan.sim.execute import (
     Simulation,
     _judge,
+    _points,
     plant_parameters,
     plant_step,
     plant_step_forced,
@@ -116,9 +117,17 @@ class MPCSettings:
     sway_margin_deg: float = 0.5  # the planner keeps the sway this much inside its bound
     clearance_margin_m: float = 0.0  # and the obstacles this much farther than d_safe
     sphere_growth: float = 0.5  # a seen moving sphere grows by this many periods of travel
-    predict_s: float = 0.3  # a seen sphere is predicted along its velocity this long, then held
+    predict_s: float | None = None  # a seen sphere is predicted along the velocity it is seen
+    # moving with this long, then held (None: over the whole horizon, constant velocity)
+    replan_cycles: int = 5  # cycles of multi-start replanning after the scene changes
+    detour_m: float = 1.0  # how far the detour starts displace a sphere
+    detour_iterations: int = 3  # DDP iterations per detour start and stage
+    feasible_tol: float = 0.02  # a plan whose worst normalized row violation is at most this
+    # (the relaxed barrier's slack) counts as feasible
     estimate_mass: bool = True  # estimate the payload mass from the measured motion
     estimate_gain: float = 0.5  # the estimate moves this fraction to each cycle's fit
+    substeps: int | None = None  # integrator steps per plan interval of the controller's
+    # model (None: the scenario's task.substeps)
     budget_s: float | None = None  # converge: time budget per cycle (default: 0.8 x period)
     max_iter: int = 50  # converge: at most this many iterations per cycle
     mass_scale: float = 1.0
@@ -158,6 +167,19 @@ class MPCSettings:
             if abs(v / self.dt - round(v / self.dt)) > 1e-9:
                 raise KbplanError(f"{key} = {v:g} s: must be a whole multiple of the plant "
                                   f"step dt = {self.dt:g} s")
+        if self.predict_s is not None and not (math.isfinite(self.predict_s)
+                                               and self.predict_s >= 0):
+            raise KbplanError(f"predict_s = {self.predict_s!r}: allowed >= 0 s (or none: the "
+                              "whole horizon)")
+        for key in ("replan_cycles", "detour_iterations"):
+            if getattr(self, key) < 0:
+                raise KbplanError(f"{key} = {getattr(self, key)}: allowed >= 0")
+        if not (math.isfinite(self.detour_m) and self.detour_m >= 0):
+            raise KbplanError(f"detour_m = {self.detour_m!r}: allowed >= 0 m")
+        if not (math.isfinite(self.feasible_tol) and self.feasible_tol >= 0):
+            raise KbplanError(f"feasible_tol = {self.feasible_tol!r}: allowed >= 0")
+        if self.substeps is not None and not 1 <= self.substeps <= 10:
+            raise KbplanError(f"substeps = {self.substeps}: allowed 1 .. 10")
         if self.max_iter < 1:
             raise KbplanError(f"max_iter = {self.max_iter}: allowed >= 1")
         if self.budget_s is not None and not self.budget_s > 0:
@@ -497,10 +519,16 @@ class Controller:
                 continue  # a replaced obstacle stays where the scenario puts it
             v = np.asarray(sp.velocity, dtype=float) if sp.speed_at(t) > 0 else np.zeros(3)
             c = sp.center_at(t) + v * (t_plan - t)
-            T = max(self.s.predict_s, 1e-3)
+            T = max(self.predict_s, 1e-3)
             w[sl] = [*c, sp.radius + self.s.sphere_growth * sp.speed_at(t) * P, 0.0, T,
-                     *c, *(c + v * self.s.predict_s)]
+                     *c, *(c + v * T)]
         return w
+
+    @property
+    def predict_s(self) -> float:
+        """How long a seen sphere is predicted along its velocity (s): the setting, or the
+        longest horizon (the scenario's)."""
+        return self.s.predict_s if self.s.predict_s is not None else self.N * self.prob.dt
 
     def nodes(self, t_plan: float) -> int:
         """The horizon length of a plan starting at ``t_plan``: to the scenario's end
@@ -521,11 +549,10 @@ class Controller:
                           for a in (Xs, Vs, Ks))
         return Xs[:n + 1], Vs[:n], Ks[:n]
 
-    def cycle(self, x_start: np.ndarray, t_plan: float, w: np.ndarray,
-              deadline: Callable[[], bool]) -> tuple[Iterate, np.ndarray, int, str]:
-        """Warm start and DDP iteration(s) from ``x_start``: (plan, its gains Kf, iterations,
-        status). ``deadline()`` True stops a cycle (rti: only its retries after a Q_uu that
-        is not positive definite)."""
+    def warm(self, x_start: np.ndarray, t_plan: float,
+             w: np.ndarray) -> tuple[DDPSolver, Iterate, np.ndarray]:
+        """The shift warm start from ``x_start``: (the solver of this horizon, the rollout of
+        the shifted controls with the shifted gains, those gains)."""
         Xs, Vs, Ks = self.shifted(t_plan)
         Xs[0] = x_start
         n = len(Vs)
@@ -533,9 +560,25 @@ class Controller:
         cur = solver.rollout(Xs, Vs, Ks, np.zeros((n, sym.NU)), 0.0, w)
         if not np.isfinite(cur.cost):  # the gains do not hold the shifted plan: open loop
             cur = solver.open_loop(x_start, Vs, w)
-        Kf = Ks
+        return solver, cur, Ks
+
+    def cycle(self, x_start: np.ndarray, t_plan: float, w: np.ndarray,
+              deadline: Callable[[], bool],
+              mode: str | None = None) -> tuple[Iterate, np.ndarray, int, str]:
+        """Warm start and DDP iteration(s) from ``x_start``: (plan, its gains Kf, iterations,
+        status). ``deadline()`` True stops a cycle (rti: only its retries after a Q_uu that
+        is not positive definite). ``mode``: rti or converge (default the settings')."""
+        solver, cur, Kf = self.warm(x_start, t_plan, w)
+        return self.iterate(solver, cur, Kf, w, deadline, mode or self.s.mode)
+
+    def iterate(self, solver: DDPSolver, cur: Iterate, Kf: np.ndarray, w: np.ndarray,
+                deadline: Callable[[], bool], mode: str,
+                limit: int | None = None) -> tuple[Iterate, np.ndarray, int, str]:
+        """DDP iterations from ``cur`` (rti: one; converge: until the stage converges, the
+        deadline or ``limit`` / max_iter iterations)."""
         its, status = 0, "no_step"
-        limit = 1 if self.s.mode == "rti" else self.s.max_iter
+        if limit is None:
+            limit = 1 if mode == "rti" else self.s.max_iter
         while its < limit:
             try:
                 K, d, dv1, dv2 = solver.backward(cur.X, cur.V, w, self.mu)
@@ -552,7 +595,7 @@ class Controller:
             if trial is None:
                 self.mu = reg_increase(self.mu, self.ddp)
                 status = "no_step"
-                if self.mu > self.ddp.reg_max or self.s.mode == "rti" or deadline():
+                if self.mu > self.ddp.reg_max or mode == "rti" or deadline():
                     self.mu = min(self.mu, self.ddp.reg_max)
                     break
                 continue
@@ -561,7 +604,7 @@ class Controller:
             cur, its = trial, its + 1
             self.mu = reg_after_step(self.mu, alpha, self.ddp)
             status = "step"
-            if self.s.mode == "converge":
+            if mode == "converge":
                 if done:
                     lower = undamp(mu_used, self.ddp)
                     if lower is None:
@@ -574,6 +617,104 @@ class Controller:
                 if its >= limit:
                     status = "max_iter"
         return cur, Kf, its, status
+
+    # -- replanning with more effort when the scene changes --------------------------------
+    def detours(self, t: float, w: np.ndarray) -> list[np.ndarray]:
+        """w with every seen disturbance sphere displaced by ``detour_m`` (above, below, out,
+        in, and to either side of the crane's slew; the whole predicted path alike): the
+        planner, pushed off by a sphere that is not where it is, finds a path on that side;
+        each is then finished against the true w (multi-start)."""
+        out = []
+        seen = [i for sp, i in zip(self.s.spheres, self.slot_of, strict=True)
+                if t + 1e-12 >= sp.appears_at]
+        if not seen:
+            return out
+        for k in range(6):
+            wc = w.copy()
+            for i in seen:
+                sl = self.obs_slots[i]
+                c = w[sl.start:sl.start + 3]
+                radial = np.array([c[0], c[1], 0.0])
+                radial = radial / max(1e-9, np.linalg.norm(radial))
+                side = np.array([-radial[1], radial[0], 0.0])
+                d = [np.array([0.0, 0.0, 1.0]), radial, side, -side, -radial,
+                     np.array([0.0, 0.0, -1.0])][k] * self.s.detour_m
+                for j in (0, 6, 9):  # the centre and the path's two waypoints
+                    wc[sl.start + j:sl.start + j + 3] += d
+            out.append(wc)
+        return out
+
+    def hold_w(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """w of the safety fallback: the goal is to come to rest where the crane is (``x``),
+        on the holding forces there; the obstacles as in ``w``."""
+        L, prob = self.prob.layout, self.prob
+        wh = w.copy()
+        xd = np.concatenate([x[:sym.NX // 2], np.zeros(sym.NX // 2)])
+        wh[L.slots["xd"]] = xd
+        if "u_goal" in L.slots:
+            u = prob.model.holding_controls(xd) / prob.u_scale
+            wh[L.slots["u_goal"]] = u
+            if prob.scenario.weights.preset == "smooth":
+                wh[L.slots["v_ref"]] = u
+        return wh
+
+    def replan(self, x_start: np.ndarray, t: float, t_plan: float, w: np.ndarray,
+               remaining: Callable[[], float],
+               hold: np.ndarray | None) -> tuple[Iterate, np.ndarray, int, str, bool]:
+        """Multi-start replanning within the cycle's budget: the shift warm start, then each
+        detour (``detours``: a few iterations against the displaced sphere, then against the
+        true one), each improved by DDP; the feasible plan to the goal of least cost wins
+        (status ``replan``). When none is feasible: the fallback plan to rest where the
+        crane is (``hold_w``; status ``hold``), or, when that is not feasible either, the
+        least violating of all (status ``unsafe``). Returns (plan, gains, iterations,
+        status, holding)."""
+        r0 = remaining()
+        solver, warm, Ks = self.warm(x_start, t_plan, w)
+        mu0 = self.mu
+        cands: list[tuple[Iterate, np.ndarray]] = []
+        few = max(1, self.s.detour_iterations)
+        cur, K, its, _ = self.iterate(solver, warm, Ks, w, lambda: False, "converge", limit=1)
+        per_it = max(1e-6, r0 - remaining())  # what one iteration (with the warm start) takes
+
+        def deadline() -> bool:  # stop when one more iteration would not fit the budget
+            return remaining() < 1.5 * per_it
+
+        cur, K, n, _ = self.iterate(solver, cur, K, w, deadline, "converge", limit=2 * few - 1)
+        cands.append((cur, K))
+        its += n
+        for wc in self.detours(t, w):
+            if remaining() < 2.5 * few * per_it:  # a detour start would not fit
+                break
+            self.mu = mu0
+            cur, K, n, _ = self.iterate(solver, warm, Ks, wc, deadline, "converge", limit=few)
+            its += n
+            cur = solver.rollout(cur.X, cur.V, K, np.zeros((len(cur.V), sym.NU)), 0.0, w)
+            if not np.isfinite(cur.cost):
+                continue
+            cur, K, n, _ = self.iterate(solver, cur, K, w, deadline, "converge", limit=few)
+            its += n
+            cands.append((cur, K))
+        tol = self.s.feasible_tol
+        ok = [c for c in cands if c[0].metrics[2] <= tol]
+        if ok:
+            best = min(ok, key=lambda c: c[0].cost)
+            return best[0], best[1], its, "replan", False
+        # no feasible plan to the goal: come to rest (from the hold's own last plan, or from
+        # constant forces)
+        wh = self.hold_w(x_start, w) if hold is None else hold
+        self.mu = mu0
+        V0 = np.zeros_like(warm.V) if self.prob.foh else np.tile(
+            self.prob.model.holding_controls(x_start) / self.prob.u_scale, (len(warm.V), 1))
+        start = solver.rollout(warm.X, warm.V, Ks, np.zeros((len(warm.V), sym.NU)), 0.0, wh)
+        if not np.isfinite(start.cost):
+            start = solver.open_loop(x_start, V0, wh)
+        cur, K, n, _ = self.iterate(solver, start, Ks, wh, deadline, "converge",
+                                    limit=few * 2)
+        its += n
+        if cur.metrics[2] <= tol or not cands:
+            return cur, K, its, "hold", True
+        least = min([*cands, (cur, K)], key=lambda c: c[0].metrics[2])
+        return least[0], least[1], its, "unsafe", least[0] is cur
 
     def set_mass(self, mass: float) -> None:
         """Plan with payload mass ``mass`` (kg): the model's parameter (the step Jacobians),
@@ -614,8 +755,14 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
     s.validate(problem.dt)
     t_wall = time.perf_counter()
     sc = problem.scenario
-    mprob = problem if not s.spheres else build_problem(mpc_scenario(sc, s.spheres))
-    # the controller's own copy of the crane (its payload mass is estimated online)
+    msc = mpc_scenario(sc, s.spheres)
+    if s.substeps is not None and s.substeps != sc.task.substeps:
+        msc = msc.model_copy(update={"task": msc.task.model_copy(
+            update={"substeps": s.substeps})})
+    mprob = problem if msc is sc else build_problem(msc)
+    # the controller's own copy of the crane (its payload mass is estimated online); the
+    # compiled pieces are made before the copies, so the solvers of every horizon share them
+    mprob.compiled  # noqa: B018
     mprob = mprob.with_horizon(mprob.N)
     mprob.model = copy.copy(mprob.model)
     mprob.model.p = mprob.model.p.copy()
@@ -658,6 +805,10 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
     N = mprob.N
     clipped = 0
     diverged = False
+    seen_before: tuple = ()
+    unsafe_plan = False
+    replan_left = 0
+    holding: np.ndarray | None = None  # w of the fallback's rest while the controller holds
     for c in range(C):
         tc = c * s.period
         i0 = c * nP
@@ -682,15 +833,36 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
         mass_est.append(float(p_nom[i_mass]))
         budget = s.budget_s if s.budget_s is not None else 0.8 * s.period
 
-        def deadline(t0: float = t_start, b: float = budget) -> bool:
-            return clock() - t0 > b
+        def remaining(t0: float = t_start, b: float = budget) -> float:
+            return b - (clock() - t0)
 
-        if np.all(np.isfinite(zs)):
+        def deadline() -> bool:
+            return remaining() < 0.0
+
+        # the scene changed: a sphere came into view or moves differently from what it did
+        seen = tuple((k, tuple(sp.velocity) if sp.speed_at(tc) > 0 else None)
+                     for k, sp in enumerate(s.spheres) if tc + 1e-12 >= sp.appears_at)
+        if seen != seen_before or unsafe_plan:
+            replan_left = s.replan_cycles
+        seen_before = seen
+        if not np.all(np.isfinite(zs)):
+            plan, Kf, its, status = None, None, 0, "failed"
+        elif replan_left > 0 or holding is not None:
+            plan, Kf, its, status, is_hold = ctl.replan(zs, tc, t_plan, w, remaining, holding)
+            if is_hold and holding is None:
+                holding = ctl.hold_w(zs, w)
+            elif not is_hold:
+                holding = None
+            if holding is not None:  # the rest's goal with this cycle's obstacles
+                holding = ctl.hold_w(holding[ctl.prob.layout.slots["xd"]], w)
+            replan_left -= 1
+        elif np.all(np.isfinite(zs)):
             plan, Kf, its, status = ctl.cycle(zs, t_plan, w, deadline)
         else:
             plan, Kf, its, status = None, None, 0, "failed"
         elapsed = clock() - t_start
         overrun = elapsed > s.period
+        unsafe_plan = bool(seen) and plan is not None and plan.metrics[2] > s.feasible_tol
         px, pu = np.full((N + 1, sym.NX), np.nan), np.full((N, sym.NU), np.nan)
         if overrun or plan is None or not np.all(np.isfinite(plan.V)):
             # the plant runs on with the previous plan's next controls
@@ -745,7 +917,13 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
         Uapp[M] = issued[M] if foh else Uapp[M - 1]
 
     t = np.arange(M + 1) * h
-    sim = _judge(truth, offline, X, Uapp, t, p_true, n_node)
+    # the payload's clearances here, every part's by coal at every 1 ms sample below (not
+    # also _judge's verification on a 10 ms resampling: the 1 ms one covers it)
+    finite = np.all(np.isfinite(X), axis=1)
+    payload = _points("payload", np.where(finite[:, None], X[:, :10], 0.0), p_true)
+    payload[~finite] = np.nan
+    sim = _judge(truth, offline, X, Uapp, t, p_true, n_node,
+                 clearance=truth.clearance(payload, t), task_end=True)
     _judge_whole_crane(truth, sim, t, X)
     sim.name = s.name or s.default_name()
     sim.run_name = offline.name
@@ -757,6 +935,8 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
     for k, v in run.timing().items():
         sim.metrics[k] = v
     sim.metrics["period_s"] = s.period
+    for st in ("replan", "hold", "unsafe"):  # cycles of the multi-start replanning
+        sim.metrics[f"{st}_cycles"] = float(sum(c.status == st for c in cycles))
     sim.metrics["mass_estimate_final_kg"] = mass_est[-1] if mass_est else mass_nom
     sim.metrics["mass_true_kg"] = mass_nom * s.mass_scale
     for cy, m_e in zip(cycles, mass_est, strict=False):
@@ -773,17 +953,25 @@ def _judge_whole_crane(truth: Problem, sim: Simulation, t: np.ndarray, X: np.nda
     tolerance and the final sway (they replace the payload-only obstacle judgement of
     ``_judge``)."""
     obs = truth.obstacles
-    if not obs or not np.all(np.isfinite(X)):
+    finite = np.all(np.isfinite(X), axis=1)
+    m = len(t) if finite.all() else int(np.argmin(finite))  # a diverged motion: its start
+    if not obs or m < 2:
         return
-    parts = verify(obs[0].parts, obs, truth.model, t, X[:, :10], dt=float(t[1] - t[0]))
+    parts = verify(obs[0].parts, obs, truth.model, t[:m], X[:m, :10], dt=float(t[1] - t[0]))
     mins = parts.min_per_pair()
     for j, n in enumerate(parts.parts):
         sim.metrics[f"min_clearance_{n}_m"] = float(mins[j].min())
     # the goal tolerance and the final sway as for every executed motion (the plant's own
     # payload position: its cable may be scaled)
-    viol = hard_violations(truth, X, sim.u, sim.clearance, t, parts=parts, task_end=True,
-                           payload_end=sim.payload[-1])
-    sim.violations[:] = viol
+    if m == len(t):
+        sim.violations[:] = hard_violations(truth, X, sim.u, sim.clearance, t, parts=parts,
+                                            task_end=True, payload_end=sim.payload[-1])
+        return
+    # diverged: _judge's violations and those of the parts up to the divergence
+    seen = {str(v) for v in sim.violations}
+    sim.violations.extend(v for v in hard_violations(
+        truth, X[:m], sim.u[:m], sim.clearance[:m], t[:m], parts=parts, task_end=False)
+        if str(v) not in seen)
 
 
 def _fit_mass(x0: np.ndarray, x1: np.ndarray, cmds: np.ndarray, h: float, step,
@@ -809,25 +997,48 @@ def _predict(x: np.ndarray, cmds: np.ndarray, h: float, step, p: np.ndarray,
     """The state after the commands ``cmds`` (one per plant step h, and the force at the end
     for foh) by the controller's model: the nominal crane, RK4 steps of at most
     ``PREDICT_STEP``; zoh: over each run of equal commands; foh: the force linear over each
-    step between the commands at its ends."""
+    step between the commands at its ends. The steps are chained in one call of the compiled
+    step (``mapaccum``: the same arithmetic as step by step, without a Python call per step)."""
+    ua, ub, hs = [], [], []
     if foh:
         n = len(cmds) - 1
         m = max(1, int(round(PREDICT_STEP / h)))
         j = 0
         while j < n:
             k = min(n, j + m)
-            x = np.asarray(step(x, cmds[j], cmds[k], p, np.array([(k - j) * h, *xi]))).ravel()
+            ua.append(cmds[j])
+            ub.append(cmds[k])
+            hs.append((k - j) * h)
             j = k
+    else:
+        cmds = cmds[:-1]
+        j = 0
+        while j < len(cmds):
+            k = j + 1
+            while k < len(cmds) and np.array_equal(cmds[k], cmds[j]):
+                k += 1
+            n = max(1, math.ceil((k - j) * h / PREDICT_STEP - 1e-9))
+            ua += [cmds[j]] * n
+            hs += [(k - j) * h / n] * n
+            j = k
+        ub = ua
+    if not hs:
         return x
-    cmds = cmds[:-1]
-    j = 0
-    while j < len(cmds):
-        k = j + 1
-        while k < len(cmds) and np.array_equal(cmds[k], cmds[j]):
-            k += 1
-        n = max(1, math.ceil((k - j) * h / PREDICT_STEP - 1e-9))
-        c = np.array([(k - j) * h / n, *xi])
-        for _ in range(n):
-            x = np.asarray(step(x, cmds[j], cmds[j], p, c)).ravel()
-        j = k
-    return x
+    c = np.empty((1 + len(xi), len(hs)))
+    c[0] = hs
+    c[1:] = np.asarray(xi, dtype=float)[:, None]
+    Xs = _chain(step, len(hs))(x, np.asarray(ua).T, np.asarray(ub).T, p, c)
+    return np.asarray(Xs)[:, -1].copy()
+
+
+_CHAINS: dict[tuple[int, int], tuple[object, object]] = {}
+
+
+def _chain(step, n: int):  # noqa: ANN001, ANN202  (casadi Functions)
+    """``step`` chained n times (``mapaccum``), kept per step function and n."""
+    key = (id(step), n)
+    hit = _CHAINS.get(key)
+    if hit is None or hit[0] is not step:
+        hit = (step, step.mapaccum(n))
+        _CHAINS[key] = hit
+    return hit[1]
