@@ -18,7 +18,10 @@ failure; after an accepted step divided by 10, or, when the step was short (alph
 ``short_step``: the quadratic model overreached), raised to at least ``reg_step``; clamped to
 [reg_min, reg_max]), ``stage_converged`` and ``undamp`` (a stage converges only on a step taken
 with mu <= eps), ``step_accepted`` (the line search's acceptance, Armijo on the expected
-decrease) and ``last_stage`` / ``shrink_barrier`` (the barrier schedule). Every option comes from
+decrease), ``extrapolate`` (an accepted full step whose decrease beat the model's is doubled
+while the cost falls, up to ``max_alpha``: the Gauss-Newton model can be too curved along d) and
+``last_stage`` / ``shrink_barrier`` (the barrier schedule; stages before the last converge to
+``tol_stage``). Every option comes from
 the scenario schema (``DDPSettings``, ``Barrier``). Forward pass:
 v_k = v_bar_k + K_k (x_k - x_bar_k) + alpha d_k, rolled out in one compiled call per alpha.
 
@@ -254,12 +257,15 @@ def reg_after_step(mu: float, alpha: float, s: DDPSettings) -> float:
 
 
 def stage_converged(expected: float, cost: float, rel_change: float | None,
-                    s: DDPSettings) -> bool:
+                    s: DDPSettings, last: bool = True) -> bool:
     """A barrier stage is done when the first-order expected change ``expected`` (sum d^T Q_u,
-    <= 0) is below ``tol`` relative to the cost (at least 1), or the relative cost change of
-    an accepted step (None: no step) is below ``tol``."""
-    return -expected < s.tol * max(1.0, abs(cost)) or (
-        rel_change is not None and rel_change < s.tol)
+    <= 0) is below the tolerance relative to the cost (at least 1), or the relative cost
+    change of an accepted step (None: no step) is below it. The tolerance is ``tol`` for the
+    last stage (``last``), ``tol_stage`` (when set) for the stages before it: their solution
+    is only the next stage's start."""
+    tol = s.tol if last or s.tol_stage is None else s.tol_stage
+    return -expected < tol * max(1.0, abs(cost)) or (
+        rel_change is not None and rel_change < tol)
 
 
 def undamp(mu_used: float, s: DDPSettings) -> float | None:
@@ -282,6 +288,18 @@ def step_accepted(actual: float, alpha: float, dv1: float, dv2: float, rule: Lin
     return actual >= 0 and actual >= armijo * -(alpha * dv1 + alpha * alpha * dv2)
 
 
+def extrapolate(alpha: float, actual: float, dv1: float, dv2: float,
+                s: DDPSettings) -> float | None:
+    """The longer step to try after an accepted one of length ``alpha`` >= 1 whose cost
+    decrease ``actual`` beat the quadratic model's, -(alpha dv1 + alpha^2 dv2), by more than
+    ``extrapolate`` times (the Gauss-Newton model's curvature is too high along d: the step
+    stops short): 2 alpha, up to ``max_alpha``; None when no longer step is tried."""
+    if alpha < 1.0 or 2 * alpha > s.max_alpha * (1 + 1e-12):
+        return None
+    expected = -(alpha * dv1 + alpha * alpha * dv2)
+    return 2 * alpha if expected > 0 and actual > s.extrapolate * expected else None
+
+
 def last_stage(omega: float, b: Barrier) -> bool:
     """True when no further barrier stage follows one at ``omega``: always for the fixed
     schedule; for ``shrink`` when the next omega would fall below ``omega_min``."""
@@ -295,11 +313,13 @@ def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float
 
 # --- compiled pieces ---------------------------------------------------------------------
 
-def _iteration_function(prob: Problem) -> _Buffered:
+def _iteration_function(prob: Problem, threads: int = 1) -> _Buffered:
     """Derivatives of the whole horizon and the backward pass, fused into one call:
     (Xr, Vr, xN, w, mu) -> (K, d, info). The inputs come in reverse time order
     (x_{N-1} .. x_0), so the backward recursion needs no reordering; K (4 x 20N) and d (4 x N)
-    come back in reverse time order too, each 4x20 block 80 contiguous numbers."""
+    come back in reverse time order too, each 4x20 block 80 contiguous numbers. The stages'
+    derivatives are evaluated on ``threads`` threads (each stage on its own: the same numbers
+    on any count)."""
     N, m, c = prob.N, prob.model, prob.compiled
     nx, nu = prob.nx, prob.nv
     scale = ca.DM(prob.v_scale)
@@ -321,10 +341,16 @@ def _iteration_function(prob: Problem) -> _Buffered:
     xN = ca.MX.sym("xN", nx)
     w = ca.MX.sym("w", prob.layout.n)
     mu = ca.MX.sym("mu")
-    _, A, B = sj.map(N)(Xr, Vr * ca.repmat(scale, 1, N), ca.DM(m.p), ca.DM(prob.step_c))
+    threads = min(threads, N)
+
+    def over_stages(f: ca.Function) -> ca.Function:  # the same numbers on any thread count
+        return f.map(N, "thread", threads) if threads > 1 else f.map(N)
+
+    _, A, B = over_stages(sj)(Xr, Vr * ca.repmat(scale, 1, N), ca.DM(m.p),
+                              ca.DM(prob.step_c))
     times = prob.stage_times()
     Tr = ca.DM(times[N - 1::-1]).T  # stage times in the same reverse order
-    _, lx, lu, lxx, luu, lux = sd.map(N)(Xr, Vr, w, Tr)
+    _, lx, lu, lxx, luu, lux = over_stages(sd)(Xr, Vr, w, Tr)
     _, lfx, lfxx = c["terminal_derivs"](xN, w, times[N])
     _, _, K, d, dv = bw(lfx, lfxx, A, B, scale, lx, lu, lxx, luu, lux, mu)
     info = ca.vertcat(ca.sum2(dv[0, :]), ca.sum2(dv[1, :]), ca.mmin(dv[2, :]))
@@ -420,7 +446,7 @@ class DDPSolver:
         self.barrier = barrier if barrier is not None else prob.scenario.barrier
         self.N = prob.N
         self._scale = prob.v_scale
-        self._backward = _iteration_function(prob)
+        self._backward = _iteration_function(prob, self.settings.threads)
         self._roll = _rollout_function(prob)
 
     # ----------------------------------------------------------------------------------------
@@ -551,6 +577,9 @@ class DDPSolver:
             return None
         cost = st.cur.cost
         alpha, trial, st.trials = self.line_search(st.cur, K, d, dv1, dv2, st.w)
+        if trial is not None and s.max_alpha > 1:
+            alpha, trial, more = self.lengthen(st.cur, K, d, dv1, dv2, st.w, alpha, trial)
+            st.trials += more
         mu_used = st.mu
         rel = None
         if trial is not None:
@@ -558,7 +587,8 @@ class DDPSolver:
             st.cur, st.it = trial, st.it + 1
             st.mu = reg_after_step(st.mu, alpha, s)
             log(alpha)
-        done = stage_converged(dv1, cost, rel, s)
+        last = last_stage(self._omega(st.w), self.barrier)
+        done = stage_converged(dv1, cost, rel, s, last)
         if done:
             lower = undamp(mu_used, s)
             if lower is not None:
@@ -571,12 +601,25 @@ class DDPSolver:
             return None
         if not done:
             return None
-        if last_stage(self._omega(st.w), self.barrier):
+        if last:
             return "converged", "converged: cost change and expected decrease below tol"
         st.w = self.prob.with_barrier(*shrink_barrier(self._omega(st.w), self._delta(st.w),
                                                       self.barrier))
         st.cur = self.open_loop(self.prob.z0, st.cur.V, st.w)
         return None
+
+    def lengthen(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
+                 w: np.ndarray, alpha: float, trial: Iterate) -> tuple[float, Iterate, int]:
+        """(alpha, trial, extra rollouts): the accepted step lengthened while ``extrapolate``
+        asks for a longer one and its rollout is finite with a lower cost."""
+        n = 0
+        while (a := extrapolate(alpha, cur.cost - trial.cost, dv1, dv2, self.settings)):
+            longer = self.rollout(cur.X, cur.V, K, d, a, w)
+            n += 1
+            if not longer.cost < trial.cost:  # also not finite
+                break
+            alpha, trial = a, longer
+        return alpha, trial, n
 
     def line_search(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
                      w: np.ndarray) -> tuple[float, Iterate | None, int]:
@@ -597,14 +640,15 @@ class DDPSolver:
 def solve(problem: Problem, variant: str | None = None,
           progress: Callable[[dict], None] | None = None) -> Run:
     """The DDP backend: ``variant`` is the barrier schedule (``fixed`` | ``shrink``; default the
-    scenario's). With cable points, a payload-only solve warm-starts the full one."""
+    scenario's). With clearance kept for parts beside the payload, a payload-only solve
+    warm-starts the full one (unless ``solver.ddp.warm_start`` is false)."""
     sc = problem.scenario
     barrier = sc.barrier if variant is None else sc.barrier.model_copy(
         update={"schedule": variant})
     t0 = time.perf_counter()
     solver = DDPSolver(problem, sc.solver.ddp, barrier)
     warm = None
-    if problem.whole_crane:
+    if problem.whole_crane and sc.solver.ddp.warm_start:
         # clearance of the cable and the booms is hard to reach from the holding controls:
         # plan with the payload's clearance alone first (the paper's problem), then the rest
         warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
