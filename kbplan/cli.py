@@ -283,7 +283,7 @@ def _finish(result: Result, out: Path, plots: bool, fmt: str, reference: Path | 
     print_table(summary_table(result))
     if "model_error_max_m" in (result.runs[0].metrics if result.runs else {}):
         console.print("per-step model error (payload after one planning step against the "
-                      "continuous crane, RK4 at 1 ms): " + ", ".join(
+                      "continuous crane, RK4 at 5 ms): " + ", ".join(
                           f"{r.name} max {1e3 * r.metrics['model_error_max_m']:.2f} mm"
                           for r in result.runs if "model_error_max_m" in r.metrics))
     if problem is not None:

@@ -57,11 +57,15 @@ def test_model_error_against_an_independent_integration(rng) -> None:
     X = pr.model.rollout(pr.x0, U)
     run = make_run(pr, "t", "rollout", X, U, status="converged", message="", iterations=0,
                    solve_time_s=0.0, setup_time_s=0.0, history={})
-    err = model_error(pr, run)
+    err = model_error(pr, run, dt=1e-3)
     # independently: the first step by simulate() from x0, open loop, at the same 1 ms
     sim = simulate(run, pr, SimSettings(feedback="none", saturate=False))
     assert err[0] == pytest.approx(np.linalg.norm(sim.payload[100] - run.payload[1]),
                                    rel=1e-9, abs=1e-12)
+    # the default reference step (5 ms) is the 1 ms crane to far below the error it measures
+    coarse = model_error(pr, run)
+    assert np.max(np.abs(coarse - err)) < 1e-7
+    assert np.max(np.abs(coarse - err)) < 1e-4 * err.max()
     assert err.max() > 0  # RK4 at 0.1 s is not the 1 ms crane exactly
     assert err.max() < 0.05
 

@@ -4,6 +4,8 @@ constraint)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from kbplan.ocp.evaluate import Run
@@ -38,11 +40,22 @@ def verified(run: Run, sims: list[Simulation]) -> bool:
     return run.ok and all(s.feasible for s in sims)
 
 
-def model_error(problem: Problem, run: Run, dt: float = 1e-3) -> np.ndarray:
+#: the reference step of the per-step model error, s: RK4 at 5 ms is the continuous crane to
+#: within 6e-9 m of payload position after one planning step on the shipped plans (against RK4
+#: at 1 ms and at 0.5 ms; measured: Euler Sec. 4.2 2.8e-10 m, the executable plan 5.3e-9 m,
+#: Ipopt Sec. 4.3 4.2e-10 m, while the errors measured are 0.6-62 mm), at a fifth of the cost
+MODEL_ERROR_DT = 5e-3
+
+
+def model_error(problem: Problem, run: Run, dt: float | None = None) -> np.ndarray:
     """Per-step model error (N,), m: from each planned state x_k, the continuous crane (RK4 at
-    ``dt``) under the plan's controls over the step (u_k held, or with first-order hold
-    linear from u_k to u_{k+1}), against the planned payload at k + 1."""
-    n = int(round(problem.dt / dt))
+    ``dt``; default the largest step <= ``MODEL_ERROR_DT`` that divides the plan's dt) under
+    the plan's controls over the step (u_k held, or with first-order hold linear from u_k to
+    u_{k+1}), against the planned payload at k + 1."""
+    if dt is None:
+        n = max(1, math.ceil(problem.dt / MODEL_ERROR_DT - 1e-9))
+    else:
+        n = int(round(problem.dt / dt))
     p = plant_parameters(problem)
     c = np.array([problem.dt / n, *problem.model.xi])
     N = problem.N
