@@ -11,6 +11,7 @@ from kbplan import codegen
 from kbplan.ocp import problem as problem_module
 from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import load_scenario
+from kbplan.solvers import ddp as ddp_module
 from kbplan.solvers.ddp import DDPSolver, _rollout_step_library
 from kbplan.solvers.ddp import solve as ddp_solve
 
@@ -26,6 +27,7 @@ def fresh() -> None:
     codegen._memo.clear()
     codegen._loaded.clear()
     problem_module._SYMBOLIC.clear()
+    ddp_module._WRAPPERS.clear()
 
 
 def values(prob, rng: np.random.Generator) -> list[np.ndarray]:
@@ -115,3 +117,25 @@ def test_the_rate_scale_baked_into_the_code_is_in_the_key() -> None:
     assert a.code_key == b.code_key
     assert c.code_key != a.code_key
     assert not np.array_equal(c.v_scale, a.v_scale)
+
+
+def test_horizon_wrappers_are_shared_with_own_buffers_and_plan_as_fresh() -> None:
+    """Solvers of problems that differ in w only share the horizon wrappers (each with its own
+    output buffers); a crane number held in the wrapper gives another one."""
+    fresh()
+    a = DDPSolver(build_problem(load_scenario(STATIC)))
+    goal = build_problem(load_scenario(STATIC, ["task.goal.payload[0]=-4.5"]))
+    b = DDPSolver(goal)
+    assert b._backward.f is a._backward.f and b._roll.f is a._roll.f
+    assert all(x is not y for x, y in zip(b._backward.out, a._backward.out, strict=True))
+    heavy = DDPSolver(build_problem(load_scenario(STATIC, ["crane.overrides.payload.mass=900"])))
+    assert heavy._backward.f is not a._backward.f
+    a.solve()  # the shared wrapper used by another solver first
+    shared = b.solve()
+    fresh()
+    alone = DDPSolver(build_problem(load_scenario(STATIC, ["task.goal.payload[0]=-4.5"])))
+    assert alone._backward.f is not b._backward.f
+    own = alone.solve()
+    assert shared.iterations == own.iterations > 1
+    np.testing.assert_array_equal(shared.X, own.X)
+    np.testing.assert_array_equal(shared.V, own.V)

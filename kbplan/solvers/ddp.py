@@ -313,7 +313,36 @@ def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float
 
 # --- compiled pieces ---------------------------------------------------------------------
 
+#: the horizon-mapped wrappers of this process (MX functions around the compiled pieces), by
+#: :func:`_wrapper_key`: building one (a mapaccum over N) costs more than a short solve
+_WRAPPERS: dict[tuple, ca.Function] = {}
+
+
+def _wrapper_key(prob: Problem, kind: str, threads: int = 1) -> tuple:
+    """Everything a horizon wrapper depends on: the generated code's key, the integrator, the
+    horizon and its dt, and the numbers it holds as constants (crane parameters, the step's
+    constants, the decision scale)."""
+    f = lambda a: tuple(np.asarray(a, dtype=float).ravel().tolist())  # noqa: E731
+    return (kind, prob.code_key, prob.dynamics_tag, prob.N, prob.dt, threads,
+            f(prob.model.p), f(prob.step_c), f(prob.v_scale))
+
+
+def _wrapped(prob: Problem, kind: str, threads: int,
+             build: Callable[[], ca.Function]) -> _Buffered:
+    """A solver's own buffers around the process's wrapper for ``prob`` (built once)."""
+    key = _wrapper_key(prob, kind, threads)
+    f = _WRAPPERS.get(key)
+    if f is None:
+        f = _WRAPPERS[key] = build()
+    return _Buffered(f)
+
+
 def _iteration_function(prob: Problem, threads: int = 1) -> _Buffered:
+    """``_iteration_casadi`` in its own buffers (the function built once per wrapper key)."""
+    return _wrapped(prob, "iteration", threads, lambda: _iteration_casadi(prob, threads))
+
+
+def _iteration_casadi(prob: Problem, threads: int = 1) -> ca.Function:
     """Derivatives of the whole horizon and the backward pass, fused into one call:
     (Xr, Vr, xN, w, mu) -> (K, d, info). The inputs come in reverse time order
     (x_{N-1} .. x_0), so the backward recursion needs no reordering; K (4 x 20N) and d (4 x N)
@@ -354,7 +383,7 @@ def _iteration_function(prob: Problem, threads: int = 1) -> _Buffered:
     _, lfx, lfxx = c["terminal_derivs"](xN, w, times[N])
     _, _, K, d, dv = bw(lfx, lfxx, A, B, scale, lx, lu, lxx, luu, lux, mu)
     info = ca.vertcat(ca.sum2(dv[0, :]), ca.sum2(dv[1, :]), ca.mmin(dv[2, :]))
-    return _Buffered(ca.Function("ddp_iteration", [Xr, Vr, xN, w, mu], [K, d, info]))
+    return ca.Function("ddp_iteration", [Xr, Vr, xN, w, mu], [K, d, info])
 
 
 def _rollout_step_library(prob: Problem) -> dict[str, ca.Function]:
@@ -395,6 +424,11 @@ def _rollout_step_functions(prob: Problem) -> list[ca.Function]:
 
 
 def _rollout_function(prob: Problem) -> _Buffered:
+    """``_rollout_casadi`` in its own buffers (the function built once per wrapper key)."""
+    return _wrapped(prob, "rollout", 1, lambda: _rollout_casadi(prob))
+
+
+def _rollout_casadi(prob: Problem) -> ca.Function:
     """The feedback rollout with everything the iteration log needs: one compiled C function
     per step (dynamics inlined), mapped over the horizon, one call per trial:
     (x0, Xb, Vb, K, d, alpha, w, c) -> (X_1..N, V, per-step info, terminal info)."""
@@ -416,8 +450,7 @@ def _rollout_function(prob: Problem) -> _Buffered:
     Xn, Vn, info = roll(x0, Xb, Vb, Km, dm, ca.repmat(am, 1, N), ca.repmat(w, 1, N),
                         ca.DM(times[:N]).T, ca.repmat(cm, 1, N))
     ti = lib["ddp_terminal_info"](Xn[:, N - 1], w, times[N])
-    return _Buffered(ca.Function("ddp_rollout", [x0, Xb, Vb, Km, dm, am, w, cm],
-                                 [Xn, Vn, info, ti]))
+    return ca.Function("ddp_rollout", [x0, Xb, Vb, Km, dm, am, w, cm], [Xn, Vn, info, ti])
 
 
 @dataclass
