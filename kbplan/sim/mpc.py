@@ -66,6 +66,8 @@ from kbplan.solvers.ddp import (
 MODES = ("rti", "converge")
 HORIZONS = ("shrink", "recede")
 PREDICT_STEP = 0.01  # s, the RK4 step of the delay prediction
+REPLAN_MARGIN = 0.15  # a multi-start cycle leaves this fraction of the period unused (an
+# iteration's time varies with the machine's load: the period must not be overrun)
 PARK = np.array([0.0, 0.0, -1.0e4])  # where a sphere the planner does not know yet sits in w
 
 
@@ -683,7 +685,8 @@ class Controller:
         cands.append((cur, K))
         its += n
         for wc in self.detours(t, w):
-            if remaining() < 2.5 * few * per_it:  # a detour start would not fit
+            # a detour start would not fit, with room left for the fallback's iterations
+            if remaining() < (2.5 * few + 3.0) * per_it:
                 break
             self.mu = mu0
             cur, K, n, _ = self.iterate(solver, warm, Ks, wc, deadline, "converge", limit=few)
@@ -848,7 +851,8 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
         if not np.all(np.isfinite(zs)):
             plan, Kf, its, status = None, None, 0, "failed"
         elif replan_left > 0 or holding is not None:
-            plan, Kf, its, status, is_hold = ctl.replan(zs, tc, t_plan, w, remaining, holding)
+            plan, Kf, its, status, is_hold = ctl.replan(
+                zs, tc, t_plan, w, lambda: remaining() - REPLAN_MARGIN * s.period, holding)
             if is_hold and holding is None:
                 holding = ctl.hold_w(zs, w)
             elif not is_hold:
