@@ -353,7 +353,7 @@ def test_controller_model_substeps(planned):
     problem), warm-started from the same offline plan; the plant is unchanged."""
     problem, run = planned
     m = run_mpc(problem, run, MPCSettings(substeps=2))
-    assert m.settings.substeps == 2 and len(m.cycles) == 15
+    assert m.settings.substeps == 2 and len(m.cycles) == 15 and m.name == "rti_p0.1_sub2"
     assert m.sim.metrics["terminal_error_m"] < 0.5  # the scenario's widened goal check
     with pytest.raises(KbplanError, match="substeps"):
         MPCSettings(substeps=0).validate(0.1)

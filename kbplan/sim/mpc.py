@@ -197,6 +197,8 @@ class MPCSettings:
         parts = [self.mode, f"p{self.period:g}"]
         if self.horizon != "shrink":
             parts.append(self.horizon)
+        if self.substeps is not None:
+            parts.append(f"sub{self.substeps}")
         for key, label in (("mass_scale", "mass"), ("cable_scale", "cable")):
             if getattr(self, key) != 1.0:
                 parts.append(f"{label}{getattr(self, key):g}")
