@@ -20,7 +20,7 @@ task:
   dt: 0.1
   integrator: rk4              # ours: one Euler step of 0.1 s misses the crane by 62 mm
   substeps: 1                  # one RK4 step per interval already misses the crane by at
-                               # most 0.76 mm here (2 substeps: 0.005 mm, 5x the solve time)
+                               # most 0.64 mm here (2 substeps: 0.005 mm, 5x the solve time)
   hold: foh                    # forces linear between nodes, their rates the decisions
 obstacles:
   d_safe: 0.1
