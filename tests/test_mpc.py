@@ -345,6 +345,18 @@ def test_prediction_chain_equals_step_by_step(planned):
     for j in range(0, 50, 10):
         x = np.asarray(step(x, ramp[j], ramp[j + 10], p, np.r_[10 * h, xi])).ravel()
     np.testing.assert_array_equal(_predict(x0, ramp, h, step, p, xi, foh=True), x)
+    # the mass fit's two predictions in one mapped call: each bit for bit its own call
+    from kbplan.crane.params import PARAM_INDEX
+    from kbplan.sim.mpc import _predict_many
+
+    q = np.array(p, dtype=float)
+    q[PARAM_INDEX["payload.mass"]] *= 1.01
+    for c, foh in ((cmds, False), (ramp, True)):
+        both = _predict_many(x0, c, h, step, [p, q], xi, foh)
+        one = [_predict(x0, c, h, step, v, xi, foh) for v in (p, q)]
+        assert not np.array_equal(one[0], one[1])  # the mass changes the motion
+        for x_many, x_one in zip(both, one, strict=True):
+            np.testing.assert_array_equal(x_many, x_one)
 
 
 @pytest.mark.slow  # compiles the finer model (minutes on an empty cache)

@@ -988,10 +988,11 @@ def _fit_mass(x0: np.ndarray, x1: np.ndarray, cmds: np.ndarray, h: float, step,
     the controller's model, the derivative by a 1 % difference); None when the motion does
     not tell (a zero derivative)."""
     m = float(p[i_mass])
-    base = _predict(x0, cmds, h, step, p, xi, foh)[10:]
     q = p.copy()
     q[i_mass] = m * (1 + rel)
-    J = (_predict(x0, cmds, h, step, q, xi, foh)[10:] - base) / (m * rel)
+    both = _predict_many(x0, cmds, h, step, [p, q], xi, foh)  # one call for the two masses
+    base = both[0][10:]
+    J = (both[1][10:] - base) / (m * rel)
     jj = float(J @ J)
     if not (np.isfinite(jj) and jj > 1e-18):
         return None
@@ -1005,6 +1006,13 @@ def _predict(x: np.ndarray, cmds: np.ndarray, h: float, step, p: np.ndarray,
     ``PREDICT_STEP``; zoh: over each run of equal commands; foh: the force linear over each
     step between the commands at its ends. The steps are chained in one call of the compiled
     step (``mapaccum``: the same arithmetic as step by step, without a Python call per step)."""
+    return _predict_many(x, cmds, h, step, [p], xi, foh)[0]
+
+
+def _predict_many(x: np.ndarray, cmds: np.ndarray, h: float, step, ps: list[np.ndarray],
+                  xi: np.ndarray, foh: bool = False) -> list[np.ndarray]:
+    """``_predict`` for each crane parameter vector of ``ps``, in one call (the chain mapped
+    over them: each is the same arithmetic as its own call)."""
     ua, ub, hs = [], [], []
     if foh:
         n = len(cmds) - 1
@@ -1029,12 +1037,31 @@ def _predict(x: np.ndarray, cmds: np.ndarray, h: float, step, p: np.ndarray,
             j = k
         ub = ua
     if not hs:
-        return x
+        return [x for _ in ps]
     c = np.empty((1 + len(xi), len(hs)))
     c[0] = hs
     c[1:] = np.asarray(xi, dtype=float)[:, None]
-    Xs = _chain(step, len(hs))(x, np.asarray(ua).T, np.asarray(ub).T, p, c)
-    return np.asarray(Xs)[:, -1].copy()
+    n = len(hs)
+    if len(ps) == 1:
+        Xs = np.asarray(_chain(step, n)(x, np.asarray(ua).T, np.asarray(ub).T, ps[0], c))
+        return [Xs[:, -1].copy()]
+    # the chain maps p over its n steps too: each vector repeated n times, then the next
+    P = np.column_stack([np.asarray(q, dtype=float) for q in ps for _ in range(n)])
+    Xs = np.asarray(_chain_map(step, n, len(ps))(x, np.asarray(ua).T, np.asarray(ub).T, P, c))
+    return [Xs[:, (i + 1) * n - 1].copy() for i in range(len(ps))]
+
+
+_MAPPED_CHAINS: dict[tuple[int, int, int], tuple[object, object]] = {}
+
+
+def _chain_map(step, n: int, k: int):  # noqa: ANN001, ANN202  (casadi Functions)
+    """``_chain(step, n)`` mapped over k parameter vectors (the other inputs shared)."""
+    key = (id(step), n, k)
+    hit = _MAPPED_CHAINS.get(key)
+    if hit is None or hit[0] is not step:
+        hit = (step, _chain(step, n).map(k))
+        _MAPPED_CHAINS[key] = hit
+    return hit[1]
 
 
 _CHAINS: dict[tuple[int, int], tuple[object, object]] = {}
