@@ -302,7 +302,8 @@ def test_raising_case_and_dying_workers(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_ctrl_c_keeps_finished_cases_and_resume_finishes(tmp_path: Path) -> None:
-    goals = [float(v) for v in np.linspace(7.5, 9.0, 16)]
+    # every goal valid on the default crane (from y = 8.8 m it cannot hold the payload at rest)
+    goals = [float(v) for v in np.linspace(7.2, 8.7, 16)]
     p = write_sweep(tmp_path, {"grid": {"task.goal.payload[1]": goals}})
     out = tmp_path / "out"
     exe = Path(sys.executable).with_name("kbplan")
