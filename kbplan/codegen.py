@@ -105,3 +105,27 @@ def compiled_once(tag: str, key: Hashable,
     else:
         stats["memo_hits"] += 1
     return hit
+
+
+#: ``f.map(n)`` and ``f.mapaccum(n)`` of this process, by (kind, id(f), n); each entry holds f,
+#: so its id cannot be reused by another function while the entry lives
+_derived: dict[tuple[str, int, int], tuple[ca.Function, ca.Function]] = {}
+
+
+def _derive(kind: str, f: ca.Function, n: int) -> ca.Function:
+    key = (kind, id(f), n)
+    hit = _derived.get(key)
+    if hit is None:
+        hit = _derived[key] = (f, f.map(n) if kind == "map" else f.mapaccum(n))
+    return hit[1]
+
+
+def mapped(f: ca.Function, n: int) -> ca.Function:
+    """``f.map(n)``, built once per function and n in this process (building one costs more
+    than a call)."""
+    return _derive("map", f, n)
+
+
+def accumulated(f: ca.Function, n: int) -> ca.Function:
+    """``f.mapaccum(n)`` (f chained n times), built once per function and n in this process."""
+    return _derive("mapaccum", f, n)

@@ -15,7 +15,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from kbplan.codegen import compile_functions
+from kbplan.codegen import compile_functions, mapped
 from kbplan.crane import symbolic as sym
 from kbplan.crane.params import CraneParams, JointLimits, default_crane
 from kbplan.errors import UnreachableError
@@ -266,6 +266,11 @@ class CraneModel:
         """Phi(q), (4,), m."""
         return np.asarray(self._f["phi"](q, self.p)).ravel()
 
+    def constraints_many(self, Q: np.ndarray) -> np.ndarray:
+        """Phi of many configurations Q (n, 10) in one call: (n, 4), m."""
+        Q = np.asarray(Q, dtype=float)
+        return np.asarray(mapped(self._f["phi"], len(Q))(Q.T, self.p)).T
+
     def constraint_jacobian(self, q: np.ndarray) -> np.ndarray:
         """Phi_q(q), (4, 10)."""
         return np.asarray(self._f["phi_q"](q, self.p))
@@ -301,7 +306,7 @@ class CraneModel:
         Q = np.asarray(Q, dtype=float)
         if len(Q) == 0:
             return np.zeros((0, len(POINT_NAMES), 3))
-        f = self._f["points"].map(len(Q))
+        f = mapped(self._f["points"], len(Q))
         P = np.asarray(f(Q.T, self.p if p is None else p))  # (len(POINT_NAMES), 3 n)
         return P.reshape(len(POINT_NAMES), len(Q), 3).transpose(1, 0, 2)
 

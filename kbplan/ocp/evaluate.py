@@ -8,15 +8,13 @@ the same way, so backends compare on one definition.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cache
 
-import casadi as ca
 import numpy as np
 
 from kbplan.crane.model import POINT_NAMES
 from kbplan.ocp.constraints import BOUNDED_STATES, Obstacle, RateBound, Trajectory
 from kbplan.ocp.problem import Problem
-from kbplan.ocp.verify import PartClearance, crane_points_many, verify
+from kbplan.ocp.verify import PartClearance, verify
 
 STATUSES = ("converged", "max_iter", "failed", "interrupted")
 FEAS_TOL = 1e-6  # absolute slack on hard constraints (m, rad, N) when judging feasibility
@@ -70,10 +68,9 @@ def make_run(problem: Problem, backend: str, formulation: str, X: np.ndarray, U:
     N = problem.N
     t = np.arange(N + 1) * problem.dt
     # every node at once (the same functions, mapped), each norm one row at a time as before
-    points = crane_points_many(m, X[:, :10])
+    points = m.crane_points_many(X[:, :10])
     payload = points[:, POINT_NAMES.index("payload")]
-    phi_rows = np.asarray(_mapped_phi(len(X))(X[:, :10].T, m.p)).T
-    phi = np.array([np.linalg.norm(r) for r in phi_rows])
+    phi = np.array([np.linalg.norm(r) for r in m.constraints_many(X[:, :10])])
     clearance = problem.clearance(payload, t)
     cost = problem.cost_without_barrier(X, U)
     goal = np.asarray(m.payload_position(problem.xg[:10]))
@@ -105,13 +102,6 @@ def make_run(problem: Problem, backend: str, formulation: str, X: np.ndarray, U:
     run.hold = problem.hold
     run.clearance_parts = parts
     return run
-
-
-@cache
-def _mapped_phi(n: int) -> ca.Function:
-    from kbplan.crane.model import _basic_functions
-
-    return _basic_functions()["phi"].map(n)
 
 
 def verify_run(problem: Problem, t: np.ndarray, X: np.ndarray,

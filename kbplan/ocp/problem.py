@@ -29,7 +29,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from kbplan.codegen import compiled_once
+from kbplan.codegen import compiled_once, mapped
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import CraneModel, _dynamics, compiled_steps, foh_step_functions
 from kbplan.ocp.constraints import (
@@ -46,16 +46,6 @@ __all__ = ["BOUNDED_STATES", "Problem", "build_problem"]
 
 #: the symbolic functions of every problem structure built in this process, by ``code_key``
 _SYMBOLIC: dict[tuple, dict[str, ca.Function]] = {}
-_MAPPED: dict[tuple[int, int], tuple[ca.Function, ca.Function]] = {}
-
-
-def _mapped(f: ca.Function, n: int) -> ca.Function:
-    """``f.map(n)``, kept for the process by the function's identity (the entry holds f, so
-    its id cannot be reused by another function)."""
-    key = (id(f), n)
-    if key not in _MAPPED:
-        _MAPPED[key] = (f, f.map(n))
-    return _MAPPED[key][1]
 
 
 def relaxed_log_barrier(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
@@ -294,8 +284,8 @@ class Problem:
         X, Vn = self.decisions(X, U)
         t = self.stage_times()
         # every stage in one call of the mapped function, summed in stage order as before
-        stage = np.asarray(_mapped(f["stage"], self.N)(X[:self.N].T, Vn[:self.N].T, self.w,
-                                                        t[None, :self.N])[1]).ravel()
+        stage = np.asarray(mapped(f["stage"], self.N)(X[:self.N].T, Vn[:self.N].T, self.w,
+                                                       t[None, :self.N])[1]).ravel()
         s = sum(float(v) for v in stage)
         return s + float(f["terminal"](X[self.N], self.w, t[self.N])[1])
 

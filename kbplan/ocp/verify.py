@@ -11,7 +11,6 @@ computed by coal's GJK/EPA (negative: penetration depth). The planner's own dist
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 
@@ -124,28 +123,10 @@ def _coal_part(part: Part, a: np.ndarray, b: np.ndarray | None):
     return coal.Capsule(part.radius, L), coal.Transform3s(_align_z(d / L), (a + b) / 2)
 
 
-@cache
-def _mapped_points(n: int):  # noqa: ANN202  (a casadi Function)
-    from kbplan.crane.model import _basic_functions
-
-    return _basic_functions()["points"].map(n)
-
-
-def crane_points_many(model, Q: np.ndarray, p: np.ndarray | None = None) -> np.ndarray:
-    """``model.crane_points_many`` (n, points, 3) with its mapped function kept per n."""
-    from kbplan.crane.model import POINT_NAMES
-
-    Q = np.asarray(Q, dtype=float)
-    if len(Q) == 0:
-        return np.zeros((0, len(POINT_NAMES), 3))
-    P = np.asarray(_mapped_points(len(Q))(Q.T, model.p if p is None else p))
-    return P.reshape(len(POINT_NAMES), len(Q), 3).transpose(1, 0, 2)
-
-
 def part_points(model, Q: np.ndarray, p: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Crane points (samples, 3) by name for joint coordinates Q (samples, 10), with the crane
     parameters ``p`` (default the model's)."""
-    P = crane_points_many(model, Q, p)
+    P = model.crane_points_many(Q, p)
     from kbplan.crane.model import POINT_NAMES
 
     return {n: P[:, i] for i, n in enumerate(POINT_NAMES)}

@@ -29,7 +29,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from kbplan.codegen import compile_functions
+from kbplan.codegen import accumulated, compile_functions, mapped
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import _basic_functions, _dynamics
 from kbplan.crane.params import PARAM_INDEX
@@ -162,28 +162,14 @@ def plant_step_forced() -> ca.Function:
     return compile_functions("kbplan_plant_forced", [fn])["plant_step_forced"]
 
 
-@cache
-def _plant_run(steps: int) -> ca.Function:
-    """``steps`` plant steps in one call: ``plant_step`` accumulated (``mapaccum``), so the
-    same compiled step runs on the same numbers as a Python loop, without its per-call cost
-    (about 0.3 ms against 0.02 ms for the step itself)."""
-    return plant_step().mapaccum(f"plant_run_{steps}", steps)
-
-
 def plant_run(x: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarray,
               c: np.ndarray) -> np.ndarray:
     """The states (m, 20) after each of m = len(Ua) plant steps from x, step i with the
     control linear from Ua[i] to Ub[i] (m, 4): bit for bit the states of m calls of
     ``plant_step``."""
-    out = _plant_run(len(Ua))(x, np.asarray(Ua, dtype=float).T, np.asarray(Ub, dtype=float).T,
-                             p, c)
+    run = accumulated(plant_step(), len(Ua))
+    out = run(x, np.asarray(Ua, dtype=float).T, np.asarray(Ub, dtype=float).T, p, c)
     return np.asarray(out).T
-
-
-@cache
-def _plant_intervals(steps: int, intervals: int) -> ca.Function:
-    """``intervals`` independent runs of ``steps`` plant steps each, in one call."""
-    return _plant_run(steps).map(intervals)
 
 
 def plant_intervals(X0: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarray,
@@ -192,7 +178,7 @@ def plant_intervals(X0: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarra
     interval, step i with the control linear from Ua[k, i] to Ub[k, i] (K, m, 4): (K, m, 20),
     bit for bit those of ``plant_step`` called step by step."""
     K, m = Ua.shape[:2]
-    f = _plant_intervals(m, K)
+    f = mapped(accumulated(plant_step(), m), K)  # K runs of m chained steps
     out = f(np.asarray(X0, dtype=float).T, np.asarray(Ua, dtype=float).reshape(K * m, -1).T,
             np.asarray(Ub, dtype=float).reshape(K * m, -1).T, p, c)
     return np.asarray(out).T.reshape(K, m, -1)
@@ -207,13 +193,8 @@ def plant_parameters(problem: Problem, mass_scale: float = 1.0,
     return p
 
 
-@cache
-def _mapped(name: str, n: int) -> ca.Function:
-    return _basic_functions()[name].map(n)
-
-
 def _points(name: str, Q: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return np.asarray(_mapped(name, len(Q))(Q.T, p)).T
+    return np.asarray(mapped(_basic_functions()[name], len(Q))(Q.T, p)).T
 
 
 def _reference(run: Run, hold: str, N: int) -> np.ndarray:

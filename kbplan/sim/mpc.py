@@ -35,6 +35,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from kbplan.codegen import accumulated, mapped
 from kbplan.crane import symbolic as sym
 from kbplan.crane.params import PARAM_INDEX
 from kbplan.errors import KbplanError
@@ -855,17 +856,12 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
         elif replan_left > 0 or holding is not None:
             plan, Kf, its, status, is_hold = ctl.replan(
                 zs, tc, t_plan, w, lambda: remaining() - REPLAN_MARGIN * s.period, holding)
-            if is_hold and holding is None:
-                holding = ctl.hold_w(zs, w)
-            elif not is_hold:
-                holding = None
-            if holding is not None:  # the rest's goal with this cycle's obstacles
-                holding = ctl.hold_w(holding[ctl.prob.layout.slots["xd"]], w)
+            # holding: the rest where the crane was when it began, with this cycle's obstacles
+            rest = zs if holding is None else holding[ctl.prob.layout.slots["xd"]]
+            holding = ctl.hold_w(rest, w) if is_hold else None
             replan_left -= 1
-        elif np.all(np.isfinite(zs)):
-            plan, Kf, its, status = ctl.cycle(zs, t_plan, w, deadline)
         else:
-            plan, Kf, its, status = None, None, 0, "failed"
+            plan, Kf, its, status = ctl.cycle(zs, t_plan, w, deadline)
         elapsed = clock() - t_start
         overrun = elapsed > s.period
         unsafe_plan = bool(seen) and plan is not None and plan.metrics[2] > s.feasible_tol
@@ -1042,36 +1038,8 @@ def _predict_many(x: np.ndarray, cmds: np.ndarray, h: float, step, ps: list[np.n
     c[0] = hs
     c[1:] = np.asarray(xi, dtype=float)[:, None]
     n = len(hs)
-    if len(ps) == 1:
-        Xs = np.asarray(_chain(step, n)(x, np.asarray(ua).T, np.asarray(ub).T, ps[0], c))
-        return [Xs[:, -1].copy()]
     # the chain maps p over its n steps too: each vector repeated n times, then the next
     P = np.column_stack([np.asarray(q, dtype=float) for q in ps for _ in range(n)])
-    Xs = np.asarray(_chain_map(step, n, len(ps))(x, np.asarray(ua).T, np.asarray(ub).T, P, c))
+    Xs = np.asarray(mapped(accumulated(step, n), len(ps))(x, np.asarray(ua).T,
+                                                          np.asarray(ub).T, P, c))
     return [Xs[:, (i + 1) * n - 1].copy() for i in range(len(ps))]
-
-
-_MAPPED_CHAINS: dict[tuple[int, int, int], tuple[object, object]] = {}
-
-
-def _chain_map(step, n: int, k: int):  # noqa: ANN001, ANN202  (casadi Functions)
-    """``_chain(step, n)`` mapped over k parameter vectors (the other inputs shared)."""
-    key = (id(step), n, k)
-    hit = _MAPPED_CHAINS.get(key)
-    if hit is None or hit[0] is not step:
-        hit = (step, _chain(step, n).map(k))
-        _MAPPED_CHAINS[key] = hit
-    return hit[1]
-
-
-_CHAINS: dict[tuple[int, int], tuple[object, object]] = {}
-
-
-def _chain(step, n: int):  # noqa: ANN001, ANN202  (casadi Functions)
-    """``step`` chained n times (``mapaccum``), kept per step function and n."""
-    key = (id(step), n)
-    hit = _CHAINS.get(key)
-    if hit is None or hit[0] is not step:
-        hit = (step, step.mapaccum(n))
-        _CHAINS[key] = hit
-    return hit[1]
