@@ -41,7 +41,7 @@ def verified(run: Run, sims: list[Simulation]) -> bool:
 
 
 #: the reference step of the per-step model error, s: RK4 at 5 ms is the continuous crane to
-#: within 6e-9 m of payload position after one planning step on the shipped plans (against RK4
+#: within 6e-9 m of payload position after one planning step on three shipped plans (against RK4
 #: at 1 ms and at 0.5 ms; measured: Euler Sec. 4.2 2.8e-10 m, the executable plan 5.3e-9 m,
 #: Ipopt Sec. 4.3 4.2e-10 m, while the errors measured are 0.6-62 mm), at a fifth of the cost
 MODEL_ERROR_DT = 5e-3
