@@ -297,6 +297,65 @@ def test_detour_starts_displace_the_seen_sphere_only(planned):
         assert not diff.any()
 
 
+def test_detours_follow_the_obstacle_layout(planned):
+    """On a scene of another layout (two spheres of the scenario, one of them with a
+    velocity, a box, the ground; two disturbance spheres, one replacing a scenario sphere),
+    each detour moves the seen sphere's whole predicted path by detour_m and nothing else:
+    every obstacle's anchor, evaluated from w by the shape's own motion at the stage times,
+    is where it was, the seen sphere's displaced by d; the rest of w is untouched."""
+    from kbplan.ocp.constraints.shapes import NP
+    from kbplan.sim.mpc import mpc_scenario
+
+    problem, run = planned
+    data = {**SCENARIO, "obstacles": {
+        "spheres": [{"name": "a", "center": [-4.0, 8.0, 3.0], "radius": 0.5},
+                    {"name": "b", "center": [0.0, 11.0, 6.0], "radius": 0.4,
+                     "velocity": [0.1, 0.0, 0.0]}],
+        "boxes": [{"name": "wall", "center": [0.0, 12.0, 1.0], "size": [1.0, 0.2, 2.0]}],
+        "ground": {"z": -0.5}}}
+    sc = scenario_from_data(data, "<test>")
+    seen = MovingSphere(center=(2.0, 6.0, 3.0), radius=0.3, velocity=(0.0, 0.0, 1.0),
+                        moves_at=0.2, appears_at=0.3, name="seen")
+    later = MovingSphere(center=(-4.0, 8.0, 3.0), radius=0.5, velocity=(1.0, 0.0, 0.0),
+                         appears_at=5.0, replaces="a")
+    s = MPCSettings(spheres=[later, seen], detour_m=0.7)
+    prob = build_problem(mpc_scenario(sc, s.spheres))
+    ctl = Controller(prob, run, s)
+    names = [o.name for o in prob.obstacles]
+    assert names[:3] == ["a", "b", "seen"] and "wall" in names and "ground" in names
+    i_seen = names.index("seen")
+    assert ctl.slot_of == [0, i_seen]
+    t_plan = 0.5
+    w = ctl.obstacle_w(t_plan)
+    times = np.linspace(0.0, 2.0, 9)
+
+    def anchors(wv: np.ndarray) -> list[np.ndarray]:
+        out = []
+        for o, sl in zip(prob.obstacles, ctl.obs_slots, strict=True):
+            m = wv[sl]
+            sh = o.shape
+            out.append(np.array([sh.motion.at(NP, m[:3], m[3 + sh.n_own:], np.asarray(t))
+                                 for t in times]))
+        return out
+
+    base = anchors(w)
+    radial = np.array([2.0, 6.0, 0.0]) / np.hypot(2.0, 6.0)
+    side = np.array([-radial[1], radial[0], 0.0])
+    want = [(0, 0, 1), radial, side, -side, -radial, (0, 0, -1)]
+    got = ctl.detours(t_plan, w)
+    assert len(got) == len(want)
+    own = np.zeros(len(w), dtype=bool)
+    for sl in ctl.obs_slots:
+        own[sl] = True
+    for wc, d in zip(got, want, strict=True):
+        for k, (a, b) in enumerate(zip(anchors(wc), base, strict=True)):
+            shift = 0.7 * np.asarray(d, dtype=float) if k == i_seen else np.zeros(3)
+            np.testing.assert_allclose(a - b, np.tile(shift, (len(times), 1)), atol=1e-12)
+        np.testing.assert_array_equal(wc[~own], w[~own])
+        radius = ctl.obs_slots[i_seen].start + 3
+        assert wc[radius] == w[radius]
+
+
 def test_hold_goal_is_rest_where_the_crane_is():
     """The safety fallback plans to come to rest at the crane's present configuration, on
     the holding forces there (first-order hold: the forces the cost ends on), with the same

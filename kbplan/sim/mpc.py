@@ -623,6 +623,18 @@ class Controller:
                     status = "max_iter"
         return cur, Kf, its, status
 
+    def point_offsets(self, i: int) -> list[int]:
+        """Where obstacle ``i``'s points sit in its slot of w (``Shape.params``: the anchor
+        (3), the shape's own numbers, then its motion's: a path's times, then its waypoints,
+        3 each): the anchor's offset and each waypoint's."""
+        shape = self.prob.obstacles[i].shape
+        out = [0]
+        path = shape.motion.path
+        if path is not None:
+            first = 3 + shape.n_own + len(path)
+            out += [first + 3 * j for j in range(len(path))]
+        return out
+
     # -- replanning with more effort when the scene changes --------------------------------
     def detours(self, t: float, w: np.ndarray) -> list[np.ndarray]:
         """w with every seen disturbance sphere displaced by ``detour_m`` (above, below, out,
@@ -644,7 +656,7 @@ class Controller:
                 side = np.array([-radial[1], radial[0], 0.0])
                 d = [np.array([0.0, 0.0, 1.0]), radial, side, -side, -radial,
                      np.array([0.0, 0.0, -1.0])][k] * self.s.detour_m
-                for j in (0, 6, 9):  # the centre and the path's two waypoints
+                for j in self.point_offsets(i):  # the anchor and the path's waypoints
                     wc[sl.start + j:sl.start + j + 3] += d
             out.append(wc)
         return out
