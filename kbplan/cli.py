@@ -660,6 +660,12 @@ def mpc(
     substeps: Annotated[int | None, typer.Option(
         "--substeps", help="Integrator steps per plan interval of the controller's model "
         "(default the scenario's task.substeps).")] = None,
+    fine_nodes: Annotated[int, typer.Option(
+        "--fine-nodes", help="Horizons of at most this many nodes (the shrinking horizon's "
+        "last cycles) are planned on a finer model; 0: never.")] = 10,
+    fine_substeps: Annotated[int | None, typer.Option(
+        "--fine-substeps", help="Integrator steps per interval of that finer model (default "
+        "twice the controller's).")] = None,
     predict: Annotated[float | None, typer.Option(
         "--predict", help="A seen moving sphere is predicted along its velocity this long, "
         "s, then held (default: over the whole horizon).")] = None,
@@ -698,7 +704,8 @@ def mpc(
             gusts=[d for d in dist if isinstance(d, Gust)],
             spheres=[d for d in dist if not isinstance(d, Gust)], noise_q=nq, noise_qd=nqd,
             seed=seed, sway_margin_deg=sway_margin, clearance_margin_m=clearance_margin,
-            estimate_mass=estimate_mass, substeps=substeps, predict_s=predict,
+            estimate_mass=estimate_mass, substeps=substeps, fine_nodes=fine_nodes,
+            fine_substeps=fine_substeps, predict_s=predict,
             replan_cycles=replan_cycles, name=name or "")
         settings.validate(sc.task.dt)
         if settings.name and not settings.name.replace("_", "").replace(".", "").replace(

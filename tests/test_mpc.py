@@ -53,6 +53,12 @@ SCENARIO = {
 }
 
 
+#: the zoh closed loops of these tests plan on the scenario's own model: the finer model of
+#: the short horizons (default on) is tested on first-order hold, whose finer step code the
+#: foh test compiles anyway (each takes minutes to compile on an empty cache)
+ZOH = {"fine_nodes": 0}
+
+
 @pytest.fixture(scope="module")
 def planned():
     problem = build_problem(scenario_from_data(SCENARIO, "<test>"))
@@ -112,7 +118,7 @@ def test_overrun_sends_the_previous_plans_next_control(planned):
             return self.now
 
     clock = Clock()
-    s = MPCSettings()
+    s = MPCSettings(**ZOH)
     orig = Controller.cycle
 
     def cycle(self, *a, **kw):  # noqa: ANN001, ANN202
@@ -140,10 +146,11 @@ def test_overrun_sends_the_previous_plans_next_control(planned):
 def test_zero_disturbance_mpc_reproduces_the_offline_plans_execution(planned):
     """Without disturbances the closed loop executes the offline plan's motion (the plan run
     with its own DDP gains on the same plant) to within 1 cm of payload position at every
-    1 ms sample, and reaches the goal as well."""
+    1 ms sample, and reaches the goal as well: the controller on the plan's own model (the
+    finer model of the short horizons plans a motion the offline plan does not know)."""
     problem, run = planned
     sim = simulate(run, problem, SimSettings(feedback="gains"))
-    m = run_mpc(problem, run, MPCSettings(mode="converge", sway_margin_deg=0.0))
+    m = run_mpc(problem, run, MPCSettings(mode="converge", sway_margin_deg=0.0, **ZOH))
     gap = np.linalg.norm(m.sim.payload - sim.payload, axis=1)
     assert gap.max() < 0.01, gap.max()
     assert m.sim.feasible and m.overruns == 0
@@ -170,7 +177,8 @@ def test_seeded_noisy_runs_are_reproducible_across_processes(tmp_path):
         "from kbplan.sim.mpc import run_mpc, MPCSettings\n"
         f"p = build_problem(scenario_from_data({SCENARIO!r}, '<t>'))\n"
         "r = ddp.solve(p); r.name = 'ddp'\n"
-        "m = run_mpc(p, r, MPCSettings(noise_q=1e-4, noise_qd=1e-3, seed=int(sys.argv[1])))\n"
+        "m = run_mpc(p, r, MPCSettings(noise_q=1e-4, noise_qd=1e-3, seed=int(sys.argv[1]),"
+        " fine_nodes=0))\n"
         "print(hashlib.sha256(m.sim.x.tobytes()).hexdigest())\n")
     f = tmp_path / "run.py"
     f.write_text(code)
@@ -256,15 +264,15 @@ def test_appearing_sphere_is_avoided_by_the_whole_crane(planned):
                             appears_at=appears_at)
 
     np.testing.assert_allclose(sphere(0).center_at(1.0), target)
-    m = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)]))
+    m = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)], **ZOH))
     assert _least_part_clearance(m) >= d_safe
     assert not [v for v in m.sim.violations if "clearance" in v]
     statuses = [c.status for c in m.cycles]
     assert statuses[4] in ("replan", "hold", "unsafe") and "replan" in statuses
     assert m.sim.metrics["replan_cycles"] == statuses.count("replan")
-    one = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)], replan_cycles=0))
+    one = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)], replan_cycles=0, **ZOH))
     assert _least_part_clearance(one) < d_safe
-    blind = run_mpc(problem, run, MPCSettings(spheres=[sphere(99.0)]))
+    blind = run_mpc(problem, run, MPCSettings(spheres=[sphere(99.0)], **ZOH))
     assert _least_part_clearance(blind) < 0
     assert any("moving 1" in v and "inside it" in v for v in blind.sim.violations)
 
@@ -423,11 +431,57 @@ def test_controller_model_substeps(planned):
     """--substeps gives the controller a finer model than the scenario's (its own built
     problem), warm-started from the same offline plan; the plant is unchanged."""
     problem, run = planned
-    m = run_mpc(problem, run, MPCSettings(substeps=2))
-    assert m.settings.substeps == 2 and len(m.cycles) == 15 and m.name == "rti_p0.1_sub2"
+    m = run_mpc(problem, run, MPCSettings(substeps=2, **ZOH))
+    assert m.settings.substeps == 2 and len(m.cycles) == 15
+    assert m.name == "rti_p0.1_sub2_fine0"
     assert m.sim.metrics["terminal_error_m"] < 0.5  # the scenario's widened goal check
     with pytest.raises(KbplanError, match="substeps"):
         MPCSettings(substeps=0).validate(0.1)
+
+
+def test_finer_model_plans_only_the_short_horizons():
+    """The plans of horizons of at most fine_nodes nodes are trajectories of the finer model
+    (RK4 on 2 substeps: each planned state is that model's step from the one before under the
+    plan's force ramp), the longer ones of the scenario's own model (1 step); the two models
+    differ by far more than the tolerance, so the check tells them apart. (First-order hold,
+    the executable scenario's; it shares the finer step code with the foh test below.)"""
+    from kbplan.crane.model import compiled_steps
+
+    problem = build_problem(scenario_from_data(FOH, "<test>"))
+    run = ddp.solve(problem)
+    run.name = "ddp"
+    fine_nodes = 5
+    m = run_mpc(problem, run, MPCSettings(fine_nodes=fine_nodes, estimate_mass=False))
+    c = problem.step_c
+    steps = {k: compiled_steps("rk4", k, "foh")[0] for k in (1, 2)}
+    us = problem.u_scale
+
+    def roll(k: int, x0: np.ndarray, F: np.ndarray) -> np.ndarray:
+        z = [np.concatenate([x0, F[0] / us])]
+        for j in range(len(F) - 1):
+            r = (F[j + 1] - F[j]) / problem.dt
+            z.append(np.asarray(steps[k](z[-1], r, problem.model.p, c)).ravel())
+        return np.array(z)[:, :sym.NX]
+
+    def check(mm, fine_below: int) -> set[bool]:
+        kinds = set()
+        for cy in mm.cycles:
+            n = int(np.sum(np.isfinite(cy.plan_u[:, 0])))
+            X, F = cy.plan_x[:n], cy.plan_u[:n]  # the forces at the nodes 0 .. n-1
+            own, other = (2, 1) if n <= fine_below else (1, 2)
+            np.testing.assert_allclose(roll(own, X[0], F), X, rtol=0, atol=1e-9)
+            assert np.abs(roll(other, X[0], F) - X).max() > 1e-6
+            kinds.add(n <= fine_below)
+        return kinds
+
+    assert check(m, fine_nodes) == {True, False}
+    assert m.name == "rti_p0.1_fine5"
+    # switched off: every plan on the scenario's model
+    assert check(run_mpc(problem, run, MPCSettings(fine_nodes=0, estimate_mass=False)),
+                 0) == {False}
+    for bad in ({"fine_nodes": -1}, {"fine_substeps": 0}):
+        with pytest.raises(KbplanError, match=next(iter(bad))):
+            MPCSettings(**bad).validate(0.1)
 
 
 def test_cli_writes_the_mpc_group(tmp_path):
@@ -437,10 +491,11 @@ def test_cli_writes_the_mpc_group(tmp_path):
     scen.write_text(yaml.safe_dump(SCENARIO))
     out = tmp_path / "m.h5"
     r = runner.invoke(app, ["mpc", str(scen), "--out", str(out), "--no-plots", "--quiet",
+                            "--fine-nodes", "0",
                             "--disturbance", "gust:t=0.5,duration=0.2,force=500/0/0"])
     assert r.exit_code in (0, 3), r.output
     with h5py.File(out) as f:
-        g = f["ddp/mpc/rti_p0.1_gust1"]
+        g = f["ddp/mpc/rti_p0.1_fine0_gust1"]
         n = len(g["cycle_t"])
         assert n == 15 and g["solve_time_s"].shape == (n,) and g["plan_x"].shape == (n, 16, 20)
         assert g["x"].shape == (1501, 20) and list(g["u"].attrs["names"]) == list(sym.U_NAMES)

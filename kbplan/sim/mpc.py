@@ -31,7 +31,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -131,6 +131,10 @@ class MPCSettings:
     estimate_gain: float = 0.5  # the estimate moves this fraction to each cycle's fit
     substeps: int | None = None  # integrator steps per plan interval of the controller's
     # model (None: the scenario's task.substeps)
+    fine_nodes: int = 10  # horizons of at most this many nodes are planned on a finer model
+    # (the shrinking horizon's last cycles, where its cost is small; 0: never)
+    fine_substeps: int | None = None  # its integrator steps per interval (None: twice the
+    # controller's)
     budget_s: float | None = None  # converge: time budget per cycle (default: 0.8 x period)
     max_iter: int = 50  # converge: at most this many iterations per cycle
     mass_scale: float = 1.0
@@ -181,8 +185,12 @@ class MPCSettings:
             raise KbplanError(f"detour_m = {self.detour_m!r}: allowed >= 0 m")
         if not (math.isfinite(self.feasible_tol) and self.feasible_tol >= 0):
             raise KbplanError(f"feasible_tol = {self.feasible_tol!r}: allowed >= 0")
-        if self.substeps is not None and not 1 <= self.substeps <= 10:
-            raise KbplanError(f"substeps = {self.substeps}: allowed 1 .. 10")
+        for key in ("substeps", "fine_substeps"):
+            v = getattr(self, key)
+            if v is not None and not 1 <= v <= 10:
+                raise KbplanError(f"{key} = {v}: allowed 1 .. 10")
+        if self.fine_nodes < 0:
+            raise KbplanError(f"fine_nodes = {self.fine_nodes}: allowed >= 0")
         if self.max_iter < 1:
             raise KbplanError(f"max_iter = {self.max_iter}: allowed >= 1")
         if self.budget_s is not None and not self.budget_s > 0:
@@ -200,6 +208,9 @@ class MPCSettings:
             parts.append(self.horizon)
         if self.substeps is not None:
             parts.append(f"sub{self.substeps}")
+        if self.fine_nodes != MPCSettings.fine_nodes or self.fine_substeps is not None:
+            parts.append(f"fine{self.fine_nodes}" + (f"x{self.fine_substeps}"
+                                                     if self.fine_substeps else ""))
         for key, label in (("mass_scale", "mass"), ("cable_scale", "cable")):
             if getattr(self, key) != 1.0:
                 parts.append(f"{label}{getattr(self, key):g}")
@@ -440,7 +451,8 @@ class Controller:
     """The replanning controller on one built problem (compiled once; a solver per horizon
     length shares the compiled pieces): ``cycle(x_start, t_plan, w, deadline)``."""
 
-    def __init__(self, problem: Problem, offline: Run, settings: MPCSettings) -> None:
+    def __init__(self, problem: Problem, offline: Run, settings: MPCSettings,
+                 fine: Problem | None = None) -> None:
         self.prob = problem
         self.s = settings
         sc = problem.scenario
@@ -448,7 +460,11 @@ class Controller:
         self.N = N
         self.ddp = sc.solver.ddp
         sizes = range(2, N + 1) if settings.horizon == "shrink" else (N,)
-        self.solvers = {n: DDPSolver(problem.with_horizon(n)) for n in sizes}
+        # the finer model (``fine``, the same problem on more integrator steps) plans the
+        # horizons of at most fine_nodes nodes: built and compiled here, once
+        self.fine_nodes = settings.fine_nodes if fine is not None else 0
+        self.solvers = {n: DDPSolver((problem if fine is None or n > self.fine_nodes
+                                      else fine).with_horizon(n)) for n in sizes}
         self.m = int(round(settings.period / problem.dt))  # nodes per period
         omega, delta = final_barrier(sc)
         w = problem.with_barrier(omega, delta)
@@ -751,6 +767,19 @@ class Controller:
         self.plan = (t_plan, plan.X, plan.V, Kf)
 
 
+def finer_problem(prob: Problem, substeps: int) -> Problem:
+    """The same problem on ``substeps`` integrator steps per interval: its own model copy
+    (sharing the parameter vector, so a mass estimate reaches both) and step code, the cost
+    and constraint code shared (it does not depend on the integration)."""
+    model = copy.copy(prob.model)
+    model.substeps = int(substeps)
+    fine = replace(prob, model=model)
+    for k in ("symbolic", "compiled"):
+        if k in prob.__dict__:
+            fine.__dict__[k] = prob.__dict__[k]
+    return fine
+
+
 def shift_plan(X: np.ndarray, V: np.ndarray, Kf: np.ndarray,
                k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A plan moved ``k`` nodes ahead: node j of the result is node j + k of the plan; nodes
@@ -786,7 +815,12 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
     mprob.model.p = mprob.model.p.copy()
     truth = problem if not s.spheres else build_problem(
         truth_scenario(sc, s.spheres, sc.task.horizon))
-    ctl = Controller(mprob, offline, s)
+    fine = None
+    sub = mprob.model.substeps
+    fsub = s.fine_substeps if s.fine_substeps is not None else 2 * sub
+    if s.fine_nodes >= 2 and fsub != sub:
+        fine = finer_problem(mprob, fsub)
+    ctl = Controller(mprob, offline, s, fine)
     rng = np.random.default_rng(s.seed)
     foh = mprob.foh
 
