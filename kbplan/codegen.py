@@ -18,8 +18,11 @@ import tempfile
 import time
 from collections.abc import Callable, Hashable
 from pathlib import Path
+from typing import TypeVar
 
 import casadi as ca
+
+T = TypeVar("T")
 
 #: -O1, measured on the RK4 + first-order-hold step Jacobian (50 steps): -O2 is no faster
 #: (6.9 vs 4.7 ms) and gcc takes 236 s instead of 29 s. casadi.cse before code generation
@@ -27,7 +30,10 @@ import casadi as ca
 #: -march=x86-64 keeps FMA contraction out, so the numbers do not depend on the machine
 CFLAGS = ("-O1", "-fPIC", "-shared", "-march=x86-64", "-fno-math-errno")
 _loaded: dict[str, dict[str, ca.Function]] = {}
-_memo: dict[tuple, dict[str, ca.Function]] = {}
+#: everything this process builds once (compiled libraries, symbolic graphs, horizon
+#: wrappers, mapped functions), by (kind, key): see :func:`remembered`
+_memo: dict[tuple[str, Hashable], object] = {}
+#: compile and load counts; memo_hits / memo_misses count the compiled kind (code generated)
 stats: dict[str, float] = {"compile_s": 0.0, "codegen_s": 0.0, "compiled": 0, "loaded": 0,
                            "memo_hits": 0, "memo_misses": 0}
 
@@ -87,6 +93,31 @@ def compile_functions(tag: str, functions: list[ca.Function]) -> dict[str, ca.Fu
     return compiled
 
 
+def remembered(kind: str, key: Hashable, build: Callable[[], T]) -> T:
+    """``build()``, once per (kind, key) in this process: the one memo of everything kbplan
+    builds once and shares (compiled libraries, a problem structure's symbolic functions,
+    DDP's horizon wrappers, mapped functions). ``key`` must name everything the built object
+    depends on."""
+    full = (kind, key)
+    try:
+        hit = _memo[full]
+    except KeyError:
+        if kind == "compiled":
+            stats["memo_misses"] += 1
+        hit = _memo[full] = build()
+    else:
+        if kind == "compiled":
+            stats["memo_hits"] += 1
+    return hit  # type: ignore[return-value]
+
+
+def forget() -> None:
+    """Forget everything remembered in this process, loaded libraries included (the on-disk
+    cache stays): the next build starts from nothing, as a fresh process would."""
+    _memo.clear()
+    _loaded.clear()
+
+
 def compiled_once(tag: str, key: Hashable,
                   build: Callable[[], list[ca.Function]]) -> dict[str, ca.Function]:
     """``compile_functions(tag, build())``, remembered in this process under ``key``: a second
@@ -98,26 +129,14 @@ def compiled_once(tag: str, key: Hashable,
     that switches them gets its own entry.
     """
     full = (tag, key, compiler(), CFLAGS, str(cache_dir()))
-    hit = _memo.get(full)
-    if hit is None:
-        stats["memo_misses"] += 1
-        hit = _memo[full] = compile_functions(tag, build())
-    else:
-        stats["memo_hits"] += 1
-    return hit
-
-
-#: ``f.map(n)`` and ``f.mapaccum(n)`` of this process, by (kind, id(f), n); each entry holds f,
-#: so its id cannot be reused by another function while the entry lives
-_derived: dict[tuple[str, int, int], tuple[ca.Function, ca.Function]] = {}
+    return remembered("compiled", full, lambda: compile_functions(tag, build()))
 
 
 def _derive(kind: str, f: ca.Function, n: int) -> ca.Function:
-    key = (kind, id(f), n)
-    hit = _derived.get(key)
-    if hit is None:
-        hit = _derived[key] = (f, f.map(n) if kind == "map" else f.mapaccum(n))
-    return hit[1]
+    # each entry holds f, so its id cannot be reused by another function while it lives
+    pair = remembered(kind, (id(f), n),
+                      lambda: (f, f.map(n) if kind == "map" else f.mapaccum(n)))
+    return pair[1]
 
 
 def mapped(f: ca.Function, n: int) -> ca.Function:

@@ -8,10 +8,8 @@ import numpy as np
 import pytest
 
 from kbplan import codegen
-from kbplan.ocp import problem as problem_module
 from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import load_scenario
-from kbplan.solvers import ddp as ddp_module
 from kbplan.solvers.ddp import DDPSolver, _rollout_step_library
 from kbplan.solvers.ddp import solve as ddp_solve
 
@@ -24,10 +22,7 @@ RUNTIME = ["task.goal.payload[0]=-4.5", "obstacles.spheres[0].center[1]=9.0",
 
 def fresh() -> None:
     """Forget every remembered function (the on-disk cache stays)."""
-    codegen._memo.clear()
-    codegen._loaded.clear()
-    problem_module._SYMBOLIC.clear()
-    ddp_module._WRAPPERS.clear()
+    codegen.forget()
 
 
 def values(prob, rng: np.random.Generator) -> list[np.ndarray]:
@@ -139,3 +134,23 @@ def test_horizon_wrappers_are_shared_with_own_buffers_and_plan_as_fresh() -> Non
     assert shared.iterations == own.iterations > 1
     np.testing.assert_array_equal(shared.X, own.X)
     np.testing.assert_array_equal(shared.V, own.V)
+
+
+def test_remembered_builds_once_per_kind_and_key_until_forgotten() -> None:
+    """The one process memo: a (kind, key) is built once; the same key of another kind is
+    another entry; ``forget`` starts from nothing (as a fresh process)."""
+    built: list[tuple[str, int]] = []
+
+    def build(kind: str, k: int):
+        def make() -> list[int]:
+            built.append((kind, k))
+            return [k]
+        return make
+
+    a = codegen.remembered("test_a", 1, build("test_a", 1))
+    assert codegen.remembered("test_a", 1, build("test_a", 1)) is a
+    b = codegen.remembered("test_b", 1, build("test_b", 1))
+    assert b is not a and built == [("test_a", 1), ("test_b", 1)]
+    codegen.forget()
+    assert codegen.remembered("test_a", 1, build("test_a", 1)) is not a
+    assert built == [("test_a", 1), ("test_b", 1), ("test_a", 1)]

@@ -29,7 +29,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from kbplan.codegen import compiled_once, mapped
+from kbplan.codegen import compiled_once, mapped, remembered
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import CraneModel, _dynamics, compiled_steps, foh_step_functions
 from kbplan.ocp.constraints import (
@@ -43,10 +43,6 @@ from kbplan.ocp.constraints import (
 from kbplan.ocp.scenario import Scenario, crane_model, pose_state
 
 __all__ = ["BOUNDED_STATES", "Problem", "build_problem"]
-
-#: the symbolic functions of every problem structure built in this process, by ``code_key``
-_SYMBOLIC: dict[tuple, dict[str, ca.Function]] = {}
-
 
 def relaxed_log_barrier(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
     """Relaxed log barrier (16)-(17): -omega ln g for g >= delta, a C1 quadratic below."""
@@ -256,10 +252,8 @@ class Problem:
 
     @cached_property
     def symbolic(self) -> dict[str, ca.Function]:
-        hit = _SYMBOLIC.get(self.code_key)
-        if hit is None:
-            hit = _SYMBOLIC[self.code_key] = _build_symbolic(self)
-        return hit
+        # built once per problem structure in this process
+        return remembered("symbolic", self.code_key, lambda: _build_symbolic(self))
 
     @cached_property
     def compiled(self) -> dict[str, ca.Function]:

@@ -39,7 +39,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from kbplan.codegen import compiled_once
+from kbplan.codegen import compiled_once, remembered
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import _dynamics
 from kbplan.ocp.evaluate import Run, make_run
@@ -313,9 +313,6 @@ def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float
 
 # --- compiled pieces ---------------------------------------------------------------------
 
-#: the horizon-mapped wrappers of this process (MX functions around the compiled pieces), by
-#: :func:`_wrapper_key`: building one (a mapaccum over N) costs more than a short solve
-_WRAPPERS: dict[tuple, ca.Function] = {}
 
 
 def _wrapper_key(prob: Problem, kind: str, threads: int = 1) -> tuple:
@@ -329,12 +326,10 @@ def _wrapper_key(prob: Problem, kind: str, threads: int = 1) -> tuple:
 
 def _wrapped(prob: Problem, kind: str, threads: int,
              build: Callable[[], ca.Function]) -> _Buffered:
-    """A solver's own buffers around the process's wrapper for ``prob`` (built once)."""
-    key = _wrapper_key(prob, kind, threads)
-    f = _WRAPPERS.get(key)
-    if f is None:
-        f = _WRAPPERS[key] = build()
-    return _Buffered(f)
+    """A solver's own buffers around the process's wrapper for ``prob`` (an MX function around
+    the compiled pieces, built once per :func:`_wrapper_key`: building one, a mapaccum over N,
+    costs more than a short solve)."""
+    return _Buffered(remembered("ddp_wrapper", _wrapper_key(prob, kind, threads), build))
 
 
 def _iteration_function(prob: Problem, threads: int = 1) -> _Buffered:
