@@ -650,8 +650,9 @@ def mpc(
         "(seeded).")] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the measurement noise.")] = 0,
     sway_margin: Annotated[float, typer.Option(
-        "--sway-margin", help="The planner keeps the sway this far inside its bound, deg "
-        "(the bound holds between the nodes too).")] = 0.5,
+        "--sway-margin", help="The planner keeps the sway this far inside the scenario's "
+        "planning bound (phi_max_deg - margins.sway_deg), deg (the bound holds between the "
+        "nodes too).")] = 0.5,
     clearance_margin: Annotated[float, typer.Option(
         "--clearance-margin", help="The planner keeps this much more than d_safe, m.")] = 0.0,
     estimate_mass: Annotated[bool, typer.Option(

@@ -267,6 +267,8 @@ def test_appearing_sphere_is_avoided_by_the_whole_crane(planned):
     m = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)], **ZOH))
     assert _least_part_clearance(m) >= d_safe
     assert not [v for v in m.sim.violations if "clearance" in v]
+    # and the sway kept its bound while avoiding (every 1 ms sample)
+    assert m.sim.metrics["max_sway_deg"] <= problem.scenario.bounds.phi_max_deg
     statuses = [c.status for c in m.cycles]
     assert statuses[4] in ("replan", "hold", "unsafe") and "replan" in statuses
     assert m.sim.metrics["replan_cycles"] == statuses.count("replan")
@@ -362,6 +364,26 @@ def test_detours_follow_the_obstacle_layout(planned):
         np.testing.assert_array_equal(wc[~own], w[~own])
         radius = ctl.obs_slots[i_seen].start + 3
         assert wc[radius] == w[radius]
+
+
+def test_controller_sway_margin_is_inside_the_planning_bound(planned):
+    """The controller's sway bound is --sway-margin inside the scenario's planning bound
+    (phi_max_deg - margins.sway_deg), at every bounded angle and both signs: with no
+    planning margin phi_max - 0.5 deg, with a 1 deg one phi_max - 1.5 deg, and with a zero
+    controller margin the plan's own bound."""
+    from kbplan.ocp.constraints import SwayBound
+
+    problem, run = planned
+    for margin, extra, want in ((0.0, 0.5, 9.5), (1.0, 0.5, 8.5), (1.0, 0.0, 9.0)):
+        sc = scenario_from_data({**SCENARIO, "margins": {"sway_deg": margin}}, "<test>")
+        prob = build_problem(sc)
+        ctl = Controller(prob, run, MPCSettings(sway_margin_deg=extra))
+        (i, c), = [(i, c) for i, c in enumerate(prob.constraints) if isinstance(c, SwayBound)]
+        got = ctl.w[prob.layout.slots[f"c{i}"]]
+        np.testing.assert_allclose(got, np.tile([-1.0, 1.0], len(c.indices))
+                                   * np.radians(want), rtol=0, atol=1e-15)
+        if extra == 0.0:
+            np.testing.assert_array_equal(got, c.params())
 
 
 def test_hold_goal_is_rest_where_the_crane_is():

@@ -117,7 +117,8 @@ class MPCSettings:
     period: float = 0.1  # s, a whole multiple of the plan's dt
     mode: str = "rti"  # rti | converge
     horizon: str = "shrink"  # shrink: to the scenario's end time; recede: N nodes from now
-    sway_margin_deg: float = 0.5  # the planner keeps the sway this much inside its bound
+    sway_margin_deg: float = 0.5  # the planner keeps the sway this much inside the
+    # scenario's planning bound (phi_max_deg - margins.sway_deg)
     clearance_margin_m: float = 0.0  # and the obstacles this much farther than d_safe
     sphere_growth: float = 0.5  # a seen moving sphere grows by this many periods of travel
     predict_s: float | None = None  # a seen sphere is predicted along the velocity it is seen
@@ -473,8 +474,9 @@ class Controller:
         w[L.slots["d_plan"]] += settings.clearance_margin_m  # what the obstacle rows read
         for i, c in enumerate(problem.constraints):
             if isinstance(c, SwayBound):
-                # the larger of the scenario's planning margin and the controller's
-                tight = min(c.phi_plan, math.radians(c.phi_max_deg - settings.sway_margin_deg))
+                # the controller's margin inside the scenario's planning bound: the plant
+                # swings between the nodes, and a replan after a disturbance needs room
+                tight = math.radians(c.phi_max_deg - c.margin_deg - settings.sway_margin_deg)
                 w[L.slots[f"c{i}"]] = [v for _ in c.indices for v in (-tight, tight)]
         self.w = w
         # the obstacles' slots of w, in obstacle order: the shape's numbers (a sphere: centre,

@@ -52,6 +52,7 @@ class SwayBound(Constraint):
         self.indices = indices
         self.phi_max_deg = phi_max_deg
         self.phi_max = math.radians(phi_max_deg)
+        self.margin_deg = margin_deg
         self.phi_plan = math.radians(phi_max_deg - margin_deg)  # what the planner keeps
 
     def params(self) -> np.ndarray:
