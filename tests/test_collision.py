@@ -4,6 +4,7 @@ cases, moving obstacles at their own time, and the status logic for each kind of
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import casadi as ca
 import coal
@@ -259,13 +260,20 @@ def test_batched_verification_equals_coal_one_sample_at_a_time():
     s = np.linspace(0, 1, len(t))[:, None]
     Q = (prob.x0 + s * (prob.xg - prob.x0))[:, :10] + 0.2 * rng.normal(size=(len(t), 10))
     Q[7, :] = np.nan
-    parts = obs[0].parts
-    cp = verify(parts, obs, prob.model, t, Q)
+    cp = verify(obs[0].parts, obs, prob.model, t, Q)
     ts, Qs = resample(t, Q)
-    pts = part_points(prob.model, Qs)
-    ref = np.full(cp.values.shape, np.nan)
+    ref = coal_one_at_a_time(obs[0].parts, obs, part_points(prob.model, Qs), ts, cp.parts)
+    assert np.isnan(ref).any() and (ref < 0).any()  # unchecked pairs and penetrations
+    np.testing.assert_array_equal(cp.values, ref)
+
+
+def coal_one_at_a_time(parts, obs, pts, ts, names):
+    """The clearance array as ``coal.distance`` gives it called afresh for every sample, part
+    and obstacle, on new coal objects (``_coal_part``, ``_coal_obstacle`` at the sample's
+    time); NaN where a point is not finite and for the column's foot on the ground."""
+    ref = np.full((len(ts), len(names), len(obs)), np.nan)
     for k, time in enumerate(ts):
-        for j, n in enumerate(cp.parts):
+        for j, n in enumerate(names):
             part = parts[n]
             a, b = pts[part.a][k], None if part.b is None else pts[part.b][k]
             if not np.isfinite(a).all() or (b is not None and not np.isfinite(b).all()):
@@ -277,7 +285,76 @@ def test_batched_verification_equals_coal_one_sample_at_a_time():
                 og, ot = _coal_obstacle(o.shape, float(time))
                 ref[k, j, i] = coal.distance(pg, pt, og, ot, coal.DistanceRequest(),
                                              coal.DistanceResult())
-    assert np.isnan(ref).any() and (ref < 0).any()  # unchecked pairs and penetrations
+    return ref
+
+
+def test_verification_equals_coal_one_at_a_time_for_every_shape_and_motion(tmp_path):
+    """verify asks coal through one ``ComputeDistance`` per part and obstacle, changing only
+    the transforms and a capsule's half length from sample to sample; the values are those of
+    fresh coal objects and ``coal.distance`` per sample (bit for bit) for every shape, static
+    and moving (a moving half-space takes coal.distance on its plane of the sample), with the
+    crane passing through them (GJK and EPA) and samples that are not finite."""
+    from kbplan.ocp.verify import part_points, resample, verify
+
+    text = Path(STATIC).read_text().split("obstacles:")[0] + """obstacles:
+  d_safe: 0.1
+  ground: {z: 0.0}
+  spheres:
+    - {center: [0.0, 10.0, 3.0], radius: 0.9}
+    - {center: [-3.0, 6.0, 2.0], radius: 0.6, velocity: [0.2, 0.5, 0.1]}
+  boxes:
+    - {center: [-2.0, 8.5, 3.0], size: [1.0, 0.8, 2.5], yaw_deg: 20.0}
+    - {center: [3.0, 7.0, 4.0], size: [0.6, 3.0, 0.7], yaw_deg: -35.0,
+       path: [{t: 0.0, at: [3.0, 7.0, 4.0]}, {t: 5.0, at: [-1.0, 9.0, 5.0]}]}
+  cylinders:
+    - {center: [2.0, 9.3, 4.0], radius: 0.7, height: 3.0}
+    - {center: [0.0, 5.0, 1.0], radius: 0.4, height: 1.5, velocity: [0.0, 0.8, 0.6]}
+  half_spaces:
+    - {point: [0.0, 12.0, 0.0], normal: [0.0, -1.0, 0.1]}
+    - {point: [-9.0, 0.0, 0.0], normal: [1.0, 0.0, 0.0], velocity: [0.6, 0.0, 0.0]}
+bounds:""" + Path(STATIC).read_text().split("\nbounds:")[1]
+    path = tmp_path / "every_shape.yaml"
+    path.write_text(text)
+    prob = build_problem(load_scenario(path))
+    obs = prob.obstacles
+    assert {type(o.shape) for o in obs} == {Sphere, Box, VerticalCylinder, HalfSpace}
+    assert sum(o.shape.motion.moves for o in obs) == 4
+    rng = np.random.default_rng(11)
+    t = prob.stage_times()
+    s = np.linspace(0, 1, len(t))[:, None]
+    Q = (prob.x0 + s * (prob.xg - prob.x0))[:, :10] + 0.3 * rng.normal(size=(len(t), 10))
+    Q[12, :] = np.nan
+    cp = verify(obs[0].parts, obs, prob.model, t, Q)
+    ts, Qs = resample(t, Q)
+    ref = coal_one_at_a_time(obs[0].parts, obs, part_points(prob.model, Qs), ts, cp.parts)
+    assert (ref < 0).any() and (ref > 0).any() and np.isnan(ref).any()
+    np.testing.assert_array_equal(cp.values, ref)
+
+
+def test_verification_of_a_capsule_that_shrinks_to_a_ball_and_back():
+    """A capsule whose two points meet at some samples is a ball there (coal.Sphere, no
+    rotation) and a capsule again after: the values equal fresh coal objects per sample."""
+    from kbplan.ocp.verify import RESAMPLE_DT, verify
+
+    rng = np.random.default_rng(4)
+    n = 40
+    P = rng.normal(size=(n, len(POINT_NAMES), 3)) * 3.0 + [0.0, 8.0, 3.0]
+    tip, pay = POINT_NAMES.index("tip"), POINT_NAMES.index("payload")
+    for k in (3, 4, 5, 9, n - 1):  # the cable a ball at these samples
+        P[k, pay] = P[k, tip]
+
+    class GivenPoints:  # verify asks its model for the crane points and nothing else
+        def crane_points_many(self, Q, p=None):
+            return P
+
+    prob = build_problem(load_scenario(STATIC))
+    obs = prob.obstacles
+    parts = crane_parts(prob.scenario.crane_params)
+    cp = verify(parts, obs, GivenPoints(), np.arange(n) * RESAMPLE_DT, np.zeros((n, 10)))
+    assert len(cp.t) == n and "cable" in cp.parts
+    ref = coal_one_at_a_time(parts, obs, {m: P[:, i] for i, m in enumerate(POINT_NAMES)},
+                             cp.t, cp.parts)
+    assert (ref < 0).any()
     np.testing.assert_array_equal(cp.values, ref)
 
 

@@ -19,6 +19,7 @@ from kbplan.ocp.constraints.obstacles import Obstacle
 from kbplan.ocp.constraints.shapes import Box, HalfSpace, Shape, Sphere, VerticalCylinder
 
 RESAMPLE_DT = 0.01  # s
+_EYE = np.eye(3)
 
 
 @dataclass
@@ -162,16 +163,49 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
         frames.append((part.radius, ok, L.tolist(), R, centre))
     checked = [[i for i in range(len(obstacles)) if not skip[i][j]] for j in range(len(names))]
     res = coal.DistanceResult()
+    # one coal geometry per obstacle and per part, each pair's distance function looked up
+    # once (coal.ComputeDistance: the same function and solver settings as coal.distance);
+    # per sample only the transforms (and a capsule's half length, its length / 2 as coal's
+    # constructor sets it) change. A moving half-space's geometry is its plane: new per sample.
+    fixed = [static[i] if static[i] is not None
+             else None if isinstance(o.shape, HalfSpace) else _coal_obstacle(o.shape, 0.0)
+             for i, o in enumerate(obstacles)]
+    cols = []
+    for radius, _ok, _L, _R, _c in frames:
+        cap, ball = coal.Capsule(radius, 1.0), coal.Sphere(radius)
+        calc = [[coal.ComputeDistance(g, f[0]) if f is not None else None for f in fixed]
+                for g in (cap, ball)]
+        cols.append((cap, ball, calc, coal.Transform3s()))
+    turned = [False] * len(frames)  # a part's transform holds a rotation (else the identity)
+    moving = any(g is None for g in static)
+    vals: list[float] = []  # out's checked entries in (sample, part, obstacle) order
+    where = np.zeros(out.shape, dtype=bool)
+    for j, (_r, ok, _L, _R, _c) in enumerate(frames):
+        where[np.ix_(ok, [j], checked[j])] = True
+    clear = res.clear
     for s, time in enumerate(ts):
         geo = [g if g is not None else _coal_obstacle(o.shape, float(time))
-               for g, o in zip(static, obstacles, strict=True)]
-        for j, (radius, ok, L, R, centre) in enumerate(frames):
+               for g, o in zip(static, obstacles, strict=True)] if moving else static
+        for j, (_radius, ok, L, R, centre) in enumerate(frames):
             if not ok[s]:
                 continue
-            pg = coal.Capsule(radius, L[s]) if L[s] else coal.Sphere(radius)
-            pt = coal.Transform3s(R[s], centre[s])
+            cap, ball, calc, pt = cols[j]
+            if L[s]:
+                cap.halfLength = L[s] / 2
+                pg, fs = cap, calc[0]
+                pt.setRotation(R[s])
+                turned[j] = True
+            else:
+                pg, fs = ball, calc[1]
+                if turned[j]:
+                    pt.setRotation(_EYE)
+                    turned[j] = False
+            pt.setTranslation(centre[s])
             for i in checked[j]:
                 og, ot = geo[i]
-                res.clear()
-                out[s, j, i] = coal.distance(pg, pt, og, ot, req, res)
+                clear()
+                f = fs[i]
+                vals.append(f(pt, ot, req, res) if f is not None
+                            else coal.distance(pg, pt, og, ot, req, res))
+    out[where] = vals
     return PartClearance(ts, out, names, tuple(o.name for o in obstacles))
