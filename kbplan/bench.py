@@ -395,6 +395,14 @@ def mpc_timing(path: str = STATIC) -> None:
 #: the time columns of a sweep row the bench splits a case's cost with
 TIMES = ("setup_time_s", "solve_time_s", "backend_time_s", "execute_time_s", "verify_time_s",
          "case_time_s")
+#: exit classes of a row whose case was planned (a backend ran and its times are in the row)
+PLANNED = ("solved", "unsolved")
+
+
+def planned_rows(rows: Iterable[dict]) -> list[dict]:
+    """The rows of cases that were planned, by their exit class (not by whether a time column
+    is filled: a CSV cell is a string, and "0.0" is as truthy as any)."""
+    return [r for r in rows if r.get("exit_class") in PLANNED]
 
 
 def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
@@ -442,12 +450,12 @@ def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
         sweeps.append(sweep())
     load = (load0, load_average())
     t_loop = summarize([s.values[0] for s in loops], load=load)
-    rows = [r for s in loops for r in s.results[0]]
-    n_rows = len(rows) // len(loops)
+    all_rows = [r for s in loops for r in s.results[0]]
+    n_rows = len(all_rows) // len(loops)
+    rows = planned_rows(all_rows)
 
     def per_case(rs: list[dict], f: Callable[[dict], float]) -> Spread:
-        return summarize([f({k: float(r[k]) for k in TIMES}) for r in rs
-                          if all(k in r for k in TIMES)])
+        return summarize([f({k: float(r[k]) for k in TIMES}) for r in rs])
 
     def ms(x: Spread) -> str:
         return x.fmt("ms", 0, load=False)
@@ -466,7 +474,8 @@ def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
                     - r["execute_time_s"])
     print(f"  in-process loop: {t_loop.fmt('s')}, "
           f"{summarize([n_rows / t for t in t_loop.values]).fmt('cases/s', load=False)}")
-    print(f"  per case (over all cases and runs, medians): solve {ms(solve)}; verify cases "
+    print(f"  per case (medians over the {len(rows)} planned rows of {len(all_rows)}, "
+          f"{len(loops)} loop(s)): solve {ms(solve)}; verify cases "
           f"executed {ms(verify)}; overhead beyond the solve and the verify cases "
           f"{ms(over)} (target <= 50 ms): setup {ms(setup)}, the run's checks (metrics, "
           f"coal) {ms(checks)}, model error {ms(merr)}, scenario text, result file and row "
@@ -475,7 +484,7 @@ def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
     t_all = summarize([s[1] for s in sweeps], load=load)
     warm = summarize([s[2] for s in sweeps], load=load)
     n_srows = len(sweeps[0][3])
-    srows = [r for s in sweeps for r in s[3] if r.get("verify_time_s")]  # planned cases
+    srows = planned_rows(r for s in sweeps for r in s[3])
     sw_solve = statistics.mean(float(r["solve_time_s"]) for r in srows)
     sw_verify = statistics.mean(float(r["verify_time_s"]) for r in srows)
     sw_case = statistics.mean(float(r["case_time_s"]) for r in srows)
@@ -490,7 +499,9 @@ def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
     print(f"  throughput: {ratio.fmt('x', load=False)} the in-process loop (target >= 1.7x)")
     # wall x workers / cases is a mean per case: set it against the cases' means
     wc = worker_case.median
-    print(f"  per case on a worker (means): solve {1e3 * sw_solve:.0f} ms, verify cases "
+    print(f"  per case on a worker (means over the {len(srows)} planned rows of "
+          f"{sum(len(s[3]) for s in sweeps)}, {len(sweeps)} sweep(s)): solve "
+          f"{1e3 * sw_solve:.0f} ms, verify cases "
           f"executed {1e3 * sw_verify:.0f} ms; worker time per case (wall x workers / cases) "
           f"{worker_case.fmt('ms', 0, load=False)}: overhead beyond the solve and "
           f"the verify cases {1e3 * (wc - sw_solve - sw_verify):.0f} ms (target <= 50 ms), of "

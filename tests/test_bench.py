@@ -57,3 +57,28 @@ def test_every_section_is_registered_and_an_unknown_one_is_refused(capsys):
     assert names <= set(bench.SECTIONS)
     assert bench.main(["nonsense"]) == 2
     assert "sections:" in capsys.readouterr().err
+
+
+def test_planned_rows_are_chosen_by_exit_class_from_the_sweep_table(tmp_path):
+    """The sweep bench counts the planned rows of the table it reads back (CSV strings): by
+    their exit class, so a planned row with no verify case ("0.0") counts and a row refused by
+    the loader or lost with its worker (empty time cells) does not."""
+    import csv
+
+    from kbplan.sweep.case import EXIT_CLASSES
+    from kbplan.sweep.table import Table
+
+    t = Table(tmp_path / "table.csv", ["case", "backend"])
+    for i, cls in enumerate(EXIT_CLASSES):
+        row = {"case": f"c{i}", "backend": "ddp", "exit_class": cls}
+        if cls in ("solved", "unsolved", "interrupted"):
+            row.update(solve_time_s=0.1, verify_time_s=0.0, case_time_s=0.2)
+        t.append(row)
+    t.close()
+    with open(tmp_path / "table.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(EXIT_CLASSES)
+    assert all(r["verify_time_s"] for r in rows if r["exit_class"] == "interrupted")
+    got = bench.planned_rows(rows)
+    assert [r["exit_class"] for r in got] == ["solved", "unsolved"]
+    assert all(float(r["verify_time_s"]) == 0.0 for r in got)
