@@ -87,3 +87,55 @@ def test_units_are_exact(result_file: Path) -> None:
                 xu = _coord_unit(xn)
                 assert gu[i, j] == (f"{want_u[i]}/({xu})" if "/" in xu else f"{want_u[i]}/{xu}")
         assert g["u"].attrs["hold"] in ("zoh", "foh")
+
+
+ATTR_VALUES = {
+    "float": 1.25, "nan": float("nan"), "np_float": np.float64(-3.5), "int": 7,
+    "np_int": np.int64(-2), "bool": True, "np_bool": np.bool_(False), "text": "converged",
+    "empty_text": "", "unicode": "Überlast ±5 mm", "long_text": "x" * 5000,
+    "floats": np.array([1.0, 2.5, np.inf]), "matrix": np.arange(6.0).reshape(2, 3),
+    "ints": np.array([1, 2, 3], dtype=np.int64), "strings": np.array(["a", "bc"],
+                                                                      dtype=h5py.string_dtype()),
+    "no_strings": np.array([], dtype=h5py.string_dtype()),
+    "units": np.array([["N/m", "N s/m"], ["1", "rad"]], dtype=object).astype(
+        h5py.string_dtype()),
+    "ascii_strings": np.array([b"ab", b"c"], dtype=h5py.string_dtype("ascii")),
+    "fixed_bytes": np.bytes_(b"abc"), "string_list": ["p", "q"], "float_list": [0.5, 1.5],
+}
+
+
+def _attribute_record(obj, name):
+    aid = obj.attrs.get_id(name)
+    v = obj.attrs[name]
+    tid = aid.get_type()
+    cset = tid.get_cset() if tid.get_class() == h5py.h5t.STRING else None  # H5Tequal ignores it
+    return (tid.get_class(), cset, aid.dtype, aid.shape,
+            aid.get_space().get_simple_extent_type(), type(v), np.asarray(v).tolist())
+
+
+def test_fast_attribute_writer_stores_what_h5py_stores(tmp_path: Path) -> None:
+    """``_Attrs(obj)[k] = v`` (low-level calls, types and dataspaces made once) stores every
+    kind of value the result file has exactly as ``obj.attrs[k] = v``: the HDF5 type (class,
+    character set, equal type), dataspace, shape and the value read back; writing a name again replaces it,
+    as h5py does; twice in a row (the cached types and dataspaces reused)."""
+    from kbplan.io.result import _Attrs
+
+    with h5py.File(tmp_path / "a.h5", "w") as f:
+        for obj_name in ("h5py", "fast"):
+            g = f.create_group(obj_name)
+            ds = g.create_dataset("d", data=np.zeros(3))
+            for target in (g, ds):
+                put = target.attrs if obj_name == "h5py" else _Attrs(target)
+                for _ in range(2):
+                    for k, v in ATTR_VALUES.items():
+                        put[k] = v
+                put["float"] = "now a string"  # replaced, with its new type
+        for path in ("", "/d"):
+            a, b = f["h5py" + path], f["fast" + path]
+            assert sorted(a.attrs) == sorted(b.attrs) == sorted(ATTR_VALUES)
+            for k in ATTR_VALUES:
+                ra, rb = _attribute_record(a, k), _attribute_record(b, k)
+                assert ra[:6] == rb[:6], k
+                np.testing.assert_array_equal(np.asarray(a.attrs[k]), np.asarray(b.attrs[k]))
+                assert a.attrs.get_id(k).get_type().equal(b.attrs.get_id(k).get_type()), k
+            assert b.attrs["float"] == "now a string"

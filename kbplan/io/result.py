@@ -18,6 +18,8 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from h5py import h5a, h5s, h5t
+from h5py._hl.base import array_for_new_object
 
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import POINT_NAMES
@@ -110,6 +112,52 @@ def gain_units() -> np.ndarray:
                      for u in sym.U_UNITS])
 
 
+#: HDF5 types (logical, and the in-memory one) by numpy dtype, and dataspaces by shape, made
+#: once per process: HDF5 copies both into each attribute it creates
+_HTYPES: dict[tuple[str, str], tuple[h5t.TypeID, h5t.TypeID]] = {}
+_SPACES: dict[tuple[int, ...], h5s.SpaceID] = {}
+
+
+class _Attrs:
+    """Writes attributes as ``obj.attrs[name] = value`` does (h5py 3's ``create``: the same
+    array, HDF5 type, dataspace and value; an attribute of the same name replaced) through
+    h5py's low-level calls, the types and dataspaces made once: a result file has about 100
+    attributes, and h5py made two types and a dataspace for each, which cost more than
+    HDF5's writing of it."""
+
+    __slots__ = ("_id", "_obj")
+
+    def __init__(self, obj: h5py.Group | h5py.Dataset | h5py.File) -> None:
+        self._obj = obj
+        self._id = obj.id
+
+    def __setitem__(self, name: str, value: object) -> None:
+        data = array_for_new_object(value)
+        dtype = data.dtype
+        if dtype.subdtype is not None:  # an array type: h5py's own path
+            self._obj.attrs[name] = value
+            return
+        data = np.asarray(data, dtype=dtype)
+        tkey = (dtype.str, repr(dtype.metadata))
+        types = _HTYPES.get(tkey)
+        if types is None:
+            types = _HTYPES[tkey] = (h5t.py_create(dtype, logical=True), h5t.py_create(dtype))
+        space = _SPACES.get(data.shape)
+        if space is None:
+            space = _SPACES[data.shape] = h5s.create_simple(data.shape)
+        key = name.encode("utf8")
+        if h5a.exists(self._id, key):
+            h5a.delete(self._id, key)
+        attr = h5a.create(self._id, key, types[0], space)
+        try:
+            attr.write(data, mtype=types[1])
+        except BaseException:
+            attr.close()
+            h5a.delete(self._id, key)
+            raise
+        attr.close()
+
+
 def _strings(values) -> np.ndarray:
     return np.array(list(values), dtype=h5py.string_dtype())
 
@@ -165,7 +213,7 @@ def write_result(result: Result, path: str | Path) -> Path:
 
 
 def _write(f: h5py.File, res: Result) -> None:
-    a = f.attrs
+    a = _Attrs(f)
     a["format"] = FORMAT
     a["format_version"] = FORMAT_VERSION
     a["created"] = res.created
@@ -179,37 +227,37 @@ def _write(f: h5py.File, res: Result) -> None:
     og = f.create_group("obstacles")
     for k, v in res.obstacles.items():
         ds = og.create_dataset(k, data=v)
-        ds.attrs["units"] = "m" if k in ("center", "radius") else "1"
+        _Attrs(ds)["units"] = "m" if k in ("center", "radius") else "1"
         if k == "center":
-            ds.attrs["names"] = _strings(XYZ)
-            ds.attrs["row_names"] = _strings(res.obstacle_names)
-            ds.attrs["description"] = ("each obstacle's anchor at t = 0 (a sphere's, box's or "
+            _Attrs(ds)["names"] = _strings(XYZ)
+            _Attrs(ds)["row_names"] = _strings(res.obstacle_names)
+            _Attrs(ds)["description"] = ("each obstacle's anchor at t = 0 (a sphere's, box's or "
                                        "cylinder's centre, a point of a half-space's plane); "
                                        "the full shapes and motions are in scenario_yaml")
         else:
-            ds.attrs["names"] = _strings(res.obstacle_names)
+            _Attrs(ds)["names"] = _strings(res.obstacle_names)
         if k == "radius":
-            ds.attrs["description"] = "spheres and cylinders; NaN for other shapes"
+            _Attrs(ds)["description"] = "spheres and cylinders; NaN for other shapes"
     lg = f.create_group("limits")
     for k, v in res.limits.items():
         ds = lg.create_dataset(k, data=v)
         if k in ("u_min", "u_max"):
-            ds.attrs["units"] = _strings(sym.U_UNITS)
-            ds.attrs["names"] = _strings(sym.U_NAMES)
+            _Attrs(ds)["units"] = _strings(sym.U_UNITS)
+            _Attrs(ds)["names"] = _strings(sym.U_NAMES)
         elif k in ("start", "goal"):
-            ds.attrs["units"] = "m"
-            ds.attrs["names"] = _strings(XYZ)
-            ds.attrs["description"] = f"payload position at the {k}, {FRAME}"
+            _Attrs(ds)["units"] = "m"
+            _Attrs(ds)["names"] = _strings(XYZ)
+            _Attrs(ds)["description"] = f"payload position at the {k}, {FRAME}"
         elif k == "strokes":
-            ds.attrs["units"] = "m"
-            ds.attrs["names"] = _strings(("min", "max"))
-            ds.attrs["row_names"] = _strings(STROKE_NAMES)
-            ds.attrs["description"] = "bounds of the strokes d4 (extension), d6, d8 (cylinders)"
+            _Attrs(ds)["units"] = "m"
+            _Attrs(ds)["names"] = _strings(("min", "max"))
+            _Attrs(ds)["row_names"] = _strings(STROKE_NAMES)
+            _Attrs(ds)["description"] = "bounds of the strokes d4 (extension), d6, d8 (cylinders)"
         else:
-            ds.attrs["units"] = {"phi_max_rad": "rad"}.get(k, "m")
+            _Attrs(ds)["units"] = {"phi_max_rad": "rad"}.get(k, "m")
     for r in res.runs:
         g = f.create_group(r.name)
-        ga = g.attrs
+        ga = _Attrs(g)
         for k in ("backend", "spec", "formulation", "status", "message", "iterations",
                   "solve_time_s", "setup_time_s", "cost"):
             ga[k] = getattr(r, k)
@@ -218,52 +266,52 @@ def _write(f: h5py.File, res: Result) -> None:
             ga[f"metric_{k}"] = v
         for k in ("t", "payload", "constraint_violation", "clearance", "crane_points"):
             ds = g.create_dataset(k, data=getattr(r, k))
-            ds.attrs["units"] = _UNITS[k]
-        g["payload"].attrs["names"] = _strings(XYZ)
-        g["clearance"].attrs["names"] = _strings(res.obstacle_names)
-        g["clearance"].attrs["description"] = ("payload ball to each obstacle's surface at the "
+            _Attrs(ds)["units"] = _UNITS[k]
+        _Attrs(g["payload"])["names"] = _strings(XYZ)
+        _Attrs(g["clearance"])["names"] = _strings(res.obstacle_names)
+        _Attrs(g["clearance"])["description"] = ("payload ball to each obstacle's surface at the "
                                                "nodes, m (the planner's clearance function)")
         if r.clearance_parts is not None:
             _write_part_clearance(g, r.clearance_parts, "the motion resampled every 10 ms (q "
                                   "interpolated linearly between the nodes)")
         ds = g.create_dataset("x", data=r.x)
-        ds.attrs["names"] = _strings(sym.X_NAMES)
-        ds.attrs["units"] = _strings(sym.X_UNITS)
+        _Attrs(ds)["names"] = _strings(sym.X_NAMES)
+        _Attrs(ds)["units"] = _strings(sym.X_UNITS)
         ds = g.create_dataset("u", data=r.u)
-        ds.attrs["names"] = _strings(sym.U_NAMES)
-        ds.attrs["units"] = _strings(sym.U_UNITS)
-        ds.attrs["hold"] = r.hold
+        _Attrs(ds)["names"] = _strings(sym.U_NAMES)
+        _Attrs(ds)["units"] = _strings(sym.U_UNITS)
+        _Attrs(ds)["hold"] = r.hold
         cp = g["crane_points"]
-        cp.attrs["row_names"] = _strings(POINT_NAMES)  # axis 1: the points
-        cp.attrs["names"] = _strings(XYZ)  # axis 2: coordinates
+        _Attrs(cp)["row_names"] = _strings(POINT_NAMES)  # axis 1: the points
+        _Attrs(cp)["names"] = _strings(XYZ)  # axis 2: coordinates
         if r.gains is not None:
             ds = g.create_dataset("gains", data=r.gains)
-            ds.attrs["units"] = gain_units().astype(object).astype(h5py.string_dtype())
-            ds.attrs["row_names"] = _strings(sym.U_NAMES)
-            ds.attrs["names"] = _strings(sym.X_NAMES)
-            ds.attrs["description"] = ("K[k, i, j] = d u_i / d x_j at step k, physical units: "
+            _Attrs(ds)["units"] = gain_units().astype(object).astype(h5py.string_dtype())
+            _Attrs(ds)["row_names"] = _strings(sym.U_NAMES)
+            _Attrs(ds)["names"] = _strings(sym.X_NAMES)
+            _Attrs(ds)["description"] = ("K[k, i, j] = d u_i / d x_j at step k, physical units: "
                                        "u_k = u_plan_k + K_k (x_k - x_plan_k)")
         h = g.create_group("history")
         for k, v in r.history.items():
             ds = h.create_dataset(k, data=v)
-            ds.attrs["units"] = HISTORY_UNITS.get(k, "1")
+            _Attrs(ds)["units"] = HISTORY_UNITS.get(k, "1")
 
 
 def _write_part_clearance(g: h5py.Group, cpv: PartClearance, where: str) -> None:
     """``clearance_parts`` (samples, parts, obstacles) and its times ``clearance_parts_t``."""
     ds = g.create_dataset("clearance_parts", data=cpv.values)
-    ds.attrs["units"] = "m"
-    ds.attrs["parts"] = _strings(cpv.parts)
-    ds.attrs["obstacles"] = _strings(cpv.obstacles)
-    ds.attrs["row_names"] = _strings(cpv.parts)  # axis 1
-    ds.attrs["names"] = _strings(cpv.obstacles)  # axis 2
-    ds.attrs["axes"] = _strings(("samples", "parts", "obstacles"))
-    ds.attrs["description"] = (
+    _Attrs(ds)["units"] = "m"
+    _Attrs(ds)["parts"] = _strings(cpv.parts)
+    _Attrs(ds)["obstacles"] = _strings(cpv.obstacles)
+    _Attrs(ds)["row_names"] = _strings(cpv.parts)  # axis 1
+    _Attrs(ds)["names"] = _strings(cpv.obstacles)  # axis 2
+    _Attrs(ds)["axes"] = _strings(("samples", "parts", "obstacles"))
+    _Attrs(ds)["description"] = (
         "signed distance (negative: penetration) of every crane part (capsule or ball) "
         f"from every obstacle, computed by the coal collision library on {where}; NaN: not "
         "checked (the column's foot on the ground it stands on)")
     ds = g.create_dataset("clearance_parts_t", data=cpv.t)
-    ds.attrs["units"] = "s"
+    _Attrs(ds)["units"] = "s"
 
 
 def read_result(path: str | Path) -> Result:
@@ -328,26 +376,26 @@ def _write_motion(s: h5py.Group, sim: Simulation, attrs: dict[str, object],
                   clearance_names: list[str]) -> None:
     """An executed motion's attributes and datasets (t, x, u, payload, clearance)."""
     for k, v in attrs.items():
-        s.attrs[k] = v
-    s.attrs["feasible"] = sim.feasible
-    s.attrs["violations"] = np.array(sim.violations, dtype=h5py.string_dtype())
+        _Attrs(s)[k] = v
+    _Attrs(s)["feasible"] = sim.feasible
+    _Attrs(s)["violations"] = np.array(sim.violations, dtype=h5py.string_dtype())
     for k, v in sim.metrics.items():
-        s.attrs[f"metric_{k}"] = v
+        _Attrs(s)[f"metric_{k}"] = v
     ds = s.create_dataset("t", data=sim.t)
-    ds.attrs["units"] = "s"
+    _Attrs(ds)["units"] = "s"
     ds = s.create_dataset("x", data=sim.x)
-    ds.attrs["names"] = np.array(sym.X_NAMES, dtype=h5py.string_dtype())
-    ds.attrs["units"] = np.array(sym.X_UNITS, dtype=h5py.string_dtype())
+    _Attrs(ds)["names"] = np.array(sym.X_NAMES, dtype=h5py.string_dtype())
+    _Attrs(ds)["units"] = np.array(sym.X_UNITS, dtype=h5py.string_dtype())
     ds = s.create_dataset("u", data=sim.u)
-    ds.attrs["names"] = np.array(sym.U_NAMES, dtype=h5py.string_dtype())
-    ds.attrs["units"] = np.array(sym.U_UNITS, dtype=h5py.string_dtype())
-    ds.attrs["hold"] = sim.hold
+    _Attrs(ds)["names"] = np.array(sym.U_NAMES, dtype=h5py.string_dtype())
+    _Attrs(ds)["units"] = np.array(sym.U_UNITS, dtype=h5py.string_dtype())
+    _Attrs(ds)["hold"] = sim.hold
     ds = s.create_dataset("payload", data=sim.payload)
-    ds.attrs["units"] = "m"
-    ds.attrs["names"] = _strings(XYZ)
+    _Attrs(ds)["units"] = "m"
+    _Attrs(ds)["names"] = _strings(XYZ)
     ds = s.create_dataset("clearance", data=sim.clearance)
-    ds.attrs["units"] = "m"
-    ds.attrs["names"] = _strings(clearance_names)
+    _Attrs(ds)["units"] = "m"
+    _Attrs(ds)["names"] = _strings(clearance_names)
     cpv = getattr(sim, "clearance_parts", None)
     if cpv is not None:
         _write_part_clearance(s, cpv, "the executed motion (the plant's geometry: a scaled "
