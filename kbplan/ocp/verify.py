@@ -176,13 +176,14 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
         calc = [[coal.ComputeDistance(g, f[0]) if f is not None else None for f in fixed]
                 for g in (cap, ball)]
         cols.append((cap, ball, calc, coal.Transform3s()))
-    turned = [False] * len(frames)  # a part's transform holds a rotation (else the identity)
     moving = any(g is None for g in static)
     vals: list[float] = []  # out's checked entries in (sample, part, obstacle) order
     where = np.zeros(out.shape, dtype=bool)
     for j, (_r, ok, _L, _R, _c) in enumerate(frames):
         where[np.ix_(ok, [j], checked[j])] = True
     clear = res.clear
+    # the rows as lists of arrays: indexing a list is cheaper than making a numpy view
+    frames = [(r, ok.tolist(), L, list(R), list(centre)) for r, ok, L, R, centre in frames]
     for s, time in enumerate(ts):
         geo = [g if g is not None else _coal_obstacle(o.shape, float(time))
                for g, o in zip(static, obstacles, strict=True)] if moving else static
@@ -193,14 +194,10 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
             if L[s]:
                 cap.halfLength = L[s] / 2
                 pg, fs = cap, calc[0]
-                pt.setRotation(R[s])
-                turned[j] = True
+                pt.setTransform(R[s], centre[s])
             else:
                 pg, fs = ball, calc[1]
-                if turned[j]:
-                    pt.setRotation(_EYE)
-                    turned[j] = False
-            pt.setTranslation(centre[s])
+                pt.setTransform(_EYE, centre[s])
             for i in checked[j]:
                 og, ot = geo[i]
                 clear()
