@@ -114,9 +114,10 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
         t_exec = time.perf_counter() - t_exec
         with tempfile.TemporaryDirectory(prefix="kbplan-sweep-") as tmp:
             path = write_result(result, Path(tmp) / "case.h5")
+            executed: dict[str, Any] = {}  # none without verify cases: the file not read back
             if any(sims.values()):
                 write_simulations(path, [s for v in sims.values() for s in v])
-            executed = _executed(path, run.name)
+                executed = _executed(path, run.name)
             h5 = path.read_bytes()
         row = run_row(run, executed)
         # what the case asked to be executed (verify cases) apart from the rest of execute
