@@ -116,8 +116,9 @@ def _attribute_record(obj, name):
 def test_fast_attribute_writer_stores_what_h5py_stores(tmp_path: Path) -> None:
     """``_Attrs(obj)[k] = v`` (low-level calls, types and dataspaces made once) stores every
     kind of value the result file has exactly as ``obj.attrs[k] = v``: the HDF5 type (class,
-    character set, equal type), dataspace, shape and the value read back; writing a name again replaces it,
-    as h5py does; twice in a row (the cached types and dataspaces reused)."""
+    character set, equal type), dataspace, shape and the value read back; writing a name
+    again replaces it, as h5py does; twice in a row (the cached types and dataspaces
+    reused)."""
     from kbplan.io.result import _Attrs
 
     with h5py.File(tmp_path / "a.h5", "w") as f:
