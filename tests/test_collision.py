@@ -331,6 +331,30 @@ bounds:""" + Path(STATIC).read_text().split("\nbounds:")[1]
     np.testing.assert_array_equal(cp.values, ref)
 
 
+@pytest.mark.parametrize("scenario", ["paper_static_obstacles_whole_crane", "moving_obstacle"])
+def test_verification_of_parts_that_stand_still_equals_coal_one_at_a_time(scenario):
+    """Where a part's frame repeats the previous sample's bit for bit (the column always, the
+    whole crane while it holds still) and no obstacle moves, verify takes the previous
+    values instead of asking coal again: they equal coal asked afresh, also after a sample
+    that is not finite inside the still part and when the crane moves again; with a moving
+    obstacle every sample is asked anew."""
+    from kbplan.ocp.verify import part_points, resample, verify
+
+    prob = build_problem(load_scenario(f"scenarios/{scenario}.yaml"))
+    obs = prob.obstacles
+    t = prob.stage_times()
+    s = np.clip(np.linspace(-0.4, 1.2, len(t)), 0, 1)[:, None]  # still, moving, still
+    Q = (prob.x0 + s * (prob.xg - prob.x0))[:, :10]
+    Q[3, :] = np.nan
+    cp = verify(obs[0].parts, obs, prob.model, t, Q)
+    ts, Qs = resample(t, Q)
+    pts = part_points(prob.model, Qs)
+    ref = coal_one_at_a_time(obs[0].parts, obs, pts, ts, cp.parts)
+    still = np.all(pts["payload"][1:] == pts["payload"][:-1], axis=1)
+    assert still.sum() > 100 and (~still).sum() > 100 and np.isnan(ref).any()
+    np.testing.assert_array_equal(cp.values, ref)
+
+
 def test_verification_of_a_capsule_that_shrinks_to_a_ball_and_back():
     """A capsule whose two points meet at some samples is a ball there (coal.Sphere, no
     rotation) and a capsule again after: the values equal fresh coal objects per sample."""

@@ -182,6 +182,18 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
     for j, (_r, ok, _L, _R, _c) in enumerate(frames):
         where[np.ix_(ok, [j], checked[j])] = True
     clear = res.clear
+    # a part whose frame is the previous sample's, bit for bit (the column, which slews about
+    # its own axis), with every obstacle still: the previous sample's values, as coal would
+    # compute them again from the same inputs
+    again = []
+    for _r, ok, L, R, centre in frames:
+        same = np.zeros(len(ts), dtype=bool)
+        if not moving and len(ts) > 1:
+            bits = np.column_stack([np.asarray(L).view(np.uint64), R.reshape(len(ts), 9).view(
+                np.uint64), np.ascontiguousarray(centre).view(np.uint64)])
+            same[1:] = np.all(bits[1:] == bits[:-1], axis=1) & ok[1:] & ok[:-1]
+        again.append(same.tolist())
+    last: list[list[float]] = [[] for _ in frames]  # each part's values at its last sample
     # the rows as lists of arrays: indexing a list is cheaper than making a numpy view
     frames = [(r, ok.tolist(), L, list(R), list(centre)) for r, ok, L, R, centre in frames]
     for s, time in enumerate(ts):
@@ -190,6 +202,10 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
         for j, (_radius, ok, L, R, centre) in enumerate(frames):
             if not ok[s]:
                 continue
+            if again[j][s]:
+                vals.extend(last[j])
+                continue
+            start = len(vals)
             cap, ball, calc, pt = cols[j]
             if L[s]:
                 cap.halfLength = L[s] / 2
@@ -204,5 +220,6 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
                 f = fs[i]
                 vals.append(f(pt, ot, req, res) if f is not None
                             else coal.distance(pg, pt, og, ot, req, res))
+            last[j] = vals[start:]
     out[where] = vals
     return PartClearance(ts, out, names, tuple(o.name for o in obstacles))
