@@ -345,3 +345,17 @@ def test_warm_up_compiles_before_any_case(tmp_path: Path, monkeypatch: pytest.Mo
     assert int(res.stdout.split()[-1]) > 0
     df = read_table(tmp_path / "out")
     assert len(df) == 4 and (df["compiled"] == 0).all() and (df["exit_class"] == "solved").all()
+
+
+def test_case_texts_load_and_dump_to_themselves() -> None:
+    """A case's result file stores the case's text as given (run_case does not dump the
+    scenario again): the same text as dumping the loaded scenario, for every case of the
+    shipped sweeps and every shipped scenario's resolved text."""
+    from kbplan.ocp.scenario import loads_scenario
+
+    texts = [c.scenario_yaml for p in sorted((ROOT / "scenarios" / "sweeps").glob("*.yaml"))
+             for c in load_sweep(p).valid]
+    texts += [load_scenario(p).to_yaml() for p in sorted((ROOT / "scenarios").glob("*.yaml"))]
+    assert len(texts) > 100
+    for text in texts:
+        assert loads_scenario(text).to_yaml() == text

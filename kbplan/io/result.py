@@ -60,7 +60,10 @@ def versions() -> dict[str, str]:
             "python_version": platform.python_version()}
 
 
-def make_result(problem: Problem, runs: list[Run]) -> Result:
+def make_result(problem: Problem, runs: list[Run], scenario_yaml: str | None = None) -> Result:
+    """The result of ``runs`` on ``problem``; ``scenario_yaml`` the scenario's resolved text
+    when the caller has it (a sweep case is run from ``Scenario.to_yaml()`` text, which loads
+    and dumps to itself), else made here."""
     sc = problem.scenario
     names: dict[str, int] = {}
     for r in runs:
@@ -73,7 +76,7 @@ def make_result(problem: Problem, runs: list[Run]) -> Result:
     m = problem.model
     return Result(
         scenario_name=sc.name,
-        scenario_yaml=sc.to_yaml(),
+        scenario_yaml=sc.to_yaml() if scenario_yaml is None else scenario_yaml,
         runs=runs,
         obstacles={"center": np.array([o.shape.anchor for o in obs]).reshape(-1, 3),
                    "radius": np.array([getattr(o.shape, "radius", np.nan) for o in obs],

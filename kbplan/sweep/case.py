@@ -90,7 +90,9 @@ def run_row(run: Any, executed: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
-    """Plan one case with one backend; never raises (an error is a row with its message)."""
+    """Plan one case with one backend; never raises (an error is a row with its message).
+    ``scenario_yaml`` is the case's resolved scenario, ``Scenario.to_yaml()`` text as the
+    sweep makes it (which loads and dumps to itself); the result file stores it as given."""
     from kbplan.io.result import make_result, write_result, write_simulations
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import loads_scenario
@@ -108,7 +110,7 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
         t_backend = time.perf_counter()
         run = run_backend(problem, backend)
         t_backend = time.perf_counter() - t_backend
-        result = make_result(problem, [run])
+        result = make_result(problem, [run], scenario_yaml)  # the text is to_yaml()'s
         t_exec = time.perf_counter()
         sims = execute(result, problem)
         t_exec = time.perf_counter() - t_exec
