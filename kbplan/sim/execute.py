@@ -372,8 +372,9 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
     for i in range(clearance.shape[1]):
         metrics[f"min_clearance_{i + 1}_m"] = float(np.nanmin(clearance[:, i]))
     if parts is not None:  # as make_run: each part's least verified clearance
+        least = parts.min_per_pair()
         for j, name in enumerate(parts.parts):
-            v = float(parts.min_per_pair()[j].min())
+            v = float(least[j].min())
             if np.isfinite(v):
                 metrics[f"min_clearance_{name}_m"] = v
     for con in problem.constraints:
