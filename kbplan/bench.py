@@ -171,13 +171,13 @@ def _derivatives_only(solver: DDPSolver, X: np.ndarray, V: np.ndarray,
 
     from kbplan.solvers.ddp import _Buffered
 
-    N, m, prob = solver.N, solver.prob.model, solver.prob
+    N, prob = solver.N, solver.prob
     Xs, Vs = ca.MX.sym("X", prob.nx, N), ca.MX.sym("V", prob.nv, N)
     ws = ca.MX.sym("w", prob.layout.n)
     Tr = ca.DM(prob.stage_times()[N - 1::-1]).T
     jac_map = prob.step_jac_function.map(N)
     stage_map = prob.compiled["stage_derivs"].map(N)
-    outs = [*jac_map(Xs, Vs * ca.repmat(ca.DM(prob.v_scale), 1, N), ca.DM(m.p),
+    outs = [*jac_map(Xs, Vs * ca.repmat(ca.DM(prob.v_scale), 1, N), prob.layout.sym(ws, "p"),
                      ca.DM(prob.step_c))[1:], *stage_map(Xs, Vs, ws, Tr)[1:]]
     f = _Buffered(ca.Function("derivatives", [Xs, Vs, ws], [ca.densify(o) for o in outs]))
     Xr, Vr = X[-2::-1].copy(), V[::-1].copy()

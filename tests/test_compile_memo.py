@@ -4,6 +4,7 @@ plans exactly as a fresh build would; a structural difference gets its own funct
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -115,8 +116,9 @@ def test_the_rate_scale_baked_into_the_code_is_in_the_key() -> None:
 
 
 def test_horizon_wrappers_are_shared_with_own_buffers_and_plan_as_fresh() -> None:
-    """Solvers of problems that differ in w only share the horizon wrappers (each with its own
-    output buffers); a crane number held in the wrapper gives another one."""
+    """Solvers of problems that differ in w only (the crane's numbers too: the wrappers take
+    them from w) share the horizon wrappers, each with its own output buffers, and plan as a
+    solver built alone would."""
     fresh()
     a = DDPSolver(build_problem(load_scenario(STATIC)))
     goal = build_problem(load_scenario(STATIC, ["task.goal.payload[0]=-4.5"]))
@@ -124,7 +126,9 @@ def test_horizon_wrappers_are_shared_with_own_buffers_and_plan_as_fresh() -> Non
     assert b._backward.f is a._backward.f and b._roll.f is a._roll.f
     assert all(x is not y for x, y in zip(b._backward.out, a._backward.out, strict=True))
     heavy = DDPSolver(build_problem(load_scenario(STATIC, ["crane.overrides.payload.mass=900"])))
-    assert heavy._backward.f is not a._backward.f
+    assert heavy._backward.f is a._backward.f
+    dt = DDPSolver(build_problem(load_scenario(STATIC, ["task.dt=0.125"])))
+    assert dt._backward.f is not a._backward.f  # dt is a constant of the wrapper
     a.solve()  # the shared wrapper used by another solver first
     shared = b.solve()
     fresh()
@@ -154,3 +158,31 @@ def test_remembered_builds_once_per_kind_and_key_until_forgotten() -> None:
     codegen.forget()
     assert codegen.remembered("test_a", 1, build("test_a", 1)) is not a
     assert built == [("test_a", 1), ("test_b", 1), ("test_a", 1)]
+
+
+def test_the_crane_numbers_in_w_reach_the_step_jacobians() -> None:
+    """The iteration takes the crane's parameters from w, as the rollout does: a solver given
+    w with another payload mass (the closed loop's estimate) computes the gains of a solver
+    built for that mass, in a process that never saw the first (the values at 1e-12)."""
+    fresh()
+    light = build_problem(load_scenario(STATIC))
+    heavy = build_problem(load_scenario(STATIC, ["crane.overrides.payload.mass=900"]))
+    assert heavy.code_key == light.code_key
+    a = DDPSolver(light)
+    sol = a.solve()
+    X, V = sol.X, sol.V
+    slot = light.layout.slots["p"]
+    w = light.w.copy()
+    w[slot] = heavy.w[slot]
+    assert not np.array_equal(w[slot], light.w[slot])
+    K1, d1, *_ = a.backward(X, V, w, 0.0)
+    K0, d0, *_ = a.backward(X, V, light.w, 0.0)
+    fresh()
+    K2, d2, *_ = DDPSolver(heavy).backward(X, V, w, 0.0)
+    np.testing.assert_allclose(K1, K2, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(d1, d2, rtol=1e-12, atol=1e-12)
+    assert not np.allclose(K1, K0)  # the mass matters
+    # the inspection path too: the step Jacobians at the heavy crane's parameters
+    D = a.derivatives(X, V, w)
+    _, A, _ = heavy.step_jac_function(X[3], V[3] * a._scale, heavy.model.p, heavy.step_c)
+    np.testing.assert_array_equal(D.A[3], np.asarray(ca.densify(A)))

@@ -317,11 +317,12 @@ def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float
 
 def _wrapper_key(prob: Problem, kind: str, threads: int = 1) -> tuple:
     """Everything a horizon wrapper depends on: the generated code's key, the integrator, the
-    horizon and its dt, and the numbers it holds as constants (crane parameters, the step's
-    constants, the decision scale)."""
+    horizon and its dt, and the numbers it holds as constants (the step's constants, the
+    decision scale). The crane's parameters are not among them: both wrappers take them from
+    w."""
     f = lambda a: tuple(np.asarray(a, dtype=float).ravel().tolist())  # noqa: E731
     return (kind, prob.code_key, prob.dynamics_tag, prob.N, prob.dt, threads,
-            f(prob.model.p), f(prob.step_c), f(prob.v_scale))
+            f(prob.step_c), f(prob.v_scale))
 
 
 def _wrapped(prob: Problem, kind: str, threads: int,
@@ -344,7 +345,7 @@ def _iteration_casadi(prob: Problem, threads: int = 1) -> ca.Function:
     come back in reverse time order too, each 4x20 block 80 contiguous numbers. The stages'
     derivatives are evaluated on ``threads`` threads (each stage on its own: the same numbers
     on any count)."""
-    N, m, c = prob.N, prob.model, prob.compiled
+    N, c = prob.N, prob.compiled
     nx, nu = prob.nx, prob.nv
     scale = ca.DM(prob.v_scale)
     sj, sd = prob.step_jac_function, c["stage_derivs"]
@@ -370,7 +371,9 @@ def _iteration_casadi(prob: Problem, threads: int = 1) -> ca.Function:
     def over_stages(f: ca.Function) -> ca.Function:  # the same numbers on any thread count
         return f.map(N, "thread", threads) if threads > 1 else f.map(N)
 
-    _, A, B = over_stages(sj)(Xr, Vr * ca.repmat(scale, 1, N), ca.DM(m.p),
+    # the crane's parameters from w, as the rollout takes them: a changed estimate (the
+    # closed loop's payload mass) reaches the step Jacobians and the rollouts alike
+    _, A, B = over_stages(sj)(Xr, Vr * ca.repmat(scale, 1, N), prob.layout.sym(w, "p"),
                               ca.DM(prob.step_c))
     times = prob.stage_times()
     Tr = ca.DM(times[N - 1::-1]).T  # stage times in the same reverse order
@@ -480,8 +483,9 @@ class DDPSolver:
     # ----------------------------------------------------------------------------------------
     def derivatives(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> Derivatives:
         """All derivatives along a trajectory as numpy arrays (for tests and inspection)."""
-        N, m, c = self.N, self.prob.model, self.prob.compiled
-        _, A, B = self.prob.step_jac_function.map(N)(X[:-1].T, (V * self._scale).T, m.p,
+        N, c = self.N, self.prob.compiled
+        p = w[self.prob.layout.slots["p"]]  # the crane's parameters from w, as the solver's
+        _, A, B = self.prob.step_jac_function.map(N)(X[:-1].T, (V * self._scale).T, p,
                                                      self.prob.step_c)
         nx = self.prob.nx
         times = self.prob.stage_times()
