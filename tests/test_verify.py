@@ -62,10 +62,12 @@ def test_model_error_against_an_independent_integration(rng) -> None:
     sim = simulate(run, pr, SimSettings(feedback="none", saturate=False))
     assert err[0] == pytest.approx(np.linalg.norm(sim.payload[100] - run.payload[1]),
                                    rel=1e-9, abs=1e-12)
-    # the default reference step (5 ms) is the 1 ms crane to far below the error it measures
+    # the default reference step (20 ms) is the 1 ms crane to far below the error it
+    # measures: RK4's error falls as h^4, so a fifth of the step leaves (1/5)^4 = 0.16 % of an
+    # RK4 plan's own one-step error
     coarse = model_error(pr, run)
     assert np.max(np.abs(coarse - err)) < 1e-7
-    assert np.max(np.abs(coarse - err)) < 1e-4 * err.max()
+    assert np.max(np.abs(coarse - err)) < 5e-3 * err.max()
     assert err.max() > 0  # RK4 at 0.1 s is not the 1 ms crane exactly
     assert err.max() < 0.05
 

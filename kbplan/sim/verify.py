@@ -40,11 +40,14 @@ def verified(run: Run, sims: list[Simulation]) -> bool:
     return run.ok and all(s.feasible for s in sims)
 
 
-#: the reference step of the per-step model error, s: RK4 at 5 ms is the continuous crane to
-#: within 6e-9 m of payload position after one planning step on three shipped plans (against RK4
-#: at 1 ms and at 0.5 ms; measured: Euler Sec. 4.2 2.8e-10 m, the executable plan 5.3e-9 m,
-#: Ipopt Sec. 4.3 4.2e-10 m, while the errors measured are 0.6-62 mm), at a fifth of the cost
-MODEL_ERROR_DT = 5e-3
+#: the reference step of the per-step model error, s: RK4 at 20 ms (5 steps per 0.1 s interval,
+#: the controls held or linear over it as the plan applies them) is the continuous crane to
+#: within 1.3e-6 m of payload position after one planning step on four shipped plans, against
+#: RK4 at 1 ms (measured: Euler Sec. 4.2 7.1e-8 m of a 61.3 mm error, the executable plan
+#: 1.30e-6 m of 0.636 mm (0.2 %), Ipopt Sec. 4.3 1.1e-7 m of 32.2 mm, the whole crane 1.1e-7 m of
+#: 33.9 mm), at 5.5 ms CPU per plan instead of 19 ms at 5 ms (1.0e-8 m at most) and 10 ms at
+#: 10 ms (8.4e-8 m): every plan gets it, a sweep once per case
+MODEL_ERROR_DT = 2e-2
 
 
 def model_error(problem: Problem, run: Run, dt: float | None = None) -> np.ndarray:
