@@ -53,9 +53,10 @@ SCENARIO = {
 }
 
 
-#: the zoh closed loops of these tests plan on the scenario's own model: the finer model of
-#: the short horizons (default on) is tested on first-order hold, whose finer step code the
-#: foh test compiles anyway (each takes minutes to compile on an empty cache)
+#: the closed loops of these tests plan on the scenario's own model: the finer model of the
+#: short horizons (default on) is tested once, on first-order hold with Euler, whose finer
+#: step code compiles in seconds (RK4's two-substep code takes about 100 s on an empty
+#: cache, and the logic that picks the model does not depend on the integrator)
 ZOH = {"fine_nodes": 0}
 
 
@@ -392,7 +393,7 @@ def test_hold_goal_is_rest_where_the_crane_is():
     obstacles."""
     problem = build_problem(scenario_from_data(FOH, "<test>"))
     run = ddp.solve(problem)
-    ctl = Controller(problem, run, MPCSettings())
+    ctl = Controller(problem, run, MPCSettings(**ZOH))
     x = np.asarray(run.x)[6, :sym.NX]
     w = ctl.obstacle_w(0.6)
     wh = ctl.hold_w(x, w)
@@ -463,19 +464,19 @@ def test_controller_model_substeps(planned):
 
 def test_finer_model_plans_only_the_short_horizons():
     """The plans of horizons of at most fine_nodes nodes are trajectories of the finer model
-    (RK4 on 2 substeps: each planned state is that model's step from the one before under the
+    (2 substeps: each planned state is that model's step from the one before under the
     plan's force ramp), the longer ones of the scenario's own model (1 step); the two models
     differ by far more than the tolerance, so the check tells them apart. (First-order hold,
-    the executable scenario's; it shares the finer step code with the foh test below.)"""
+    the executable scenario's, with Euler: see ZOH.)"""
     from kbplan.crane.model import compiled_steps
 
-    problem = build_problem(scenario_from_data(FOH, "<test>"))
+    problem = build_problem(scenario_from_data(FOH_EULER, "<test>"))
     run = ddp.solve(problem)
     run.name = "ddp"
     fine_nodes = 5
     m = run_mpc(problem, run, MPCSettings(fine_nodes=fine_nodes, estimate_mass=False))
     c = problem.step_c
-    steps = {k: compiled_steps("rk4", k, "foh")[0] for k in (1, 2)}
+    steps = {k: compiled_steps("euler", k, "foh")[0] for k in (1, 2)}
     us = problem.u_scale
 
     def roll(k: int, x0: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -565,6 +566,7 @@ def test_seen_sphere_is_predicted_along_its_velocity():
 
 FOH = {**SCENARIO, "name": "mpc_foh", "task": {**SCENARIO["task"], "hold": "foh"},
        "bounds": {"u_rate_max": [1.0e5] * 4}, "weights": {"Qf": 1.0e4}}
+FOH_EULER = {**FOH, "name": "mpc_foh_euler", "task": {**FOH["task"], "integrator": "euler"}}
 
 
 def test_foh_mpc_keeps_the_rate_bound_at_every_ms_and_estimates_the_mass():
@@ -576,7 +578,7 @@ def test_foh_mpc_keeps_the_rate_bound_at_every_ms_and_estimates_the_mass():
     run = ddp.solve(problem)
     run.name = "ddp"
     assert problem.foh and len(run.u) == problem.N + 1
-    s = MPCSettings(mass_scale=1.2, gusts=[Gust(0.5, 0.3, (3000.0, 0.0, 0.0))])
+    s = MPCSettings(mass_scale=1.2, gusts=[Gust(0.5, 0.3, (3000.0, 0.0, 0.0))], **ZOH)
     m = run_mpc(problem, run, s)
     U = m.sim.u
     assert np.all(np.isfinite(U))
@@ -587,5 +589,5 @@ def test_foh_mpc_keeps_the_rate_bound_at_every_ms_and_estimates_the_mass():
     true_mass = m.sim.metrics["mass_true_kg"]
     assert abs(m.sim.metrics["mass_estimate_final_kg"] - true_mass) < 0.01 * true_mass
     # and without the estimate the planner keeps the nominal mass
-    m0 = run_mpc(problem, run, MPCSettings(mass_scale=1.2, estimate_mass=False))
+    m0 = run_mpc(problem, run, MPCSettings(mass_scale=1.2, estimate_mass=False, **ZOH))
     assert {c.mass_estimate for c in m0.cycles} == {true_mass / 1.2}
