@@ -340,3 +340,17 @@ def test_path3d_a_crane_at_rest_is_drawn_once(result):
     res.runs = [run]
     _, snaps = _snapshots(make_figures(res)["path3d"], run)
     assert [k for k, _ in snaps] == [0]
+
+
+def test_figures_render_without_warnings(result, tmp_path, caplog):
+    """A user running ``make demo`` sees no matplotlib warnings: the side views fix both
+    limits with equal scales, which logged "Ignoring fixed x limits to fulfill fixed data
+    aspect ..." with adjustable="datalim"."""
+    import logging
+    import warnings
+
+    with warnings.catch_warnings(), caplog.at_level(logging.WARNING):
+        warnings.simplefilter("error")
+        paths = plot_result(result, tmp_path / "quiet", fmt="png")
+    assert len(paths) == len(FIGURE_NAMES)
+    assert [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING] == []

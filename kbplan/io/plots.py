@@ -274,19 +274,21 @@ def _fig_path3d(result: Result) -> Figure:
         lo, hi = allp.min(0), allp.max(0)
         pad = 0.04 * max(float((hi - lo).max()), 1e-3)
         for vax, (i0, i1) in zip(views, ((0, 1), (0, 2)), strict=True):
+            # both limits fixed: equal scales by shrinking the box (with "datalim" matplotlib
+            # would drop one limit and warn)
+            vax.set_aspect("equal", adjustable="box")
             vax.set_xlim(lo[i0] - pad, hi[i0] + pad)
             vax.set_ylim(lo[i1] - pad, hi[i1] + pad)
 
     if len(allp):
-        if True:
-            lo, hi = allp.min(0), allp.max(0)
-            span = np.maximum(hi - lo, 1e-3)
-            pad = 0.04 * span.max()
-            lo, hi = lo - pad, hi + pad
-            ax.set_xlim(lo[0], hi[0])
-            ax.set_ylim(lo[1], hi[1])
-            ax.set_zlim(lo[2], hi[2])
-            ax.set_box_aspect(tuple(hi - lo))
+        lo, hi = allp.min(0), allp.max(0)
+        span = np.maximum(hi - lo, 1e-3)
+        pad = 0.04 * span.max()
+        lo, hi = lo - pad, hi + pad
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(tuple(hi - lo))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
