@@ -282,8 +282,12 @@ def _finish(result: Result, out: Path, plots: bool, fmt: str, reference: Path | 
     _clear_figures(figures_dir(out))
     print_table(summary_table(result))
     if "model_error_max_m" in (result.runs[0].metrics if result.runs else {}):
+        from kbplan.sim.verify import MODEL_ERROR_DT, model_error_step
+
+        h = model_error_step(problem.dt) if problem is not None else MODEL_ERROR_DT
+        at = f"at {1e3 * h:g} ms" if problem is not None else f"at <= {1e3 * h:g} ms"
         console.print("per-step model error (payload after one planning step against the "
-                      "continuous crane, RK4 at 5 ms): " + ", ".join(
+                      f"continuous crane, RK4 {at}): " + ", ".join(
                           f"{r.name} max {1e3 * r.metrics['model_error_max_m']:.2f} mm"
                           for r in result.runs if "model_error_max_m" in r.metrics))
     if problem is not None:

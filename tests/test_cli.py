@@ -91,6 +91,20 @@ def test_solve_exits_0_and_writes_the_file(solved) -> None:
     assert "converged" in result.output
 
 
+def test_solve_prints_the_model_error_with_its_reference_step(solved, stored) -> None:
+    """The summary names the reference step the model error was measured with (the plan's
+    dt divided into steps of at most MODEL_ERROR_DT) and the stored figure, in mm."""
+    from kbplan.sim.verify import MODEL_ERROR_DT, model_error_step
+
+    result, _ = solved
+    _, gattrs, *_, prob = stored
+    h = model_error_step(prob.dt)
+    assert h <= MODEL_ERROR_DT and round(prob.dt / h) * h == pytest.approx(prob.dt)
+    text = " ".join(result.output.split())  # the console wraps long lines
+    assert f"continuous crane, RK4 at {1e3 * h:g} ms): ddp max " in text
+    assert f"{1e3 * gattrs['metric_model_error_max_m']:.2f} mm" in text
+
+
 def test_root_attributes(stored) -> None:
     root, *_ = stored
     assert root["format"] == "kbplan-result"

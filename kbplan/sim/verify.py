@@ -50,15 +50,18 @@ def verified(run: Run, sims: list[Simulation]) -> bool:
 MODEL_ERROR_DT = 2e-2
 
 
+def model_error_step(plan_dt: float) -> float:
+    """The reference step of the model error for a plan of step ``plan_dt``, s: the largest
+    step <= ``MODEL_ERROR_DT`` that divides it."""
+    return plan_dt / max(1, math.ceil(plan_dt / MODEL_ERROR_DT - 1e-9))
+
+
 def model_error(problem: Problem, run: Run, dt: float | None = None) -> np.ndarray:
     """Per-step model error (N,), m: from each planned state x_k, the continuous crane (RK4 at
     ``dt``; default the largest step <= ``MODEL_ERROR_DT`` that divides the plan's dt) under
     the plan's controls over the step (u_k held, or with first-order hold linear from u_k to
     u_{k+1}), against the planned payload at k + 1."""
-    if dt is None:
-        n = max(1, math.ceil(problem.dt / MODEL_ERROR_DT - 1e-9))
-    else:
-        n = int(round(problem.dt / dt))
+    n = round(problem.dt / (model_error_step(problem.dt) if dt is None else dt))
     p = plant_parameters(problem)
     c = np.array([problem.dt / n, *problem.model.xi])
     N = problem.N
