@@ -250,21 +250,30 @@ def test_batched_verification_equals_coal_one_sample_at_a_time():
     coal called one sample, part and obstacle at a time with ``_coal_part`` (bit for bit),
     on a motion that passes through obstacles, with a moving one, the ground (the column's
     foot not checked) and samples that are not finite."""
-    from kbplan.ocp.verify import part_points, resample, verify
-
     prob = build_problem(load_scenario("scenarios/moving_obstacle.yaml"))
     obs = prob.obstacles
     assert any(o.shape.motion.moves for o in obs) and any(o.is_ground for o in obs)
-    rng = np.random.default_rng(5)
+    ref = verified_against_coal(prob, seed=5, noise=0.2, nan_row=7)
+    assert np.isnan(ref).any() and (ref < 0).any()  # unchecked pairs and penetrations
+
+
+def verified_against_coal(prob, seed: int, noise: float, nan_row: int) -> np.ndarray:
+    """``verify`` on a random motion from the start to the goal (``noise`` rad or m on each
+    coordinate, the nodes of row ``nan_row`` not finite) equals coal called one sample, part
+    and obstacle at a time (bit for bit); returns that reference array."""
+    from kbplan.ocp.verify import part_points, resample, verify
+
+    obs = prob.obstacles
+    rng = np.random.default_rng(seed)
     t = prob.stage_times()
     s = np.linspace(0, 1, len(t))[:, None]
-    Q = (prob.x0 + s * (prob.xg - prob.x0))[:, :10] + 0.2 * rng.normal(size=(len(t), 10))
-    Q[7, :] = np.nan
+    Q = (prob.x0 + s * (prob.xg - prob.x0))[:, :10] + noise * rng.normal(size=(len(t), 10))
+    Q[nan_row, :] = np.nan
     cp = verify(obs[0].parts, obs, prob.model, t, Q)
     ts, Qs = resample(t, Q)
     ref = coal_one_at_a_time(obs[0].parts, obs, part_points(prob.model, Qs), ts, cp.parts)
-    assert np.isnan(ref).any() and (ref < 0).any()  # unchecked pairs and penetrations
     np.testing.assert_array_equal(cp.values, ref)
+    return ref
 
 
 def coal_one_at_a_time(parts, obs, pts, ts, names):
@@ -294,8 +303,6 @@ def test_verification_equals_coal_one_at_a_time_for_every_shape_and_motion(tmp_p
     fresh coal objects and ``coal.distance`` per sample (bit for bit) for every shape, static
     and moving (a moving half-space takes coal.distance on its plane of the sample), with the
     crane passing through them (GJK and EPA) and samples that are not finite."""
-    from kbplan.ocp.verify import part_points, resample, verify
-
     text = Path(STATIC).read_text().split("obstacles:")[0] + """obstacles:
   d_safe: 0.1
   ground: {z: 0.0}
@@ -319,16 +326,8 @@ bounds:""" + Path(STATIC).read_text().split("\nbounds:")[1]
     obs = prob.obstacles
     assert {type(o.shape) for o in obs} == {Sphere, Box, VerticalCylinder, HalfSpace}
     assert sum(o.shape.motion.moves for o in obs) == 4
-    rng = np.random.default_rng(11)
-    t = prob.stage_times()
-    s = np.linspace(0, 1, len(t))[:, None]
-    Q = (prob.x0 + s * (prob.xg - prob.x0))[:, :10] + 0.3 * rng.normal(size=(len(t), 10))
-    Q[12, :] = np.nan
-    cp = verify(obs[0].parts, obs, prob.model, t, Q)
-    ts, Qs = resample(t, Q)
-    ref = coal_one_at_a_time(obs[0].parts, obs, part_points(prob.model, Qs), ts, cp.parts)
+    ref = verified_against_coal(prob, seed=11, noise=0.3, nan_row=12)
     assert (ref < 0).any() and (ref > 0).any() and np.isnan(ref).any()
-    np.testing.assert_array_equal(cp.values, ref)
 
 
 @pytest.mark.parametrize("scenario", ["paper_static_obstacles_whole_crane", "moving_obstacle"])

@@ -140,7 +140,6 @@ class _Attrs:
         if dtype.subdtype is not None:  # an array type: h5py's own path
             self._obj.attrs[name] = value
             return
-        data = np.asarray(data, dtype=dtype)
         tkey = (dtype.str, repr(dtype.metadata))
         types = _HTYPES.get(tkey)
         if types is None:
@@ -235,8 +234,8 @@ def _write(f: h5py.File, res: Result) -> None:
             _Attrs(ds)["names"] = _strings(XYZ)
             _Attrs(ds)["row_names"] = _strings(res.obstacle_names)
             _Attrs(ds)["description"] = ("each obstacle's anchor at t = 0 (a sphere's, box's or "
-                                       "cylinder's centre, a point of a half-space's plane); "
-                                       "the full shapes and motions are in scenario_yaml")
+                                         "cylinder's centre, a point of a half-space's plane); "
+                                         "the full shapes and motions are in scenario_yaml")
         else:
             _Attrs(ds)["names"] = _strings(res.obstacle_names)
         if k == "radius":
@@ -273,7 +272,7 @@ def _write(f: h5py.File, res: Result) -> None:
         _Attrs(g["payload"])["names"] = _strings(XYZ)
         _Attrs(g["clearance"])["names"] = _strings(res.obstacle_names)
         _Attrs(g["clearance"])["description"] = ("payload ball to each obstacle's surface at the "
-                                               "nodes, m (the planner's clearance function)")
+                                                 "nodes, m (the planner's clearance function)")
         if r.clearance_parts is not None:
             _write_part_clearance(g, r.clearance_parts, "the motion resampled every 10 ms (q "
                                   "interpolated linearly between the nodes)")
@@ -293,7 +292,7 @@ def _write(f: h5py.File, res: Result) -> None:
             _Attrs(ds)["row_names"] = _strings(sym.U_NAMES)
             _Attrs(ds)["names"] = _strings(sym.X_NAMES)
             _Attrs(ds)["description"] = ("K[k, i, j] = d u_i / d x_j at step k, physical units: "
-                                       "u_k = u_plan_k + K_k (x_k - x_plan_k)")
+                                         "u_k = u_plan_k + K_k (x_k - x_plan_k)")
         h = g.create_group("history")
         for k, v in r.history.items():
             ds = h.create_dataset(k, data=v)

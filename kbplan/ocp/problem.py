@@ -22,6 +22,7 @@ a barrier schedule or another scenario with the same number of obstacles needs n
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -218,8 +219,19 @@ class Problem:
         """The same problem over N nodes (same w, x0, dt), sharing every built and compiled
         piece that does not depend on N (a receding controller's shrinking horizon)."""
         self.step_cache  # noqa: B018  (created here, so the copies share it)
-        p = replace(self, N=int(N))
-        for k in ("symbolic", "compiled", "step_cache"):
+        return self._sharing(replace(self, N=int(N)), ("symbolic", "compiled", "step_cache"))
+
+    def with_substeps(self, substeps: int) -> Problem:
+        """The same problem on ``substeps`` integrator steps per interval: its own model copy
+        (sharing the parameter vector, so a mass estimate reaches both) and step code, the
+        cost and constraint code shared (it does not depend on the integration)."""
+        model = copy.copy(self.model)
+        model.substeps = int(substeps)
+        return self._sharing(replace(self, model=model), ("symbolic", "compiled"))
+
+    def _sharing(self, p: Problem, keys: tuple[str, ...]) -> Problem:
+        """``p`` with this problem's built pieces ``keys`` (those already built)."""
+        for k in keys:
             if k in self.__dict__:
                 p.__dict__[k] = self.__dict__[k]
         return p

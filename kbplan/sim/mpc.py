@@ -31,7 +31,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -664,34 +664,43 @@ class Controller:
                 if t + 1e-12 >= sp.appears_at]
         if not seen:
             return out
+        up = np.array([0.0, 0.0, 1.0])
+        moves = []  # per seen sphere: its slot's start, its points' offsets, its 6 directions
+        for i in seen:
+            sl = self.obs_slots[i]
+            c = w[sl.start:sl.start + 3]
+            radial = np.array([c[0], c[1], 0.0])
+            radial = radial / max(1e-9, np.linalg.norm(radial))
+            side = np.array([-radial[1], radial[0], 0.0])
+            moves.append((sl.start, self.point_offsets(i),
+                          [up, radial, side, -side, -radial, -up]))
         for k in range(6):
             wc = w.copy()
-            for i in seen:
-                sl = self.obs_slots[i]
-                c = w[sl.start:sl.start + 3]
-                radial = np.array([c[0], c[1], 0.0])
-                radial = radial / max(1e-9, np.linalg.norm(radial))
-                side = np.array([-radial[1], radial[0], 0.0])
-                d = [np.array([0.0, 0.0, 1.0]), radial, side, -side, -radial,
-                     np.array([0.0, 0.0, -1.0])][k] * self.s.detour_m
-                for j in self.point_offsets(i):  # the anchor and the path's waypoints
-                    wc[sl.start + j:sl.start + j + 3] += d
+            for start, offsets, dirs in moves:
+                d = dirs[k] * self.s.detour_m
+                for j in offsets:  # the anchor and the path's waypoints
+                    wc[start + j:start + j + 3] += d
             out.append(wc)
         return out
 
     def hold_w(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
         """w of the safety fallback: the goal is to come to rest where the crane is (``x``),
         on the holding forces there; the obstacles as in ``w``."""
-        L, prob = self.prob.layout, self.prob
         wh = w.copy()
         xd = np.concatenate([x[:sym.NX // 2], np.zeros(sym.NX // 2)])
-        wh[L.slots["xd"]] = xd
-        if "u_goal" in L.slots:
-            u = prob.model.holding_controls(xd) / prob.u_scale
-            wh[L.slots["u_goal"]] = u
-            if prob.scenario.weights.preset == "smooth":
-                wh[L.slots["v_ref"]] = u
+        wh[self.prob.layout.slots["xd"]] = xd
+        self._goal_forces(wh, xd)
         return wh
+
+    def _goal_forces(self, w: np.ndarray, x_goal: np.ndarray) -> None:
+        """Into ``w``: the holding forces at ``x_goal`` on the controller's crane, which the
+        cost ends on (and, with the smooth preset, measures effort from)."""
+        L, prob = self.prob.layout, self.prob
+        if "u_goal" in L.slots:
+            u = prob.model.holding_controls(x_goal) / prob.u_scale
+            w[L.slots["u_goal"]] = u
+            if prob.scenario.weights.preset == "smooth":
+                w[L.slots["v_ref"]] = u
 
     def replan(self, x_start: np.ndarray, t: float, t_plan: float, w: np.ndarray,
                remaining: Callable[[], float],
@@ -739,10 +748,11 @@ class Controller:
         # constant forces)
         wh = self.hold_w(x_start, w) if hold is None else hold
         self.mu = mu0
-        V0 = np.zeros_like(warm.V) if self.prob.foh else np.tile(
-            self.prob.model.holding_controls(x_start) / self.prob.u_scale, (len(warm.V), 1))
         start = solver.rollout(warm.X, warm.V, Ks, np.zeros((len(warm.V), sym.NU)), 0.0, wh)
-        if not np.isfinite(start.cost):
+        if not np.isfinite(start.cost):  # the gains do not hold it: constant forces
+            V0 = np.zeros_like(warm.V) if self.prob.foh else np.tile(
+                self.prob.model.holding_controls(x_start) / self.prob.u_scale,
+                (len(warm.V), 1))
             start = solver.open_loop(x_start, V0, wh)
         cur, K, n, _ = self.iterate(solver, start, Ks, wh, deadline, "converge",
                                     limit=few * 2)
@@ -757,29 +767,11 @@ class Controller:
         w's copy of it (the rollouts) and the goal's holding forces the cost ends on."""
         m = self.prob.model
         m.p[PARAM_INDEX["payload.mass"]] = mass
-        L = self.prob.layout
-        self.w[L.slots["p"]] = m.p
-        if "u_goal" in L.slots:
-            u_goal = m.holding_controls(self.prob.xg) / self.prob.u_scale
-            self.w[L.slots["u_goal"]] = u_goal
-            if self.prob.scenario.weights.preset == "smooth":
-                self.w[L.slots["v_ref"]] = u_goal
+        self.w[self.prob.layout.slots["p"]] = m.p
+        self._goal_forces(self.w, self.prob.xg)
 
     def accept(self, t_plan: float, plan: Iterate, Kf: np.ndarray) -> None:
         self.plan = (t_plan, plan.X, plan.V, Kf)
-
-
-def finer_problem(prob: Problem, substeps: int) -> Problem:
-    """The same problem on ``substeps`` integrator steps per interval: its own model copy
-    (sharing the parameter vector, so a mass estimate reaches both) and step code, the cost
-    and constraint code shared (it does not depend on the integration)."""
-    model = copy.copy(prob.model)
-    model.substeps = int(substeps)
-    fine = replace(prob, model=model)
-    for k in ("symbolic", "compiled"):
-        if k in prob.__dict__:
-            fine.__dict__[k] = prob.__dict__[k]
-    return fine
 
 
 def shift_plan(X: np.ndarray, V: np.ndarray, Kf: np.ndarray,
@@ -821,7 +813,7 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
     sub = mprob.model.substeps
     fsub = s.fine_substeps if s.fine_substeps is not None else 2 * sub
     if s.fine_nodes >= 2 and fsub != sub:
-        fine = finer_problem(mprob, fsub)
+        fine = mprob.with_substeps(fsub)
     ctl = Controller(mprob, offline, s, fine)
     rng = np.random.default_rng(s.seed)
     foh = mprob.foh

@@ -313,8 +313,6 @@ def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float
 
 # --- compiled pieces ---------------------------------------------------------------------
 
-
-
 def _wrapper_key(prob: Problem, kind: str, threads: int = 1) -> tuple:
     """Everything a horizon wrapper depends on: the generated code's key, the integrator, the
     horizon and its dt, and the numbers it holds as constants (the step's constants, the
