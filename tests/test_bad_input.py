@@ -266,6 +266,14 @@ CASES: list[Any] = [
                  id="extrapolate-not-above-one"),
     pytest.param(both(put("solver.ddp.reg_min", 1.0), put("solver.ddp.reg_max", 1e-3)),
                  ["solver.ddp.reg_min", "reg_max"], id="reg-min-above-reg-max"),
+    # verify cases the simulation cannot run: refused before the solve (they raised a
+    # traceback after it, and no result was written)
+    pytest.param(put("verify", [{"feedback": "gains", "dt": 0.003}]),
+                 ["verify[0].dt", "0.003", "task.dt"], id="verify-dt-not-dividing"),
+    pytest.param(put("verify", [{"feedback": "gains", "delay_s": 0.0015}]),
+                 ["verify[0].delay_s", "0.0015", "multiple"], id="verify-delay-off-grid"),
+    pytest.param(put("verify", [{"name": "a"}, {"name": "a", "mass_scale": 1.1}]),
+                 ["verify[1].name", "'a'"], id="verify-duplicate-name"),
 ]
 
 

@@ -96,6 +96,18 @@ RULES = {
                    ["crane.inner_cylinder.barrel_com", "closed"], 1, None),
     "pivot_height": (setp("crane.overrides.column.pivot", [0.5, 0.0]),
                      ["crane.column.pivot", "above the base"], 1, None),
+    # verify cases: found by the loader, not after the solve (a traceback there before)
+    "verify_dt_divides": (setp("verify", [{"dt": 0.003}]), ["verify[0].dt", "0.003", "divide"],
+                          1, setp("verify", [{"dt": 0.002}])),
+    "verify_delay_multiple": (setp("verify", [{"delay_s": 0.0015}]),
+                              ["verify[0].delay_s", "0.0015", "multiple"], 1,
+                              setp("verify", [{"delay_s": 0.002}])),
+    "verify_delay_multiple_of_own_dt": (setp("verify", [{"delay_s": 0.005, "dt": 0.002}]),
+                                        ["verify[0].delay_s", "0.002"], 1,
+                                        setp("verify", [{"delay_s": 0.006, "dt": 0.002}])),
+    "verify_names_unique": (setp("verify", [{"name": "a"}, {"name": "b"}, {"name": "a"}]),
+                            ["verify[2].name", "'a'", "verify[0]"], 1,
+                            setp("verify", [{"name": "a"}, {"name": "b"}, {}])),
 }
 
 

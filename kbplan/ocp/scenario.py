@@ -790,6 +790,30 @@ def _check_semantics(sc: Scenario, problems: list[str]) -> None:
     s = sc.solver.ddp
     if not s.reg_min <= s.reg_max:
         problems.append(f"solver.ddp.reg_min: {s.reg_min} must not exceed reg_max = {s.reg_max}")
+    _check_verify_cases(sc, problems)
+
+
+def _check_verify_cases(sc: Scenario, problems: list[str]) -> None:
+    """Each verify case's plant step divides the plan's dt and its delay is a whole number of
+    plant steps (the rules kbplan.sim.execute.simulate applies, with its tolerances: here they
+    are found before the solve, not after it), and explicit names are unique (each names the
+    case's group in the result file: a second case of one name would replace the first)."""
+    dt_plan = sc.task.dt
+    seen: dict[str, int] = {}
+    for i, c in enumerate(sc.verify):
+        n = round(dt_plan / c.dt)
+        if n < 1 or abs(n * c.dt - dt_plan) > 1e-9 * dt_plan:
+            problems.append(f"verify[{i}].dt: {c.dt} s must divide task.dt = {dt_plan} s "
+                            f"(a whole number of plant steps per planning step)")
+        nd = round(c.delay_s / c.dt)
+        if abs(nd * c.dt - c.delay_s) > 1e-9:
+            problems.append(f"verify[{i}].delay_s: {c.delay_s} s must be a whole multiple of "
+                            f"the case's dt = {c.dt} s")
+        if c.name is not None:
+            if c.name in seen:
+                problems.append(f"verify[{i}].name: {c.name!r} is already the name of "
+                                f"verify[{seen[c.name]}]; each case needs its own name")
+            seen.setdefault(c.name, i)
 
 
 def crane_model(sc: Scenario) -> CraneModel:
