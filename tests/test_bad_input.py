@@ -274,6 +274,19 @@ CASES: list[Any] = [
                  ["verify[0].delay_s", "0.0015", "multiple"], id="verify-delay-off-grid"),
     pytest.param(put("verify", [{"name": "a"}, {"name": "a", "mass_scale": 1.1}]),
                  ["verify[1].name", "'a'"], id="verify-duplicate-name"),
+    # a boolean where a number belongs: read as 1 or 0 before (horizon: yes planned 1 s)
+    pytest.param(put("task.horizon", True), ["task.horizon", "boolean", "True"],
+                 id="bool-horizon"),
+    pytest.param(put("solver.ddp.max_iter", True), ["solver.ddp.max_iter", "boolean"],
+                 id="bool-max-iter"),
+    pytest.param(put("obstacles.spheres.0.radius", True),
+                 ["obstacles.spheres[0].radius", "boolean"], id="bool-radius"),
+    pytest.param(put("task.start.payload.2", False), ["task.start.payload[2]", "boolean"],
+                 id="bool-coordinate"),
+    pytest.param(put("crane.overrides", {"payload": {"mass": True}}),
+                 ["crane.overrides.payload.mass", "boolean"], id="bool-crane-number"),
+    pytest.param(put("verify", [{"mass_scale": True}]), ["verify[0].mass_scale", "boolean"],
+                 id="bool-verify-scale"),
 ]
 
 

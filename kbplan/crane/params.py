@@ -13,11 +13,23 @@ from typing import Annotated
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic_core import PydanticCustomError
 
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Real = Annotated[float, Field(allow_inf_nan=False)]
+
+def _not_bool(value: object) -> object:
+    """A number field refuses true / false: pydantic's lax mode read them as 1 and 0, so
+    ``horizon: yes`` planned 1 s and ``max_iter: true`` one iteration without a word. Numeric
+    strings stay accepted (PyYAML reads ``1.0e6``, without the exponent's sign, as a string)."""
+    if isinstance(value, bool):
+        raise PydanticCustomError("bool_not_number", "Input should be a number, not a boolean")
+    return value
+
+
+NOT_BOOL = BeforeValidator(_not_bool)
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False), NOT_BOOL]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False), NOT_BOOL]
+Real = Annotated[float, Field(allow_inf_nan=False), NOT_BOOL]
 Vec2 = tuple[Real, Real]
 
 
