@@ -604,12 +604,21 @@ def mpc_table(m) -> Table:  # noqa: ANN001  (an MPCRun; kbplan.sim is imported l
     rows = [("terminal error [m]", pm.get("terminal_error_m"), sm["terminal_error_m"], ".4f"),
             ("max |sway| [deg]", pm.get("max_sway_deg"), sm["max_sway_deg"], ".3f"),
             ("off the plan, max [m]", 0.0, sm["deviation_max_m"], ".4f")]
+    # the closed loop's obstacles are the scenario's and the disturbance spheres (before the
+    # ground): the plan's figures are found by name, not by position
+    cp = getattr(m.offline, "clearance_parts", None)
+    planned = list(cp.obstacles) if cp is not None else []
     for i, n in enumerate(m.obstacle_names):
-        key = f"min_clearance_{i + 1}_m"
-        rows.append((f"min clearance {n} [m]", pm.get(key), sm.get(key), ".4f"))
-    if m.obstacle_names:
-        rows.append(("min cable clearance [m]", pm.get("min_cable_clearance_m"),
-                     sm.get("min_cable_clearance_m"), ".4f"))
+        key = f"min_clearance_{planned.index(n) + 1}_m" if n in planned else None
+        rows.append((f"min clearance {n} [m] (payload)", pm.get(key) if key else None,
+                     sm.get(f"min_clearance_{i + 1}_m"), ".4f"))
+    from kbplan.crane.collision import PART_NAMES
+
+    for part in PART_NAMES:  # every part's least verified clearance from any obstacle
+        key = f"min_clearance_{part}_m"
+        if key in pm or key in sm:
+            rows.append((f"min clearance {part.replace('_', ' ')} [m]", pm.get(key),
+                         sm.get(key), ".4f"))
     for label, a, b, spec in rows:
         t.add_row(escape(label), "-" if a is None else format(a, spec),
                   "-" if b is None else format(b, spec))

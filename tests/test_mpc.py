@@ -591,3 +591,40 @@ def test_foh_mpc_keeps_the_rate_bound_at_every_ms_and_estimates_the_mass():
     # and without the estimate the planner keeps the nominal mass
     m0 = run_mpc(problem, run, MPCSettings(mass_scale=1.2, estimate_mass=False, **ZOH))
     assert {c.mass_estimate for c in m0.cycles} == {true_mass / 1.2}
+
+
+def test_mpc_table_matches_the_plans_obstacles_by_name(planned):
+    """With a disturbance sphere the closed loop has one obstacle more than the plan, before
+    the ground: the table's plan column gives each obstacle the plan's own figure (computed
+    here from the plan's payload path), '-' for the sphere the plan never knew, and the parts'
+    rows their least verified clearance (the table put the plan's ground clearance on the
+    sphere's row before, and a cable row that was always '-')."""
+    from rich.console import Console
+
+    from kbplan.cli import mpc_table
+
+    problem, run = planned
+    sp = MovingSphere(center=(-4.0, 3.0, 3.0), radius=0.3, velocity=(0.0, 0.0, 0.0))
+    m = run_mpc(problem, run, MPCSettings(spheres=[sp], **ZOH))
+    assert m.obstacle_names == ["far", "moving 1", "ground"]
+    console = Console(record=True, width=250)
+    console.print(mpc_table(m))
+    cells = {}
+    for line in console.export_text().splitlines():
+        parts = [c.strip() for c in line.split("│")]
+        if len(parts) == 5:
+            cells[parts[1]] = (parts[2], parts[3])
+    far = float(np.min(np.linalg.norm(run.payload - [-4.0, 8.0, 3.0], axis=1)) - 0.5)
+    ground = float(run.payload[:, 2].min())  # ground at z = 0, payload radius 0
+    assert float(cells["min clearance far [m] (payload)"][0]) == pytest.approx(far, abs=1e-4)
+    assert float(cells["min clearance ground [m] (payload)"][0]) == pytest.approx(ground,
+                                                                                 abs=1e-4)
+    assert cells["min clearance moving 1 [m] (payload)"][0] == "-"
+    executed = np.min(np.linalg.norm(m.sim.payload - [-4.0, 3.0, 3.0], axis=1)) - 0.3
+    assert float(cells["min clearance moving 1 [m] (payload)"][1]) == pytest.approx(
+        executed, abs=1e-4)
+    for part in ("outer boom", "cable", "payload"):
+        key = f"min_clearance_{part.replace(' ', '_')}_m"
+        assert float(cells[f"min clearance {part} [m]"][1]) == pytest.approx(
+            m.sim.metrics[key], abs=1e-4)
+    assert "min cable clearance [m]" not in cells
