@@ -99,10 +99,36 @@ def load_suite(path: Path | None) -> list[Case]:
         if not isinstance(c, dict) or "scenario" not in c or set(c) - keys:
             raise KbplanError(f"{path}: cases[{i}]: expected a mapping with keys from "
                               f"{sorted(keys)}, 'scenario' required (got {c!r})")
-        cases.append(Case(_case_scenario(path, str(c["scenario"])), str(c.get("backend", "ddp")),
-                          bool(c.get("slow", False)), tuple(c.get("set", [])),
-                          str(c.get("name", ""))))
+        _check_case(path, i, c)
+        cases.append(Case(_case_scenario(path, c["scenario"]), c.get("backend", "ddp"),
+                          c.get("slow", False), tuple(c.get("set", [])), c.get("name", "")))
+    seen: dict[str, int] = {}
+    for i, case in enumerate(cases):  # each case writes its own baseline file
+        if case.id in seen:
+            raise KbplanError(f"{path}: cases[{i}]: the baseline name {case.id!r} is already "
+                              f"cases[{seen[case.id]}]'s; give one of them a 'name'")
+        seen[case.id] = i
     return cases
+
+
+def _check_case(path: Path, i: int, c: dict) -> None:
+    """A case's values have their types (a string set was split into its characters, and
+    ``slow: "no"`` read as true) and its backend exists."""
+    from kbplan.solvers import parse_backend
+
+    for key, kind, what in (("scenario", str, "a scenario file"), ("name", str, "a name"),
+                            ("backend", str, "a backend, e.g. ddp or ipopt:dae"),
+                            ("slow", bool, "true or false")):
+        if key in c and not isinstance(c[key], kind):
+            raise KbplanError(f"{path}: cases[{i}].{key}: {c[key]!r} is not {what}")
+    sets = c.get("set", [])
+    if not isinstance(sets, list) or not all(isinstance(x, str) for x in sets):
+        raise KbplanError(f"{path}: cases[{i}].set: {sets!r} is not a list of key.path=value "
+                          "strings (as kbplan solve --set takes)")
+    try:
+        parse_backend(c.get("backend", "ddp"))
+    except KbplanError as err:
+        raise KbplanError(f"{path}: cases[{i}].backend: {err}") from None
 
 
 def case_metrics(case: Case) -> dict:

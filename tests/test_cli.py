@@ -491,3 +491,35 @@ def test_a_result_reruns_from_itself(tmp_path: Path) -> None:
     bad.write_bytes(b"nonsense")
     r3 = invoke("solve", str(bad), "--no-plots", "--out", str(tmp_path / "c.h5"))
     assert r3.exit_code == 1 and "not an HDF5 file" in r3.output
+
+
+@pytest.mark.parametrize(("case", "words"), [
+    ({"set": "task.horizon=4.0"}, ["cases[0].set", "'task.horizon=4.0'", "list"]),
+    ({"set": [4.0]}, ["cases[0].set", "list"]),
+    ({"slow": "no"}, ["cases[0].slow", "'no'", "true or false"]),
+    ({"backend": "dpp"}, ["cases[0].backend", "'dpp'", "allowed"]),
+    ({"backend": 1}, ["cases[0].backend", "1"]),
+    ({"name": 7}, ["cases[0].name", "7"]),
+])
+def test_a_suite_case_of_a_wrong_type_is_refused(tmp_path: Path, case: dict,
+                                                 words: list[str]) -> None:
+    """Suite values are checked, not converted: a string 'set' was split into its characters
+    (and refused later as a bad override, one per character), 'slow: "no"' read as true (the
+    case silently skipped), an unknown backend found only when the case ran."""
+    suite = tmp_path / "suite.yaml"
+    suite.write_text(yaml.safe_dump({"cases": [{"scenario": str(SCENARIO), **case}]}))
+    r = invoke("regress", "--suite", suite, "--baselines", tmp_path)
+    no_traceback(r)
+    assert r.exit_code == 1, r.output
+    for w in words:
+        assert w in r.output, (w, r.output)
+    assert "case(s)" not in r.output  # refused before any case ran
+
+
+def test_two_suite_cases_of_one_baseline_name_are_refused(tmp_path: Path) -> None:
+    suite = tmp_path / "suite.yaml"
+    suite.write_text(yaml.safe_dump({"cases": [
+        {"scenario": str(SCENARIO)}, {"scenario": str(SCENARIO), "set": ["task.horizon=4.0"]}]}))
+    r = invoke("regress", "--suite", suite, "--baselines", tmp_path)
+    no_traceback(r)
+    assert r.exit_code == 1 and "cases[1]" in r.output and "'name'" in r.output, r.output
