@@ -379,12 +379,13 @@ def solve(
     from kbplan.io.result import make_result
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import load_scenario
-    from kbplan.solvers import parse_backend
+    from kbplan.solvers import check_backend, parse_backend
 
     try:
         _check_format(fmt)
         parse_backend(backend)
         sc = load_scenario(_scenario_path(scenario), set_ or [])
+        check_backend(sc, backend)
         out, asked = _destination(
             out or Path("results") / sc.name / f"{backend.replace(':', '_')}.h5", force)
         if reference is not None and not reference.is_file():
@@ -430,13 +431,15 @@ def compare(
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import load_scenario
     from kbplan.shipped import COMPARISON_SCENARIO
-    from kbplan.solvers import parse_backend, run_backend
+    from kbplan.solvers import check_backend, parse_backend, run_backend
 
     try:
         _check_format(fmt)
         for b in backends:
             parse_backend(b)
         sc = load_scenario(_scenario_path(scenario or Path(COMPARISON_SCENARIO)), set_ or [])
+        for b in backends:  # every backend refused before the first one runs
+            check_backend(sc, b)
         out, asked = _destination(out or Path("results") / sc.name / "compare.h5", force)
     except KbplanError as err:
         raise _fail(err) from None

@@ -220,3 +220,22 @@ def test_print_table_widens_past_the_terminal_instead_of_cutting() -> None:
     assert "…" not in text
     assert all(n in text for n in names)
     assert max(len(ln) for ln in text.splitlines()) > 80
+
+
+@pytest.mark.parametrize("args", [
+    ["solve", "paper_static_obstacles", "-b", "ipopt"],
+    ["solve", "paper_static_obstacles", "-b", "ipopt:dae_index1"],
+    ["compare", "ddp", "ipopt:dae", "-s", "paper_static_obstacles"],
+])
+def test_a_dae_transcription_with_first_order_hold_is_refused_before_solving(
+        tmp_path: Path, args: list[str]) -> None:
+    """The DAE transcriptions hold the controls: with task.hold: foh they are refused with
+    exit 1 and a message naming the scenario, the setting and what to use, before anything is
+    solved or written (a Python traceback after DDP had run, for compare, before)."""
+    out = tmp_path / "r" / "r.h5"
+    r = invoke(*args, "--set", "task.hold=foh", "--no-plots", "--out", out)
+    assert "Traceback" not in r.output, r.output
+    assert isinstance(r.exception, SystemExit) and r.exit_code == 1, (r.exception, r.output)
+    assert "task.hold: foh" in r.output and "ipopt:baumgarte" in r.output, r.output
+    assert "paper_static_obstacles" in r.output
+    assert "iter" not in r.output and not out.parent.exists()

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from kbplan.errors import UsageError
 from kbplan.ocp.evaluate import Run
 from kbplan.ocp.problem import Problem
+from kbplan.ocp.scenario import Scenario
 
 #: backend name -> (module, allowed variants)
 BACKENDS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -35,6 +36,16 @@ def parse_backend(spec: str) -> tuple[str, str | None]:
         raise UsageError(f"backend {spec!r}: unknown variant {variant!r}; allowed for {name}: "
                           + ", ".join(variants))
     return name, variant or None
+
+
+def check_backend(scenario: Scenario, spec: str) -> None:
+    """Raise KbplanError naming the conflict when backend ``spec`` cannot solve the scenario's
+    problem (e.g. ipopt:dae with first-order hold): each backend module's optional
+    ``check(scenario, variant)``, run before anything is built or solved."""
+    name, variant = parse_backend(spec)
+    check = getattr(importlib.import_module(BACKENDS[name][0]), "check", None)
+    if check is not None:
+        check(scenario, variant)
 
 
 def run_backend(problem: Problem, spec: str,

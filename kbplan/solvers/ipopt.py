@@ -64,7 +64,7 @@ from kbplan.crane.model import _basic_functions
 from kbplan.errors import KbplanError
 from kbplan.ocp.evaluate import Run, make_run
 from kbplan.ocp.problem import Problem
-from kbplan.ocp.scenario import IpoptSettings
+from kbplan.ocp.scenario import IpoptSettings, Scenario
 
 FORMULATIONS = ("dae", "dae_index1", "baumgarte")
 LAMBDA_SCALE = 1e5  # N; multipliers are optimized as lambda / LAMBDA_SCALE
@@ -147,6 +147,19 @@ def _problem_functions(prob: Problem) -> tuple[ca.Function, ...]:
     return l, lf, g, gf
 
 
+def _foh_refused(formulation: str) -> str:
+    return (f"ipopt:{formulation} holds the controls over each interval; with task.hold: foh "
+            "use ipopt:baumgarte (the planner's own model)")
+
+
+def check(scenario: Scenario, variant: str | None = None) -> None:
+    """Refuse, before anything is built or solved, a transcription the scenario cannot be given
+    to: the DAE transcriptions hold the controls, so not with first-order hold."""
+    formulation = variant or scenario.solver.ipopt.formulation
+    if scenario.task.hold == "foh" and formulation != "baumgarte":
+        raise KbplanError(f"{scenario.source}: {_foh_refused(formulation)}")
+
+
 def _interval_function(prob: Problem, formulation: str) -> ca.Function:
     """Per-interval equality residuals r(x_k, x_{k+1}, v_k, ell_k) = 0 (SX)."""
     m = prob.model
@@ -161,8 +174,7 @@ def _interval_function(prob: Problem, formulation: str) -> ca.Function:
         r = xn - step(x, u, p, ca.DM(prob.step_c))
         return ca.Function("interval", [x, xn, v, ell], [r])
     if prob.foh:
-        raise KbplanError(f"ipopt:{formulation} holds the controls over each interval; with "
-                          "task.hold: foh use ipopt:baumgarte (the planner's own model)")
+        raise KbplanError(_foh_refused(formulation))
     q, qd, qn, qdn = x[:sym.NQ], x[sym.NQ:], xn[:sym.NQ], xn[sym.NQ:]
     M = f["M"](q, p)
     G = f["phi_q"](q, p)
