@@ -523,3 +523,16 @@ def test_two_suite_cases_of_one_baseline_name_are_refused(tmp_path: Path) -> Non
     r = invoke("regress", "--suite", suite, "--baselines", tmp_path)
     no_traceback(r)
     assert r.exit_code == 1 and "cases[1]" in r.output and "'name'" in r.output, r.output
+
+
+def test_rerunning_a_result_file_without_its_scenario_is_a_clear_error(tmp_path: Path) -> None:
+    """A file tagged as a kbplan result but without scenario_yaml (damaged, or written by
+    something else) cannot be rerun: exit 1 naming the file and the attribute (a KeyError
+    traceback from h5py before)."""
+    f = tmp_path / "partial.h5"
+    with h5py.File(f, "w") as h:
+        h.attrs["format"] = "kbplan-result"
+        h.attrs["format_version"] = 1
+    r = invoke("solve", f, "--no-plots", "--out", tmp_path / "o.h5")
+    no_traceback(r)
+    assert r.exit_code == 1 and str(f) in r.output and "scenario_yaml" in r.output, r.output

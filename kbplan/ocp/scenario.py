@@ -973,7 +973,11 @@ def _scenario_of_result(path: Path) -> Any:
         with h5py.File(path, "r") as f:
             if f.attrs.get("format") != FORMAT:
                 raise KbplanError(f"{path}: not a kbplan result file")
-            text = str(f.attrs["scenario_yaml"])
+            text = f.attrs.get("scenario_yaml")
+            if text is None:
+                raise KbplanError(f"{path}: a kbplan result file without its scenario (no "
+                                  "'scenario_yaml' attribute): nothing to rerun")
+            text = text.decode() if isinstance(text, bytes) else str(text)
     except OSError:
         raise KbplanError(f"{path}: not an HDF5 file") from None
     return parse_yaml(text, f"{path} (scenario_yaml)")
