@@ -96,6 +96,12 @@ RULES = {
                    ["crane.inner_cylinder.barrel_com", "closed"], 1, None),
     "pivot_height": (setp("crane.overrides.column.pivot", [0.5, 0.0]),
                      ["crane.column.pivot", "above the base"], 1, None),
+    # a planning sway bound of zero width (or inverted): the rows divided by zero
+    "sway_margin_below_bound": (setp("margins.sway_deg", 10.0),
+                                ["margins.sway_deg", "bounds.phi_max_deg"], 1,
+                                setp("margins.sway_deg", 9.5)),
+    "sway_margin_beyond_bound": (setp("margins.sway_deg", 12.0),
+                                 ["margins.sway_deg", "12.0", "10.0"], 1, None),
     # verify cases: found by the loader, not after the solve (a traceback there before)
     "verify_dt_divides": (setp("verify", [{"dt": 0.003}]), ["verify[0].dt", "0.003", "divide"],
                           1, setp("verify", [{"dt": 0.002}])),

@@ -777,6 +777,10 @@ def _check_semantics(sc: Scenario, problems: list[str]) -> None:
         if b.u_min[j] > 0 or b.u_max[j] < 0:
             problems.append(f"bounds.u_min/u_max[{j}]: the range [{b.u_min[j]}, {b.u_max[j]}] "
                             "must contain 0")
+    if sc.margins.sway_deg >= b.phi_max_deg:
+        problems.append(f"margins.sway_deg: {sc.margins.sway_deg} deg must be below "
+                        f"bounds.phi_max_deg = {b.phi_max_deg} deg (the planner keeps the sway "
+                        "within their difference)")
     if b.u_rate_max is not None and t.hold != "foh":
         problems.append("bounds.u_rate_max: a rate bound needs task.hold: foh (the forces as "
                         f"states); got task.hold: {t.hold}")
