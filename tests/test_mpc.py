@@ -9,6 +9,7 @@ the CLI writes the documented group.
 
 from __future__ import annotations
 
+import copy
 import subprocess
 import sys
 from pathlib import Path
@@ -628,3 +629,17 @@ def test_mpc_table_matches_the_plans_obstacles_by_name(planned):
         assert float(cells[f"min clearance {part} [m]"][1]) == pytest.approx(
             m.sim.metrics[key], abs=1e-4)
     assert "min cable clearance [m]" not in cells
+
+
+@pytest.mark.parametrize("margin", [2.0, 3.0])
+def test_a_sway_margin_that_leaves_no_sway_bound_is_refused(planned, margin: float):
+    """The controller keeps the sway sway_margin inside the planning bound: a margin that
+    uses the whole bound (2 deg here) or more is an error naming the numbers, not a bound of
+    zero width (its rows divide by it) or an inverted one."""
+    _, run = planned
+    sc = copy.deepcopy(SCENARIO)
+    sc["bounds"] = {"phi_max_deg": 2.0}
+    prob = build_problem(scenario_from_data(sc, "<test>"))
+    with pytest.raises(KbplanError, match="sway margin .* must stay above 0"):
+        Controller(prob, run, MPCSettings(sway_margin_deg=margin, **ZOH))
+    Controller(prob, run, MPCSettings(sway_margin_deg=1.9, **ZOH))  # 0.1 deg left: accepted

@@ -476,7 +476,14 @@ class Controller:
             if isinstance(c, SwayBound):
                 # the controller's margin inside the scenario's planning bound: the plant
                 # swings between the nodes, and a replan after a disturbance needs room
-                tight = math.radians(c.phi_max_deg - c.margin_deg - settings.sway_margin_deg)
+                tight_deg = c.phi_max_deg - c.margin_deg - settings.sway_margin_deg
+                if tight_deg <= 0:  # a bound of zero width (its rows divide by it) or inverted
+                    raise KbplanError(
+                        f"sway margin {settings.sway_margin_deg:g} deg: the controller's sway "
+                        f"bound bounds.phi_max_deg - margins.sway_deg - the margin = "
+                        f"{c.phi_max_deg:g} - {c.margin_deg:g} - {settings.sway_margin_deg:g} "
+                        f"= {tight_deg:g} deg must stay above 0")
+                tight = math.radians(tight_deg)
                 w[L.slots[f"c{i}"]] = [v for _ in c.indices for v in (-tight, tight)]
         self.w = w
         # the obstacles' slots of w, in obstacle order: the shape's numbers (a sphere: centre,
