@@ -21,6 +21,9 @@ from kbplan.crane.params import CraneParams, JointLimits, default_crane
 from kbplan.errors import UnreachableError
 
 INTEGRATORS = ("euler", "rk4")
+#: the planner's coordinates: full (q, q') with the Baumgarte ODE, or reduced (q_r, q_r'),
+#: the independent coordinates with the exact constrained dynamics (``sym.ReducedDynamics``)
+COORDINATES = ("full", "reduced")
 
 
 @cache
@@ -63,14 +66,58 @@ def _ode_with_jacobians() -> ca.Function:
     return ca.Function("ode", [x, d.u, d.p, d.xi], [f_expr, fx_expr, fu_expr])
 
 
+@cache
+def _reduced_dynamics() -> sym.ReducedDynamics:
+    return sym.build_reduced_dynamics(_dynamics())
+
+
+@cache
+def _reduced_ode_with_jacobians() -> ca.Function:
+    """ode(x_r, u, p, xi) -> (x_r', dx_r'/dx_r, dx_r'/du), SX; x_r = (q_r, q_r') (12). xi
+    (the Baumgarte gains) is an input for the same signature as the full ODE, unused: the
+    reduced dynamics keep the loops closed exactly."""
+    r = _reduced_dynamics()
+    n = sym.NQR
+    x = ca.vertcat(r.qr, r.qdr)
+    xi = ca.SX.sym("xi", 2)
+    f = ca.vertcat(r.qdr, r.qddr)
+    fx = ca.vertcat(ca.horzcat(ca.SX.zeros(n, n), ca.SX.eye(n)), r.dqddr_dx)
+    fu = ca.vertcat(ca.SX.zeros(n, sym.NU), r.dqddr_du)
+    return ca.Function("ode_r", [x, r.u, r.p, xi], [f, fx, fu])
+
+
+@cache
+def reduced_full_state() -> ca.Function:
+    """full(x_r, p) -> x (20): the full state (q, q') of a reduced one (q_r, q_r'), on the
+    constraint manifold (Phi = 0, Phi_q q' = 0), SX."""
+    r = _reduced_dynamics()
+    return ca.Function("full_state", [ca.vertcat(r.qr, r.qdr), r.p],
+                       [ca.vertcat(r.q, r.qd)], ["xr", "p"], ["x"])
+
+
+def state_size(coordinates: str) -> int:
+    """The size of the crane state in ``coordinates``: 20 (full) or 12 (reduced)."""
+    if coordinates not in COORDINATES:
+        raise ValueError(f"coordinates {coordinates!r}: allowed {COORDINATES}")
+    return sym.NX if coordinates == "full" else 2 * sym.NQR
+
+
+def reduced_state(X: np.ndarray) -> np.ndarray:
+    """The reduced states (q_r, q_r') of full ones X (..., 20): a selection."""
+    X = np.asarray(X, dtype=float)
+    idx = list(sym.Q_INDEPENDENT)
+    return np.concatenate([X[..., idx], X[..., [sym.NQ + i for i in idx]]], axis=-1)
+
+
 def _integrate_interval(integrator: str, substeps: int, x: ca.SX, u_at: Callable,
                         du_at: Callable, nw: int, dx_dw: ca.SX, p: ca.SX, xi: ca.SX,
-                        dt: ca.SX) -> tuple[ca.SX, ca.SX]:
+                        dt: ca.SX, ode: ca.Function | None = None) -> tuple[ca.SX, ca.SX]:
     """x after one interval of ``substeps`` steps of the integrator, and its Jacobian with
     respect to the decision vector w (size ``nw``). ``u_at(s)`` is the control at the
     fraction s of the interval (0..1), ``du_at(s)`` its Jacobian (4, nw); ``dx_dw`` is dx/dw
-    at the start. The Jacobians are chained from the ODE's (implicit-differentiation) ones."""
-    ode = _ode_with_jacobians()
+    at the start. The Jacobians are chained from the ODE's (implicit-differentiation) ones;
+    ``ode`` (default the full Baumgarte ODE) has the signature of ``_ode_with_jacobians``."""
+    ode = ode if ode is not None else _ode_with_jacobians()
     h = dt / substeps
     S = dx_dw
     for i in range(substeps):
@@ -95,16 +142,18 @@ def _integrate_interval(integrator: str, substeps: int, x: ca.SX, u_at: Callable
 
 
 @cache
-def step_functions(integrator: str, substeps: int = 1) -> tuple[ca.Function, ca.Function]:
+def step_functions(integrator: str, substeps: int = 1,
+                   coordinates: str = "full") -> tuple[ca.Function, ca.Function]:
     """SX functions ``step(x, u, p, c)`` and ``step_jac(x, u, p, c) -> (x+, A, B)``: one
-    planning interval with u held (zoh), in ``substeps`` steps of the integrator.
+    planning interval with u held (zoh), in ``substeps`` steps of the integrator; x the full
+    state (20) or with ``coordinates="reduced"`` the reduced one (12).
 
     ``c = (dt, xi1, xi2)``. The Jacobians of RK4 are chained from the ODE's Jacobians.
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator {integrator!r}: allowed {INTEGRATORS}")
-    if substeps != 1:
-        return _substep_functions(integrator, substeps)
+    if substeps != 1 or coordinates != "full":
+        return _substep_functions(integrator, substeps, coordinates)
     c = ca.SX.sym("c", 3)
     dt = c[0]
     ode = _ode_with_jacobians()
@@ -132,15 +181,22 @@ def step_functions(integrator: str, substeps: int = 1) -> tuple[ca.Function, ca.
     return step, step_jac
 
 
-def _substep_functions(integrator: str, substeps: int) -> tuple[ca.Function, ca.Function]:
-    xs, us, ps = ca.SX.sym("x", sym.NX), ca.SX.sym("u", sym.NU), ca.SX.sym("p", sym.NP)
+def _ode(coordinates: str) -> ca.Function:
+    state_size(coordinates)  # checks the name
+    return _ode_with_jacobians() if coordinates == "full" else _reduced_ode_with_jacobians()
+
+
+def _substep_functions(integrator: str, substeps: int,
+                       coordinates: str = "full") -> tuple[ca.Function, ca.Function]:
+    nx = state_size(coordinates)
+    xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", sym.NU), ca.SX.sym("p", sym.NP)
     c = ca.SX.sym("c", 3)
-    nw = sym.NX + sym.NU
-    dx_dw = ca.horzcat(ca.SX.eye(sym.NX), ca.SX.zeros(sym.NX, sym.NU))
-    du = ca.horzcat(ca.SX.zeros(sym.NU, sym.NX), ca.SX.eye(sym.NU))
+    nw = nx + sym.NU
+    dx_dw = ca.horzcat(ca.SX.eye(nx), ca.SX.zeros(nx, sym.NU))
+    du = ca.horzcat(ca.SX.zeros(sym.NU, nx), ca.SX.eye(sym.NU))
     xn, S = _integrate_interval(integrator, substeps, xs, lambda s: us, lambda s: du, nw,
-                                dx_dw, ps, c[1:], c[0])
-    A, B = S[:, :sym.NX], S[:, sym.NX:]
+                                dx_dw, ps, c[1:], c[0], _ode(coordinates))
+    A, B = S[:, :nx], S[:, nx:]
     step = ca.Function("step", [xs, us, ps, c], [xn], ["x", "u", "p", "c"], ["xnext"])
     step_jac = ca.Function("step_jac", [xs, us, ps, c], [xn, A, B],
                            ["x", "u", "p", "c"], ["xnext", "A", "B"])
@@ -148,16 +204,18 @@ def _substep_functions(integrator: str, substeps: int) -> tuple[ca.Function, ca.
 
 
 @cache
-def foh_step_functions(integrator: str, substeps: int = 1) -> tuple[ca.Function, ca.Function]:
+def foh_step_functions(integrator: str, substeps: int = 1,
+                       coordinates: str = "full") -> tuple[ca.Function, ca.Function]:
     """The planning interval with first-order hold, as a step of the augmented state.
 
-    z = (x, u / u_scale) (24), decision r (the control rates, N/s and N m/s, 4); over the
-    interval u(t) = u_k + t r, so u_{k+1} = u_k + dt r. ``step(z, r, p, c) -> z+`` and
-    ``step_jac(z, r, p, c) -> (z+, A, B)``, c = (dt, xi1, xi2, u_scale (4)).
+    z = (x, u / u_scale) (24; reduced coordinates: x = x_r, 16), decision r (the control
+    rates, N/s and N m/s, 4); over the interval u(t) = u_k + t r, so u_{k+1} = u_k + dt r.
+    ``step(z, r, p, c) -> z+`` and ``step_jac(z, r, p, c) -> (z+, A, B)``,
+    c = (dt, xi1, xi2, u_scale (4)).
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator {integrator!r}: allowed {INTEGRATORS}")
-    nx, nu = sym.NX, sym.NU
+    nx, nu = state_size(coordinates), sym.NU
     nz = nx + nu
     zs, rs, ps = ca.SX.sym("z", nz), ca.SX.sym("r", nu), ca.SX.sym("p", sym.NP)
     c = ca.SX.sym("c", 3 + nu)
@@ -169,7 +227,8 @@ def foh_step_functions(integrator: str, substeps: int = 1) -> tuple[ca.Function,
     du0 = ca.horzcat(ca.SX.zeros(nu, nx), ca.diag(us), ca.SX.zeros(nu, nu))
     dr = ca.horzcat(ca.SX.zeros(nu, nz), ca.SX.eye(nu))
     xn, S = _integrate_interval(integrator, substeps, x, lambda s: u0 + (s * dt) * rs,
-                                lambda s: du0 + (s * dt) * dr, nw, dx_dw, ps, xi, dt)
+                                lambda s: du0 + (s * dt) * dr, nw, dx_dw, ps, xi, dt,
+                                _ode(coordinates))
     unn = un + dt * rs / us
     zn = ca.vertcat(xn, unn)
     # structural zeros (ca.SX(n, m), not the dense ca.SX.zeros): the backward pass then
@@ -183,19 +242,20 @@ def foh_step_functions(integrator: str, substeps: int = 1) -> tuple[ca.Function,
     return step, step_jac
 
 
-def _dyn_tag(integrator: str, substeps: int, hold: str) -> str:
+def _dyn_tag(integrator: str, substeps: int, hold: str, coordinates: str = "full") -> str:
     tag = f"kbplan_dyn_{integrator}"
     if substeps != 1:
         tag += f"_s{substeps}"
-    return tag + ("_foh" if hold == "foh" else "")
+    return tag + ("_foh" if hold == "foh" else "") + ("_red" if coordinates == "reduced" else "")
 
 
 @cache
-def compiled_steps(integrator: str, substeps: int = 1,
-                   hold: str = "zoh") -> tuple[ca.Function, ca.Function]:
+def compiled_steps(integrator: str, substeps: int = 1, hold: str = "zoh",
+                   coordinates: str = "full") -> tuple[ca.Function, ca.Function]:
     fs = foh_step_functions if hold == "foh" else step_functions
-    step, step_jac = fs(integrator, substeps)
-    lib = compile_functions(_dyn_tag(integrator, substeps, hold), [step, step_jac])
+    step, step_jac = fs(integrator, substeps, coordinates)
+    lib = compile_functions(_dyn_tag(integrator, substeps, hold, coordinates),
+                            [step, step_jac])
     return lib["step"], lib["step_jac"]
 
 

@@ -283,3 +283,68 @@ def build_dynamics() -> Dynamics:
     dacc, _ = kkt.solve(-dres[:NQ, :], -dres[NQ:, :])
     return Dynamics(q, qd, u, p, xi, M, F, phi, G, gamma, qdd, lam,
                     dacc[:, : 2 * NQ], dacc[:, 2 * NQ:], T, V, kin)
+
+
+#: the independent coordinates q_r = q[Q_INDEPENDENT] = (theta1, theta2, theta3, d4, phi1,
+#: phi2): the other four (theta5, d6, theta7, d8) follow from them by the loop closures
+Q_INDEPENDENT = (0, 1, 2, 3, 8, 9)
+NQR = len(Q_INDEPENDENT)
+
+
+def closed_loop_coordinates(qr: ca.SX, p: ca.SX) -> ca.SX:
+    """q (10) of the independent coordinates q_r (6) in closed form: each cylinder points
+    from its base pin at the rod's pin on the boom, and its extension is the distance less the
+    closed length (Phi(q) = 0 exactly; the same geometry as ``kinematics``)."""
+    P = lambda name: p[PARAM_INDEX[name]]  # noqa: E731
+    v2 = lambda name: ca.vertcat(P(name + "#0"), P(name + "#1"))  # noqa: E731
+    th1, th2, th3, d4, ph1, ph2 = (qr[i] for i in range(NQR))
+    A = v2("column.pivot")
+    ic, oc = "inner_cylinder.", "outer_cylinder."
+    vi = A + _rot(th2) @ v2(ic + "rod_pin") - v2(ic + "base_pin")
+    th5 = ca.atan2(vi[1], vi[0])
+    d6 = ca.norm_2(vi) - P(ic + "length_closed")
+    K = A + P("inner_boom.length") * _dir(th2)
+    E = A + _rot(th2) @ v2(oc + "base_pin")
+    vo = K + _rot(th2 + th3) @ v2(oc + "rod_pin") - E
+    th7 = ca.atan2(vo[1], vo[0]) - th2
+    d8 = ca.norm_2(vo) - P(oc + "length_closed")
+    return ca.vertcat(th1, th2, th3, d4, th5, d6, th7, d8, ph1, ph2)
+
+
+@dataclass
+class ReducedDynamics:
+    """The exact constrained dynamics in the independent coordinates (no Baumgarte term, no
+    drift): with J = dq/dq_r, q' = J q_r', M_r = J^T M J and
+    M_r q_r'' = J^T (F + B u - M J' q_r'), solved on Cholesky factors of M_r; the derivatives
+    of q_r'' by implicit differentiation of that residual with the same factors."""
+
+    qr: ca.SX
+    qdr: ca.SX
+    u: ca.SX
+    p: ca.SX
+    q: ca.SX  # q(q_r), 10
+    qd: ca.SX  # q'(q_r, q_r') = J q_r', 10
+    qddr: ca.SX  # 6
+    dqddr_dx: ca.SX  # 6 x 12, x_r = (q_r, q_r')
+    dqddr_du: ca.SX  # 6 x 4
+
+
+def build_reduced_dynamics(d: Dynamics) -> ReducedDynamics:
+    """The reduced dynamics of ``d``'s crane (its M and F evaluated on q(q_r))."""
+    qr, qdr = ca.SX.sym("qr", NQR), ca.SX.sym("qdr", NQR)
+    u, p = ca.SX.sym("u", NU), ca.SX.sym("p", NP)
+    q = closed_loop_coordinates(qr, p)
+    J = ca.jacobian(q, qr)
+    qd = J @ qdr
+    jdot_qd = ca.jtimes(qd, qr, qdr)  # J' q_r'
+    M = ca.Function("M", [d.q, d.p], [d.M])(q, p)
+    F = ca.Function("F", [d.q, d.qd, d.p], [d.F])(q, qd, p)
+    Mr = J.T @ M @ J
+    rhs = J.T @ (F + selection_B() @ u - M @ jdot_qd)
+    L = _chol_lower(Mr)
+    qddr = _bwd(L, _fwd(L, rhs))
+    z = ca.SX.sym("z", NQR)
+    w = ca.vertcat(qr, qdr, u)
+    dres = ca.substitute(ca.jacobian(Mr @ z - rhs, w), z, qddr)
+    dacc = _bwd(L, _fwd(L, -dres))
+    return ReducedDynamics(qr, qdr, u, p, q, qd, qddr, dacc[:, :2 * NQR], dacc[:, 2 * NQR:])

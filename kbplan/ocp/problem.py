@@ -32,7 +32,15 @@ import numpy as np
 
 from kbplan.codegen import compiled_once, mapped, remembered
 from kbplan.crane import symbolic as sym
-from kbplan.crane.model import CraneModel, _dynamics, compiled_steps, foh_step_functions
+from kbplan.crane.model import (
+    CraneModel,
+    _dynamics,
+    compiled_steps,
+    foh_step_functions,
+    reduced_full_state,
+    reduced_state,
+    state_size,
+)
 from kbplan.ocp.constraints import (
     BOUNDED_STATES,
     Constraint,
@@ -89,6 +97,10 @@ class Problem:
     setup_time_s: float = 0.0
     hold: str = "zoh"  # "foh": the state is z = (x, u / u_scale), the decisions the rates
     rate_scale: np.ndarray | None = None  # foh: rates are normalized by this, N/s (N m/s)
+    # "reduced": the planner's crane state is x_r = (q_r, q_r') (12), the independent
+    # coordinates (kbplan.crane.symbolic.Q_INDEPENDENT); cost and constraints stay defined on
+    # the full state x = E(x_r) (the closed-form loop closures), results carry the full x
+    coordinates: str = "full"
 
     # --- the decision variables: controls (zoh) or control rates (foh) -------------------
     @property
@@ -96,9 +108,42 @@ class Problem:
         return self.hold == "foh"
 
     @property
+    def reduced(self) -> bool:
+        return self.coordinates == "reduced"
+
+    @property
+    def n_state(self) -> int:
+        """Size of the crane's part of the planner's state: 20, or 12 in reduced coordinates."""
+        return state_size(self.coordinates)
+
+    @property
     def nx(self) -> int:
-        """Size of the planner's state: 20, or 24 with first-order hold (x and the controls)."""
-        return sym.NX + (sym.NU if self.foh else 0)
+        """Size of the planner's state: the crane's (20, reduced 12), with first-order hold
+        also the normalized controls (+4)."""
+        return self.n_state + (sym.NU if self.foh else 0)
+
+    def full_states(self, Z: np.ndarray) -> np.ndarray:
+        """The full crane states (n, 20) of planner states Z (n, nx) (reduced coordinates: by
+        the closed-form loop closures)."""
+        Z = np.atleast_2d(np.asarray(Z, dtype=float))
+        if not self.reduced:
+            return Z[:, :sym.NX].copy()
+        from kbplan.codegen import mapped as _mapped
+
+        f = _mapped(reduced_full_state(), len(Z))
+        return np.asarray(f(Z[:, :self.n_state].T, self.model.p)).T
+
+    def full_state_sx(self, z: ca.SX, p: ca.SX) -> ca.SX:
+        """The planner state z with its crane part as the full state (20): z itself, or in
+        reduced coordinates E(x_r) (with foh the normalized controls after it)."""
+        if not self.reduced:
+            return z
+        return ca.vertcat(reduced_full_state()(z[:self.n_state], p), z[self.n_state:])
+
+    def planner_states(self, X: np.ndarray) -> np.ndarray:
+        """The crane part of planner states of full states X (n, 20): X, or its selection."""
+        X = np.asarray(X, dtype=float)[:, :sym.NX]
+        return reduced_state(X) if self.reduced else X
 
     @property
     def nv(self) -> int:
@@ -112,9 +157,10 @@ class Problem:
     @property
     def z0(self) -> np.ndarray:
         """The planner's start state: x0, with foh also the holding controls (normalized)."""
+        x0 = self.planner_states(self.x0[None, :])[0]
         if self.foh:
-            return np.concatenate([self.x0, self.u_hold / self.u_scale])
-        return self.x0
+            return np.concatenate([x0, self.u_hold / self.u_scale])
+        return x0
 
     @property
     def step_c(self) -> np.ndarray:
@@ -129,25 +175,25 @@ class Problem:
 
         m = self.model
         if self.foh:
-            return foh_step_functions(m.integrator, m.substeps)
-        return step_functions(m.integrator, m.substeps)
+            return foh_step_functions(m.integrator, m.substeps, self.coordinates)
+        return step_functions(m.integrator, m.substeps, self.coordinates)
 
     @property
     def step_jac_function(self) -> ca.Function:
         """The planner's compiled step_jac(z, v_phys, p, c) -> (z+, A, B)."""
         m = self.model
-        return compiled_steps(m.integrator, m.substeps, self.hold)[1]
+        return compiled_steps(m.integrator, m.substeps, self.hold, self.coordinates)[1]
 
     @property
     def step_function(self) -> ca.Function:
         m = self.model
-        return compiled_steps(m.integrator, m.substeps, self.hold)[0]
+        return compiled_steps(m.integrator, m.substeps, self.hold, self.coordinates)[0]
 
     @property
     def dynamics_tag(self) -> str:
         m = self.model
         tag = m.integrator + (f"_s{m.substeps}" if m.substeps != 1 else "")
-        return tag + ("_foh" if self.foh else "")
+        return tag + ("_foh" if self.foh else "") + ("_red" if self.reduced else "")
 
     def rollout(self, V: np.ndarray) -> np.ndarray:
         """Planner states (N+1, nx) from z0 under normalized decisions V (N, 4), open loop."""
@@ -162,24 +208,47 @@ class Problem:
         """(X (N+1, 20), U physical: (N, 4) zoh, (N+1, 4) foh, the controls at the nodes)
         from the planner's states and normalized decisions."""
         if self.foh:
-            return Z[:, :sym.NX].copy(), Z[:, sym.NX:] * self.u_scale
-        return Z, V * self.u_scale
+            return self.full_states(Z), Z[:, self.n_state:] * self.u_scale
+        return self.full_states(Z), V * self.u_scale
 
     def decisions(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The inverse of ``controls``: (Z, V normalized)."""
+        Xp = self.planner_states(X)
         if self.foh:
-            Z = np.hstack([X[:, :sym.NX], U / self.u_scale])
+            Z = np.hstack([Xp, U / self.u_scale])
             return Z, np.diff(U, axis=0) / self.dt / self.v_scale
-        return X, U / self.u_scale
+        return Xp, U / self.u_scale
 
     def physical_gains(self, K: np.ndarray) -> np.ndarray:
         """Gains on normalized decisions per planner state (N, 4, nx) in physical units:
         zoh u = u_k + K (x - x_k) (N, N m per unit of x); foh r = r_k + K ((x, u) - (x_k,
-        u_k)), r the rates (N/s per unit of x and per N of u)."""
+        u_k)), r the rates (N/s per unit of x and per N of u). x is always the full state
+        (20 columns): in reduced coordinates q_r is a selection of q, so the gains of the
+        dependent coordinates are zero."""
         Kp = K * self.v_scale[None, :, None]
         if self.foh:
-            Kp[:, :, sym.NX:] /= self.u_scale[None, None, :]
-        return Kp
+            Kp[:, :, self.n_state:] /= self.u_scale[None, None, :]
+        if not self.reduced:
+            return Kp
+        idx = list(sym.Q_INDEPENDENT)
+        cols = idx + [sym.NQ + i for i in idx] + list(range(sym.NX, sym.NX + Kp.shape[2]
+                                                             - self.n_state))
+        full = np.zeros((Kp.shape[0], Kp.shape[1], sym.NX + Kp.shape[2] - self.n_state))
+        full[:, :, cols] = Kp
+        return full
+
+    def normalized_gains(self, Kp: np.ndarray) -> np.ndarray:
+        """The inverse of ``physical_gains``: gains on the full state in physical units
+        (N, 4, 20 or 24) as gains on normalized decisions per planner state (N, 4, nx) (in
+        reduced coordinates those of the independent coordinates)."""
+        Kn = np.asarray(Kp, dtype=float) / self.v_scale[None, :, None]
+        if self.foh:
+            Kn[:, :, sym.NX:] *= self.u_scale[None, None, :]
+        if not self.reduced:
+            return Kn
+        idx = list(sym.Q_INDEPENDENT)
+        cols = idx + [sym.NQ + i for i in idx] + list(range(sym.NX, Kn.shape[2]))
+        return Kn[:, :, cols].copy()
 
     @property
     def obstacles(self) -> list[Obstacle]:
@@ -260,7 +329,8 @@ class Problem:
             cons.append(k)
         slots = tuple((n, s.start, s.stop) for n, s in self.layout.slots.items())
         rate = tuple(np.asarray(self.v_scale, dtype=float).tolist()) if self.foh else None
-        return (self.hold, self.nx, slots, tuple(cons), SUBSAMPLES, rate)
+        key = (self.hold, self.nx, slots, tuple(cons), SUBSAMPLES, rate)
+        return key + (("reduced",) if self.reduced else ())
 
     @cached_property
     def symbolic(self) -> dict[str, ca.Function]:
@@ -369,7 +439,8 @@ def build_problem(scenario: Scenario, payload_only: bool = False) -> Problem:
     for i, c in enumerate(constraints):
         put(f"c{i}", c.params())
     prob = Problem(scenario, model, x0, xg, u_hold, u_scale, scenario.task.N, scenario.task.dt,
-                   w, L, constraints, hold=hold, rate_scale=rate_scale)
+                   w, L, constraints, hold=hold, rate_scale=rate_scale,
+                   coordinates=scenario.task.coordinates)
     prob.setup_time_s = time.perf_counter() - t0
     return prob
 
@@ -398,11 +469,14 @@ def _constraint_rows(prob: Problem, ctxs: list[SymContext], w: ca.SX, terminal: 
 
 def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
     L = prob.layout
-    x = ca.SX.sym("x", prob.nx)  # the crane state, with foh also the normalized controls
+    zp = ca.SX.sym("x", prob.nx)  # the planner's state, with foh also the normalized controls
     v = ca.SX.sym("v", sym.NU)  # normalized controls (foh: rates): every backend's decision
     w = ca.SX.sym("w", L.n)
     t = ca.SX.sym("t")  # the stage time k dt, s
     W = lambda n: L.sym(w, n)  # noqa: E731
+    # every term on the full state (x = zp unless in reduced coordinates: then x = E(x_r)),
+    # differentiated with respect to the planner's state zp
+    x = prob.full_state_sx(zp, W("p"))
     rate = None
     if prob.foh:
         vu = x[sym.NX:]  # the normalized controls at the node
@@ -478,23 +552,23 @@ def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
         H = H + Jg.T @ (curv * Jg)
         return val, grad, H
 
-    z = ca.vertcat(x, v)
+    z = ca.vertcat(zp, v)
     lval, lgrad, lH = gn_derivs(cost_x + cost_u, b_stage, gsat, z)
     nx = prob.nx
     stage_derivs = ca.Function(
-        "stage_derivs", [x, v, w, t],
+        "stage_derivs", [zp, v, w, t],
         [ca.densify(e) for e in (lval, lgrad[:nx], lgrad[nx:], lH[:nx, :nx], lH[nx:, nx:],
                                  lH[nx:, :nx])],
         ["x", "v", "w", "t"], ["l", "lx", "lu", "lxx", "luu", "lux"])
-    fval, fgrad, fH = gn_derivs(cost_f, b_term, gsat_f, x)
-    terminal_derivs = ca.Function("terminal_derivs", [x, w, t], [fval, fgrad, ca.densify(fH)],
+    fval, fgrad, fH = gn_derivs(cost_f, b_term, gsat_f, zp)
+    terminal_derivs = ca.Function("terminal_derivs", [zp, w, t], [fval, fgrad, ca.densify(fH)],
                                   ["x", "w", "t"], ["lf", "lfx", "lfxx"])
-    stage = ca.Function("stage", [x, v, w, t], [lval, cost_x + cost_u], ["x", "v", "w", "t"],
+    stage = ca.Function("stage", [zp, v, w, t], [lval, cost_x + cost_u], ["x", "v", "w", "t"],
                         ["l", "l_nobarrier"])
-    terminal = ca.Function("terminal", [x, w, t], [fval, cost_f], ["x", "w", "t"],
+    terminal = ca.Function("terminal", [zp, w, t], [fval, cost_f], ["x", "w", "t"],
                            ["lf", "lf_nobarrier"])
-    g = ca.Function("g", [x, v, w, t], [g_all], ["x", "v", "w", "t"], ["g"])
-    g_x = ca.Function("g_state", [x, w, t], [g_state], ["x", "w", "t"], ["g"])
+    g = ca.Function("g", [zp, v, w, t], [g_all], ["x", "v", "w", "t"], ["g"])
+    g_x = ca.Function("g_state", [zp, w, t], [g_state], ["x", "w", "t"], ["g"])
     for f in (stage_derivs, terminal_derivs, stage, terminal, g, g_x):
         assert not f.has_free()
     return {"stage_derivs": stage_derivs, "terminal_derivs": terminal_derivs, "stage": stage,

@@ -97,6 +97,12 @@ class Task(_Strict):
     hold: Literal["zoh", "foh"] = Field(
         "zoh", description="controls between samples: zoh (held, the paper's) or foh (linear "
         "from node to node; the forces become states and their rates the decisions)")
+    coordinates: Literal["full", "reduced"] = Field(
+        "full", description="the planner's crane state: full (q, q'), 20, on the Baumgarte "
+        "ODE (the paper's), or reduced (the independent coordinates theta1, theta2, theta3, "
+        "d4, phi1, phi2 and their rates, 12) on the exact constrained dynamics, the cylinder "
+        "coordinates in closed form from the loop closures; ipopt then needs formulation: "
+        "baumgarte")
     outer_boom_angle_deg: Annotated[float, Field(ge=-80, le=80, allow_inf_nan=False)] = Field(
         0.0, description="inverse-kinematics rule: the outer boom's absolute angle at rest, "
         "for start and goal unless a pose gives its own")
@@ -776,6 +782,9 @@ def _check_semantics(sc: Scenario, problems: list[str]) -> None:
     if b.u_rate_max is not None and t.hold != "foh":
         problems.append("bounds.u_rate_max: a rate bound needs task.hold: foh (the forces as "
                         f"states); got task.hold: {t.hold}")
+    if t.coordinates == "reduced" and t.hold != "foh":
+        problems.append("task.coordinates: reduced needs task.hold: foh (the planner's "
+                        f"augmented state (x_r, u)); got task.hold: {t.hold}")
     R_rate = sc.weights.R_rate
     if (np.any(np.asarray(R_rate) > 0)) and t.hold != "foh":
         problems.append("weights.R_rate: a rate weight needs task.hold: foh")

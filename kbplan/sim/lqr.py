@@ -58,7 +58,8 @@ TRACK_TERMINAL = 10.0
 
 def tracking_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(Q, Qf, R) diagonals of the tracking law, on the planner's normalized coordinates."""
-    q = np.concatenate([np.full(10, TRACK_Q_POS), np.full(10, TRACK_Q_VEL)])
+    n = problem.n_state // 2  # the planner's coordinates: 10, or 6 in reduced coordinates
+    q = np.concatenate([np.full(n, TRACK_Q_POS), np.full(n, TRACK_Q_VEL)])
     if problem.foh:
         q = np.concatenate([q, np.full(4, TRACK_Q_U)])
     return q, TRACK_TERMINAL * q, np.full(4, TRACK_R)
@@ -84,8 +85,9 @@ def tvlqr_gains(problem: Problem, X: np.ndarray, U: np.ndarray,
     A = np.array([np.asarray(a) for a, _ in AB])
     B = np.array([np.asarray(b) * problem.v_scale[None, :] for _, b in AB])  # per normalized
     w, s = problem.w, problem.layout.slots
-    Q = np.concatenate([w[s["Q"]], w[s["R"]]])
-    Qf = np.concatenate([w[s["Qf"]], w[s["R"]]])
+    # the plan's weights on the planner's coordinates (reduced: those of q_r and q_r')
+    Q = np.concatenate([problem.planner_states(w[None, s["Q"]])[0], w[s["R"]]])
+    Qf = np.concatenate([problem.planner_states(w[None, s["Qf"]])[0], w[s["R"]]])
     R = np.maximum(w[s["R_rate"]], 1e-6)
     if track:
         Q, Qf, R = tracking_weights(problem)

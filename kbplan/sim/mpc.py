@@ -499,9 +499,7 @@ class Controller:
         Z, V = problem.decisions(np.asarray(offline.x)[:, :sym.NX], np.asarray(offline.u))
         self.nz = Z.shape[1]
         if offline.gains is not None:
-            Kn = np.asarray(offline.gains, dtype=float) / problem.v_scale[None, :, None]
-            if problem.foh:
-                Kn[:, :, sym.NX:] *= problem.u_scale[None, None, :]
+            Kn = problem.normalized_gains(np.asarray(offline.gains, dtype=float))
             Kf = Kn.transpose(0, 2, 1).reshape(N, -1)
         else:
             Kf = np.zeros((N, sym.NU * self.nz))
@@ -874,7 +872,8 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
         xs = xm
         if nd and s.compensate_delay:
             xs = _predict(xm, issued[i0:i0 + nd + 1], h, step_nom, p_nom, mprob.model.xi, foh)
-        zs = np.concatenate([xs, u_cmd / scale]) if foh else xs
+        zs = mprob.planner_states(xs[None, :])[0]  # xs, or its reduced coordinates
+        zs = np.concatenate([zs, u_cmd / scale]) if foh else zs
         w = ctl.obstacle_w(tc, t_plan)
         mass_est.append(float(p_nom[i_mass]))
         budget = s.budget_s if s.budget_s is not None else 0.8 * s.period
@@ -897,7 +896,7 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
             plan, Kf, its, status, is_hold = ctl.replan(
                 zs, tc, t_plan, w, lambda: remaining() - REPLAN_MARGIN * s.period, holding)
             # holding: the rest where the crane was when it began, with this cycle's obstacles
-            rest = zs if holding is None else holding[ctl.prob.layout.slots["xd"]]
+            rest = xs if holding is None else holding[ctl.prob.layout.slots["xd"]]
             holding = ctl.hold_w(rest, w) if is_hold else None
             replan_left -= 1
         else:
@@ -915,14 +914,14 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
         else:
             ctl.accept(t_plan, plan, Kf)
             Z_send, V_send = plan.X, plan.V
-            px[:len(plan.X)] = plan.X[:, :sym.NX]
-            pu[:len(plan.V)] = plan.X[:len(plan.V), sym.NX:] * scale if foh \
+            px[:len(plan.X)] = mprob.full_states(plan.X)
+            pu[:len(plan.V)] = plan.X[:len(plan.V), mprob.n_state:] * scale if foh \
                 else plan.V * scale
             cost = plan.cost
         cycles.append(Cycle(tc, t_plan, elapsed, its, status, overrun, cost, xm, xs, px, pu))
         # the commands of this period, sent now, applied nd steps later
         if foh:  # the plan's forces, linear between its nodes, from the last force commanded
-            F = Z_send[:, sym.NX:] * scale
+            F = Z_send[:, mprob.n_state:] * scale
             for j in range(1, nP + 1):
                 k, r = divmod(j, n_node)
                 k = min(k, len(F) - 1)

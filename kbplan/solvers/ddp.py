@@ -410,12 +410,13 @@ def _rollout_step_functions(prob: Problem) -> list[ca.Function]:
     vscale = prob.layout.sym(ws, "u_scale") if not prob.foh else ca.DM(prob.v_scale)
     xn = step_sx(x, vv * vscale, ps, cs)
     lk, lnb = sg["stage"](x, vv, ws, ts)
-    info_k = ca.vertcat(lk, lnb, ca.mmin(sg["g"](x, vv, ws, ts)), phi_norm(x[:10], ps))
+    q = prob.full_state_sx(x, ps)[:10]  # x[:10] unless in reduced coordinates
+    info_k = ca.vertcat(lk, lnb, ca.mmin(sg["g"](x, vv, ws, ts)), phi_norm(q, ps))
     fb = ca.Function("ddp_feedback_step", [x, xb, vb, Kk, dk, alpha, ws, ts, cs],
                      [xn, vv, info_k])
     lf, lfnb = sg["terminal"](x, ws, ts)
     tinfo = ca.Function("ddp_terminal_info", [x, ws, ts], [
-        ca.vertcat(lf, lfnb, ca.mmin(sg["g_state"](x, ws, ts)), phi_norm(x[:10], ps))])
+        ca.vertcat(lf, lfnb, ca.mmin(sg["g_state"](x, ws, ts)), phi_norm(q, ps))])
     return [fb, tinfo]
 
 

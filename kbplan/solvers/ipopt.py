@@ -160,6 +160,10 @@ def _interval_function(prob: Problem, formulation: str) -> ca.Function:
         step, _ = prob.step_functions_sx
         r = xn - step(x, u, p, ca.DM(prob.step_c))
         return ca.Function("interval", [x, xn, v, ell], [r])
+    if prob.reduced:
+        raise KbplanError(f"ipopt:{formulation} is a transcription of the full (q, q') model "
+                          "with its multipliers; with task.coordinates: reduced use "
+                          "ipopt:baumgarte (the planner's own model)")
     if prob.foh:
         raise KbplanError(f"ipopt:{formulation} holds the controls over each interval; with "
                           "task.hold: foh use ipopt:baumgarte (the planner's own model)")
