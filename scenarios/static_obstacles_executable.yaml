@@ -5,8 +5,8 @@
 name: static_obstacles_executable
 description: >
   Sec. 4.2 (three spheres) with RK4 substeps, first-order hold and the valve's force-rate
-  bound, the smooth cost, planning margins, verified on the continuous crane at payload mass
-  x0.9 / x1.0 / x1.1 with tracking feedback.
+  bound, planned in the independent coordinates, the smooth cost, planning margins, verified
+  on the continuous crane at payload mass x0.9 / x1.0 / x1.1 with tracking feedback.
 crane:
   preset: default
   # the rated load with room for +10 % mass: 6.0 t instead of 7.2 t. At 7.2 t x1.1 the outer
@@ -22,6 +22,8 @@ task:
   substeps: 1                  # one RK4 step per interval already misses the crane by at
                                # most 0.64 mm here (2 substeps: 0.005 mm, 5x the solve time)
   hold: foh                    # forces linear between nodes, their rates the decisions
+  coordinates: reduced         # plan in theta1, theta2, theta3, d4, phi1, phi2 (state 16
+                               # instead of 24, exact loop closures): 1.5x faster (README)
 obstacles:
   d_safe: 0.1
   spheres:
