@@ -145,11 +145,12 @@ def test_extrapolate_doubles_a_full_step_that_beat_the_model() -> None:
 
 
 def test_lengthened_step_is_the_rollout_at_the_longer_alpha() -> None:
-    """On the executable scenario's first stage (where the Gauss-Newton steps stop short),
-    ``lengthen`` returns a trial that is the rollout at its alpha, with a lower cost than the
-    full step, and stops at the first longer step that does not lower the cost."""
+    """On the executable scenario at its final barrier weight (omega = 1e-3, where the
+    Gauss-Newton steps stop short: a full step is first refused, then lengthened), ``lengthen``
+    returns a trial that is the rollout at its alpha, with a lower cost than the full step,
+    and stops at the first longer step that does not lower the cost."""
     prob = build_problem(load_scenario("scenarios/static_obstacles_executable.yaml",
-                                       ["solver.ddp.max_alpha=16"]))
+                                       ["solver.ddp.max_alpha=16", "barrier.omega=1e-3"]))
     sv = DDPSolver(prob)
     cur = sv.open_loop(prob.z0, prob.start_controls(), prob.w)
     refused = 0
