@@ -192,9 +192,10 @@ def test_rate_feedback_keeps_the_rate_bound_and_prediction_undoes_the_delay(rng)
 
 @pytest.mark.slow
 def test_shipped_executable_scenario_survives_its_verify_cases() -> None:
-    """The Must-show of the executable scenario: converged, every verify case keeps every
-    hard constraint (rates included, at 1 ms), terminal error <= 2 cm at mass x0.9..x1.1,
-    within 5 cm of the plan at nominal mass, per-step model error <= 1 mm."""
+    """The Must-show of the executable scenario (planned in reduced coordinates): converged,
+    every verify case keeps every hard constraint (rates included, at 1 ms), terminal error
+    <= 2 cm at mass x0.9..x1.1, within 5 cm of the plan at nominal mass, per-step model
+    error <= 1 mm."""
     from pathlib import Path
 
     from kbplan.ocp.scenario import load_scenario
@@ -203,7 +204,9 @@ def test_shipped_executable_scenario_survives_its_verify_cases() -> None:
 
     root = Path(__file__).resolve().parents[1]
     pr = build_problem(load_scenario(root / "scenarios/static_obstacles_executable.yaml"))
+    assert pr.reduced  # planned in reduced coordinates, executed on the full continuous crane
     run = run_backend(pr, "ddp")
+    assert run.x.shape == (pr.N + 1, 20)
     assert run.ok, run.violations
     assert model_error(pr, run).max() <= 1e-3
     sims = {s.name: s for s in run_verify(run, pr)}
