@@ -128,9 +128,7 @@ class Problem:
         Z = np.atleast_2d(np.asarray(Z, dtype=float))
         if not self.reduced:
             return Z[:, :sym.NX].copy()
-        from kbplan.codegen import mapped as _mapped
-
-        f = _mapped(reduced_full_state(), len(Z))
+        f = mapped(reduced_full_state(), len(Z))
         return np.asarray(f(Z[:, :self.n_state].T, self.model.p)).T
 
     def full_state_sx(self, z: ca.SX, p: ca.SX) -> ca.SX:
