@@ -144,13 +144,19 @@ def test_extrapolate_doubles_a_full_step_that_beat_the_model() -> None:
     assert extrapolate(1.0, 1e3, 0.0, 0.0, s) is None  # the model expects nothing
 
 
+#: the executable scenario's tests below plan in full coordinates (state 24), as before it
+#: switched to reduced ones: its reduced RK4 step compiles in about 3x the time of the full
+#: one (272 against 86 s, measured side by side), which a fresh make test cannot afford; the
+#: reduced solve is tested by the slow shipped-scenario test and regression case
+FULL = "task.coordinates=full"
+
+
 def test_lengthened_step_is_the_rollout_at_the_longer_alpha() -> None:
-    """On the executable scenario at its final barrier weight (omega = 1e-3, where the
-    Gauss-Newton steps stop short: a full step is first refused, then lengthened), ``lengthen``
-    returns a trial that is the rollout at its alpha, with a lower cost than the full step,
-    and stops at the first longer step that does not lower the cost."""
+    """On the executable scenario's first stage (where the Gauss-Newton steps stop short),
+    ``lengthen`` returns a trial that is the rollout at its alpha, with a lower cost than the
+    full step, and stops at the first longer step that does not lower the cost."""
     prob = build_problem(load_scenario("scenarios/static_obstacles_executable.yaml",
-                                       ["solver.ddp.max_alpha=16", "barrier.omega=1e-3"]))
+                                       ["solver.ddp.max_alpha=16", FULL]))
     sv = DDPSolver(prob)
     cur = sv.open_loop(prob.z0, prob.start_controls(), prob.w)
     refused = 0
@@ -246,13 +252,13 @@ def test_warm_start_off_plans_the_whole_crane_from_the_start() -> None:
     from kbplan.solvers import ddp
 
     path = "scenarios/static_obstacles_executable.yaml"
-    prob = build_problem(load_scenario(path))
+    prob = build_problem(load_scenario(path, [FULL]))
     assert prob.whole_crane and not prob.scenario.solver.ddp.warm_start
     run = ddp.solve(prob)
     direct = DDPSolver(prob).solve()
     assert run.iterations == direct.iterations and "warm start" not in run.message
     assert np.array_equal(run.x, prob.controls(direct.X, direct.V)[0])
-    warm = ddp.solve(build_problem(load_scenario(path, ["solver.ddp.warm_start=true"])))
+    warm = ddp.solve(build_problem(load_scenario(path, ["solver.ddp.warm_start=true", FULL])))
     assert "warm start" in warm.message and warm.iterations > direct.iterations
 
 
@@ -260,7 +266,7 @@ def test_threads_change_no_number() -> None:
     """solver.ddp.threads evaluates the stages' derivatives on several threads: the gains,
     steps and expected decrease are exactly those of one thread."""
     path = "scenarios/static_obstacles_executable.yaml"
-    one, two = (DDPSolver(build_problem(load_scenario(path, [f"solver.ddp.threads={n}"])))
+    one, two = (DDPSolver(build_problem(load_scenario(path, [f"solver.ddp.threads={n}", FULL])))
                 for n in (1, 2))
     assert (one.settings.threads, two.settings.threads) == (1, 2)
     prob = one.prob
