@@ -146,8 +146,8 @@ def test_extrapolate_doubles_a_full_step_that_beat_the_model() -> None:
 
 #: the executable scenario's tests below plan in full coordinates (state 24), as before it
 #: switched to reduced ones: its reduced RK4 step compiles in about 3x the time of the full
-#: one (272 against 86 s, measured side by side), which a fresh make test cannot afford; the
-#: reduced solve is tested by the slow shipped-scenario test and regression case
+#: one (gcc 235 against 80 s, side by side under load 3-4), more than a fresh make test can
+#: afford; the reduced solve is tested by the slow shipped-scenario test and regression case
 FULL = "task.coordinates=full"
 
 
