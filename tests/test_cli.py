@@ -536,3 +536,14 @@ def test_rerunning_a_result_file_without_its_scenario_is_a_clear_error(tmp_path:
     r = invoke("solve", f, "--no-plots", "--out", tmp_path / "o.h5")
     no_traceback(r)
     assert r.exit_code == 1 and str(f) in r.output and "scenario_yaml" in r.output, r.output
+
+
+def test_the_version_is_the_changelogs_current_one() -> None:
+    """The README's changelog names the current version ('- X (this version)'); the package,
+    `kbplan --version` and every result file's kbplan_version say the same (the package said
+    0.1.0 under a changelog whose 0.2.0 changed the result file and the default crane)."""
+    import re
+
+    current = re.findall(r"^- (\d+\.\d+\.\d+) \(this version\)", (ROOT / "README.md").read_text(),
+                         flags=re.M)
+    assert current == [kbplan.__version__], current
