@@ -124,6 +124,17 @@ def _coal_part(part: Part, a: np.ndarray, b: np.ndarray | None):
     return coal.Capsule(part.radius, L), coal.Transform3s(_align_z(d / L), (a + b) / 2)
 
 
+def _distance(part_geometry, obstacle_geometry):
+    """``coal.distance`` of two geometries as a ``ComputeDistance`` is called: (tf1, tf2,
+    request, result); for a geometry that is new at every sample (a moving half-space)."""
+    import coal
+
+    def f(tf1, tf2, req, res):
+        return coal.distance(part_geometry, tf1, obstacle_geometry, tf2, req, res)
+
+    return f
+
+
 def part_points(model, Q: np.ndarray, p: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Crane points (samples, 3) by name for joint coordinates Q (samples, 10), with the crane
     parameters ``p`` (default the model's)."""
@@ -149,8 +160,9 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
     skip = [[o.is_ground and n in GROUND_EXEMPT and n not in o.kept for n in names]
             for o in obstacles]
     static = [None if o.shape.motion.moves else _coal_obstacle(o.shape, 0.0) for o in obstacles]
-    # every part's capsule frames at every sample in one go (numpy), then coal per sample
-    frames = []
+    # every part's capsule frames at every sample in one go (numpy: the capsules' points
+    # stacked, row by row the same operations), then coal part by part
+    oks, ends = [], []
     for n in names:
         part = parts[n]
         a = pts[part.a]
@@ -158,9 +170,22 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
         ok = np.all(np.isfinite(a), axis=1)
         if b is not None:
             ok &= np.all(np.isfinite(b), axis=1)
-        L, R, centre = _part_frames(part, np.where(ok[:, None], a, 0.0),
-                                    None if b is None else np.where(ok[:, None], b, 0.0))
-        frames.append((part.radius, ok, L.tolist(), R, centre))
+        oks.append(ok)
+        ends.append((np.where(ok[:, None], a, 0.0), None if b is None else
+                     np.where(ok[:, None], b, 0.0)))
+    capsules = [j for j, (_a, b) in enumerate(ends) if b is not None]
+    stacked = {}
+    if capsules:
+        nt = len(ts)
+        L, R, centre = _part_frames(parts[names[capsules[0]]],
+                                    np.concatenate([ends[j][0] for j in capsules]),
+                                    np.concatenate([ends[j][1] for j in capsules]))
+        stacked = {j: (L[m * nt:(m + 1) * nt], R[m * nt:(m + 1) * nt],
+                       centre[m * nt:(m + 1) * nt]) for m, j in enumerate(capsules)}
+    frames = []
+    for j, n in enumerate(names):
+        L, R, centre = stacked[j] if j in stacked else _part_frames(parts[n], ends[j][0], None)
+        frames.append((parts[n].radius, oks[j], L, R, centre))
     checked = [[i for i in range(len(obstacles)) if not skip[i][j]] for j in range(len(names))]
     res = coal.DistanceResult()
     # one coal geometry per obstacle and per part, each pair's distance function looked up
@@ -177,49 +202,60 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
                 for g in (cap, ball)]
         cols.append((cap, ball, calc, coal.Transform3s()))
     moving = any(g is None for g in static)
-    vals: list[float] = []  # out's checked entries in (sample, part, obstacle) order
-    where = np.zeros(out.shape, dtype=bool)
-    for j, (_r, ok, _L, _R, _c) in enumerate(frames):
-        where[np.ix_(ok, [j], checked[j])] = True
     clear = res.clear
     # a part whose frame is the previous sample's, bit for bit (the column, which slews about
     # its own axis), with every obstacle still: the previous sample's values, as coal would
     # compute them again from the same inputs
-    again = []
+    asked = []  # per part: the samples coal is asked at
     for _r, ok, L, R, centre in frames:
         same = np.zeros(len(ts), dtype=bool)
         if not moving and len(ts) > 1:
-            bits = np.column_stack([np.asarray(L).view(np.uint64), R.reshape(len(ts), 9).view(
-                np.uint64), np.ascontiguousarray(centre).view(np.uint64)])
+            bits = np.column_stack([L.view(np.uint64), R.reshape(len(ts), 9).view(np.uint64),
+                                    np.ascontiguousarray(centre).view(np.uint64)])
             same[1:] = np.all(bits[1:] == bits[:-1], axis=1) & ok[1:] & ok[:-1]
-        again.append(same.tolist())
-    last: list[list[float]] = [[] for _ in frames]  # each part's values at its last sample
-    # the rows as lists of arrays: indexing a list is cheaper than making a numpy view
-    frames = [(r, ok.tolist(), L, list(R), list(centre)) for r, ok, L, R, centre in frames]
-    for s, time in enumerate(ts):
-        geo = [g if g is not None else _coal_obstacle(o.shape, float(time))
-               for g, o in zip(static, obstacles, strict=True)] if moving else static
-        for j, (_radius, ok, L, R, centre) in enumerate(frames):
-            if not ok[s]:
-                continue
-            if again[j][s]:
-                vals.extend(last[j])
-                continue
-            start = len(vals)
-            cap, ball, calc, pt = cols[j]
-            if L[s]:
-                cap.halfLength = L[s] / 2
-                pg, fs = cap, calc[0]
-                pt.setTransform(R[s], centre[s])
+        asked.append(ok & ~same)
+    geos = None  # the obstacles' geometry at every sample, where any moves
+    if moving:
+        geos = [[g if g is not None else _coal_obstacle(o.shape, float(time))
+                 for g, o in zip(static, obstacles, strict=True)] for time in ts]
+    # coal part by part: one ComputeDistance per part shape and obstacle, and per sample only
+    # the part's transform and a capsule's half length (its length / 2, as coal's constructor
+    # sets it) change; each ComputeDistance is asked the same in the same order as sample by
+    # sample. The DistanceResult is cleared only where it matters: one that holds a distance
+    # <= 0 answers every further query with that distance (coal's DistanceRequest.isSatisfied;
+    # a positive one is never read), so a sample with any distance <= 0 (or NaN) is asked
+    # again with the result cleared before every query
+    clear()
+    for j, (_r, ok, L, R, centre) in enumerate(frames):
+        cj = checked[j]
+        todo = np.flatnonzero(asked[j])
+        if not cj or not len(todo):
+            continue
+        cap, ball, calc, pt = cols[j]
+        if geos is None:
+            pc = [(calc[0][i], static[i][1]) for i in cj]
+            pb = [(calc[1][i], static[i][1]) for i in cj]
+        rows = []
+        for h, Rm, c, s in zip((L[todo] / 2).tolist(), list(R[todo]), list(centre[todo]),
+                               todo.tolist(), strict=True):
+            if h:
+                cap.halfLength = h
+                pt.setTransform(Rm, c)
             else:
-                pg, fs = ball, calc[1]
-                pt.setTransform(_EYE, centre[s])
-            for i in checked[j]:
-                og, ot = geo[i]
+                pt.setTransform(_EYE, c)
+            if geos is not None:
+                k, pg, g = (0, cap, geos[s]) if h else (1, ball, geos[s])
+                pairs = [(calc[k][i] if calc[k][i] is not None else _distance(pg, g[i][0]),
+                          g[i][1]) for i in cj]
+            else:
+                pairs = pc if h else pb
+            row = [f(pt, ot, req, res) for f, ot in pairs]
+            if not min(row) > 0:
+                row = [(clear(), f(pt, ot, req, res))[1] for f, ot in pairs]
                 clear()
-                f = fs[i]
-                vals.append(f(pt, ot, req, res) if f is not None
-                            else coal.distance(pg, pt, og, ot, req, res))
-            last[j] = vals[start:]
-    out[where] = vals
+            rows.append(row)
+        vals = np.array(rows)
+        # every sample the part is checked at takes the values of the last one asked
+        last = np.cumsum(asked[j]) - 1
+        out[np.ix_(np.flatnonzero(ok), [j], cj)] = vals[last[ok]][:, None, :]
     return PartClearance(ts, out, names, tuple(o.name for o in obstacles))
