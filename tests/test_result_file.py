@@ -140,3 +140,86 @@ def test_fast_attribute_writer_stores_what_h5py_stores(tmp_path: Path) -> None:
                 np.testing.assert_array_equal(np.asarray(a.attrs[k]), np.asarray(b.attrs[k]))
                 assert a.attrs.get_id(k).get_type().equal(b.attrs.get_id(k).get_type()), k
             assert b.attrs["float"] == "now a string"
+
+
+DATASET_VALUES = {
+    "floats": np.array([1.0, -2.5, np.nan, np.inf]), "matrix": np.arange(12.0).reshape(3, 4),
+    "cube": np.linspace(0, 1, 24).reshape(2, 3, 4), "scalar": np.array(0.75),
+    "no_rows": np.zeros((0, 4)), "ints": np.array([3, -1], dtype=np.int64),
+    "bools": np.array([True, False]), "strings": np.array(["sphere", "box"],
+                                                            dtype=h5py.string_dtype()),
+    "float_list": [0.5, 1.5], "int_scalar": 4,
+}
+
+
+def _value(v) -> object:
+    """A value to compare exactly: a number array's bytes (NaN equals NaN), else its list."""
+    v = np.asarray(v)
+    return v.tobytes() if v.dtype.kind in "biuf" else v.tolist()
+
+
+def _object_record(f: h5py.File, name: str) -> tuple:
+    """What a dataset is in the file: its link's character set, HDF5 type (encoded, and the
+    character set H5Tequal ignores), dataspace (encoded), creation properties (layout, fill
+    value and time, allocation time, object times, attribute order), value and attributes
+    (each with its record)."""
+    ds = f[name]
+    tid, pl = ds.id.get_type(), ds.id.get_create_plist()
+    cset = tid.get_cset() if tid.get_class() == h5py.h5t.STRING else None
+    return (f.id.links.get_info(name.encode()).cset, tid.encode(), cset,
+            ds.id.get_space().encode(), pl.get_layout(), pl.get_fill_time(),
+            pl.get_alloc_time(), pl.get_obj_track_times(), pl.get_attr_creation_order(),
+            repr(ds.fillvalue), ds.dtype, ds.shape, _value(ds[()]),
+            sorted(ds.attrs), [_attribute_record(ds, k)[:6] for k in sorted(ds.attrs)])
+
+
+def test_fast_dataset_writer_stores_what_h5py_stores(tmp_path: Path) -> None:
+    """``_dataset(group, name, data, **attrs)`` (low-level calls) stores every kind of array
+    the result file has exactly as ``group.create_dataset(name, data=data)`` with
+    ``ds.attrs[k] = v``: link, type, dataspace, creation properties, value, attributes; an
+    attribute given again by name is replaced; twice (the cached types reused)."""
+    from kbplan.io.result import _Attrs, _dataset
+
+    with h5py.File(tmp_path / "d.h5", "w") as f:
+        for rep in range(2):
+            a, b = f.create_group(f"h5py{rep}"), f.create_group(f"fast{rep}")
+            for k, v in DATASET_VALUES.items():
+                ds = a.create_dataset(k, data=v)
+                ds.attrs["units"] = "m"
+                ds.attrs["names"] = np.array(["x", "y"], dtype=h5py.string_dtype())
+                ds.attrs["units"] = 3.5  # replaced
+                names = np.array(["x", "y"], dtype=h5py.string_dtype())
+                if rep == 0:
+                    dsid = _dataset(b, k, v, units="m", names=names)
+                    _Attrs(dsid)["units"] = 3.5  # an existing object's attribute replaced
+                else:
+                    w = _Attrs(_dataset(b, k, v), new=True)
+                    w["units"], w["names"], w["units"] = "m", names, 3.5  # its own replaced
+            for k in DATASET_VALUES:
+                ra, rb = _object_record(f, f"h5py{rep}/{k}"), _object_record(f, f"fast{rep}/{k}")
+                assert ra == rb, k
+                assert f[f"h5py{rep}/{k}"].id.get_type().equal(f[f"fast{rep}/{k}"].id.get_type())
+        assert f["fast1/floats"].attrs["units"] == 3.5
+
+
+def test_result_in_memory_is_the_file_written(tmp_path: Path, result_file: Path) -> None:
+    """``result_bytes`` (the HDF5 file made in memory, as a sweep case sends it) holds every
+    group, dataset and attribute ``write_result`` writes, with the same records."""
+    from kbplan.io.result import read_result, result_bytes, write_result
+
+    res = read_result(result_file)
+    write_result(res, tmp_path / "disk.h5")
+    (tmp_path / "mem.h5").write_bytes(result_bytes(res))
+    with h5py.File(tmp_path / "disk.h5") as a, h5py.File(tmp_path / "mem.h5") as b:
+        names_a: list[str] = []
+        names_b: list[str] = []
+        a.visit(names_a.append)
+        b.visit(names_b.append)
+        assert names_a == names_b and len(names_a) > 30
+        for obj in ["/", *names_a]:
+            ga, gb = a[obj], b[obj]
+            assert sorted(ga.attrs) == sorted(gb.attrs), obj
+            for k in ga.attrs:
+                assert _attribute_record(ga, k) == _attribute_record(gb, k), (obj, k)
+            if isinstance(ga, h5py.Dataset):
+                assert _object_record(a, obj) == _object_record(b, obj), obj

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from h5py import h5a, h5s, h5t
+from h5py import h5a, h5d, h5g, h5p, h5s, h5t
 from h5py._hl.base import array_for_new_object
 
 from kbplan.crane import symbolic as sym
@@ -116,9 +116,25 @@ def gain_units() -> np.ndarray:
 
 
 #: HDF5 types (logical, and the in-memory one) by numpy dtype, and dataspaces by shape, made
-#: once per process: HDF5 copies both into each attribute it creates
+#: once per process: HDF5 copies both into each attribute and dataset it creates
 _HTYPES: dict[tuple[str, str], tuple[h5t.TypeID, h5t.TypeID]] = {}
 _SPACES: dict[tuple[int, ...], h5s.SpaceID] = {}
+_DCPL: list[h5p.PropDCID] = []  # the dataset creation properties, made once
+
+
+def _types(dtype: np.dtype) -> tuple[h5t.TypeID, h5t.TypeID]:
+    key = (dtype.str, repr(dtype.metadata))
+    types = _HTYPES.get(key)
+    if types is None:
+        types = _HTYPES[key] = (h5t.py_create(dtype, logical=True), h5t.py_create(dtype))
+    return types
+
+
+def _space(shape: tuple[int, ...]) -> h5s.SpaceID:
+    space = _SPACES.get(shape)
+    if space is None:
+        space = _SPACES[shape] = h5s.create_simple(shape)
+    return space
 
 
 class _Attrs:
@@ -126,31 +142,33 @@ class _Attrs:
     array, HDF5 type, dataspace and value; an attribute of the same name replaced) through
     h5py's low-level calls, the types and dataspaces made once: a result file has about 100
     attributes, and h5py made two types and a dataspace for each, which cost more than
-    HDF5's writing of it."""
+    HDF5's writing of it. ``obj`` is an h5py object or a low-level identifier; ``new``: the
+    object was just made, so only a name written here before can exist."""
 
-    __slots__ = ("_id", "_obj")
+    __slots__ = ("_id", "_new", "_written")
 
-    def __init__(self, obj: h5py.Group | h5py.Dataset | h5py.File) -> None:
-        self._obj = obj
-        self._id = obj.id
+    def __init__(self, obj: h5py.Group | h5py.Dataset | h5py.File | h5d.DatasetID,
+                 new: bool = False) -> None:
+        self._id = obj if isinstance(obj, h5d.DatasetID) else obj.id
+        self._new = new
+        self._written: set[str] = set()
 
     def __setitem__(self, name: str, value: object) -> None:
         data = array_for_new_object(value)
         dtype = data.dtype
         if dtype.subdtype is not None:  # an array type: h5py's own path
-            self._obj.attrs[name] = value
+            obj = h5py.Dataset(self._id) if isinstance(self._id, h5d.DatasetID) else \
+                h5py.Group(self._id) if isinstance(self._id, h5g.GroupID) else None
+            if obj is None:
+                raise TypeError(f"attribute {name!r}: an array type on {self._id!r}")
+            obj.attrs[name] = value
+            self._written.add(name)
             return
-        tkey = (dtype.str, repr(dtype.metadata))
-        types = _HTYPES.get(tkey)
-        if types is None:
-            types = _HTYPES[tkey] = (h5t.py_create(dtype, logical=True), h5t.py_create(dtype))
-        space = _SPACES.get(data.shape)
-        if space is None:
-            space = _SPACES[data.shape] = h5s.create_simple(data.shape)
+        types = _types(dtype)
         key = name.encode("utf8")
-        if h5a.exists(self._id, key):
+        if (not self._new or name in self._written) and h5a.exists(self._id, key):
             h5a.delete(self._id, key)
-        attr = h5a.create(self._id, key, types[0], space)
+        attr = h5a.create(self._id, key, types[0], _space(data.shape))
         try:
             attr.write(data, mtype=types[1])
         except BaseException:
@@ -158,6 +176,31 @@ class _Attrs:
             h5a.delete(self._id, key)
             raise
         attr.close()
+        self._written.add(name)
+
+    def update(self, values: dict[str, object]) -> None:
+        for k, v in values.items():
+            self[k] = v
+
+
+def _dataset(group: h5py.Group, name: str, data: object, **attrs: object) -> h5d.DatasetID:
+    """``group.create_dataset(name, data=data)`` as h5py 3 makes it (the same array, HDF5 type,
+    dataspace, creation properties: no chunks or filters, object times and attribute order
+    not tracked unless h5py's config tracks order) through its low-level calls, and the
+    attributes ``attrs`` (in this order) as :class:`_Attrs` writes them."""
+    arr = array_for_new_object(data)
+    if not _DCPL:
+        dcpl = h5p.create(h5p.DATASET_CREATE)
+        dcpl.set_obj_track_times(False)
+        dcpl.set_attr_creation_order(h5p.CRT_ORDER_TRACKED | h5p.CRT_ORDER_INDEXED
+                                     if h5py.get_config().track_order else 0)
+        _DCPL.append(dcpl)
+    logical, memory = _types(arr.dtype)
+    dsid = h5d.create(group.id, name.encode("utf8"), logical, _space(arr.shape), dcpl=_DCPL[0])
+    dsid.write(h5s.ALL, h5s.ALL, arr, mtype=memory)
+    if attrs:
+        _Attrs(dsid, new=True).update(attrs)
+    return dsid
 
 
 def _strings(values) -> np.ndarray:
@@ -214,106 +257,101 @@ def write_result(result: Result, path: str | Path) -> Path:
     return path
 
 
+def result_bytes(result: Result) -> bytes:
+    """The bytes of the result file :func:`write_result` writes (the same groups, datasets and
+    attributes), made in memory (HDF5's core driver, no file on disk): a sweep case sends
+    them to the machine that keeps the table."""
+    name = f"kbplan-result-{os.getpid()}-{id(result)}.h5"  # a name HDF5 knows it by, no file
+    with h5py.File(name, "w", driver="core", backing_store=False) as f:
+        _write(f, result)
+        f.flush()
+        return f.id.get_file_image()
+
+
 def _write(f: h5py.File, res: Result) -> None:
-    a = _Attrs(f)
+    a = _Attrs(f, new=True)
     a["format"] = FORMAT
     a["format_version"] = FORMAT_VERSION
     a["created"] = res.created
     a["scenario_name"] = res.scenario_name
     a["scenario_yaml"] = res.scenario_yaml
-    for k, v in res.versions.items():
-        a[k] = v
+    a.update(res.versions)
     a["obstacle_names"] = _strings(res.obstacle_names)
     a["runs"] = _strings(r.name for r in res.runs)
     a["frame"] = FRAME
     og = f.create_group("obstacles")
+    obstacle_names = _strings(res.obstacle_names)
     for k, v in res.obstacles.items():
-        ds = og.create_dataset(k, data=v)
-        _Attrs(ds)["units"] = "m" if k in ("center", "radius") else "1"
+        units = "m" if k in ("center", "radius") else "1"
         if k == "center":
-            _Attrs(ds)["names"] = _strings(XYZ)
-            _Attrs(ds)["row_names"] = _strings(res.obstacle_names)
-            _Attrs(ds)["description"] = ("each obstacle's anchor at t = 0 (a sphere's, box's or "
-                                         "cylinder's centre, a point of a half-space's plane); "
-                                         "the full shapes and motions are in scenario_yaml")
+            _dataset(og, k, v, units=units, names=_strings(XYZ), row_names=obstacle_names,
+                     description="each obstacle's anchor at t = 0 (a sphere's, box's or "
+                     "cylinder's centre, a point of a half-space's plane); the full shapes "
+                     "and motions are in scenario_yaml")
+        elif k == "radius":
+            _dataset(og, k, v, units=units, names=obstacle_names,
+                     description="spheres and cylinders; NaN for other shapes")
         else:
-            _Attrs(ds)["names"] = _strings(res.obstacle_names)
-        if k == "radius":
-            _Attrs(ds)["description"] = "spheres and cylinders; NaN for other shapes"
+            _dataset(og, k, v, units=units, names=obstacle_names)
     lg = f.create_group("limits")
     for k, v in res.limits.items():
-        ds = lg.create_dataset(k, data=v)
         if k in ("u_min", "u_max"):
-            _Attrs(ds)["units"] = _strings(sym.U_UNITS)
-            _Attrs(ds)["names"] = _strings(sym.U_NAMES)
+            _dataset(lg, k, v, units=_strings(sym.U_UNITS), names=_strings(sym.U_NAMES))
         elif k in ("start", "goal"):
-            _Attrs(ds)["units"] = "m"
-            _Attrs(ds)["names"] = _strings(XYZ)
-            _Attrs(ds)["description"] = f"payload position at the {k}, {FRAME}"
+            _dataset(lg, k, v, units="m", names=_strings(XYZ),
+                     description=f"payload position at the {k}, {FRAME}")
         elif k == "strokes":
-            _Attrs(ds)["units"] = "m"
-            _Attrs(ds)["names"] = _strings(("min", "max"))
-            _Attrs(ds)["row_names"] = _strings(STROKE_NAMES)
-            _Attrs(ds)["description"] = "bounds of the strokes d4 (extension), d6, d8 (cylinders)"
+            _dataset(lg, k, v, units="m", names=_strings(("min", "max")),
+                     row_names=_strings(STROKE_NAMES),
+                     description="bounds of the strokes d4 (extension), d6, d8 (cylinders)")
         else:
-            _Attrs(ds)["units"] = {"phi_max_rad": "rad"}.get(k, "m")
+            _dataset(lg, k, v, units={"phi_max_rad": "rad"}.get(k, "m"))
     for r in res.runs:
         g = f.create_group(r.name)
-        ga = _Attrs(g)
+        ga = _Attrs(g, new=True)
         for k in ("backend", "spec", "formulation", "status", "message", "iterations",
                   "solve_time_s", "setup_time_s", "cost"):
             ga[k] = getattr(r, k)
         ga["violations"] = np.array(r.violations, dtype=h5py.string_dtype())
-        for k, v in r.metrics.items():
-            ga[f"metric_{k}"] = v
-        for k in ("t", "payload", "constraint_violation", "clearance", "crane_points"):
-            ds = g.create_dataset(k, data=getattr(r, k))
-            _Attrs(ds)["units"] = _UNITS[k]
-        _Attrs(g["payload"])["names"] = _strings(XYZ)
-        _Attrs(g["clearance"])["names"] = _strings(res.obstacle_names)
-        _Attrs(g["clearance"])["description"] = ("payload ball to each obstacle's surface at the "
-                                                 "nodes, m (the planner's clearance function)")
+        ga.update({f"metric_{k}": v for k, v in r.metrics.items()})
+        _dataset(g, "t", r.t, units=_UNITS["t"])
+        _dataset(g, "payload", r.payload, units=_UNITS["payload"], names=_strings(XYZ))
+        _dataset(g, "constraint_violation", r.constraint_violation,
+                 units=_UNITS["constraint_violation"])
+        _dataset(g, "clearance", r.clearance, units=_UNITS["clearance"],
+                 names=obstacle_names, description="payload ball to each obstacle's surface "
+                 "at the nodes, m (the planner's clearance function)")
+        _dataset(g, "crane_points", r.crane_points, units=_UNITS["crane_points"],
+                 row_names=_strings(POINT_NAMES),  # axis 1: the points
+                 names=_strings(XYZ))  # axis 2: coordinates
         if r.clearance_parts is not None:
             _write_part_clearance(g, r.clearance_parts, "the motion resampled every 10 ms (q "
                                   "interpolated linearly between the nodes)")
-        ds = g.create_dataset("x", data=r.x)
-        _Attrs(ds)["names"] = _strings(sym.X_NAMES)
-        _Attrs(ds)["units"] = _strings(sym.X_UNITS)
-        ds = g.create_dataset("u", data=r.u)
-        _Attrs(ds)["names"] = _strings(sym.U_NAMES)
-        _Attrs(ds)["units"] = _strings(sym.U_UNITS)
-        _Attrs(ds)["hold"] = r.hold
-        cp = g["crane_points"]
-        _Attrs(cp)["row_names"] = _strings(POINT_NAMES)  # axis 1: the points
-        _Attrs(cp)["names"] = _strings(XYZ)  # axis 2: coordinates
+        _dataset(g, "x", r.x, names=_strings(sym.X_NAMES), units=_strings(sym.X_UNITS))
+        _dataset(g, "u", r.u, names=_strings(sym.U_NAMES), units=_strings(sym.U_UNITS),
+                 hold=r.hold)
         if r.gains is not None:
-            ds = g.create_dataset("gains", data=r.gains)
-            _Attrs(ds)["units"] = gain_units().astype(object).astype(h5py.string_dtype())
-            _Attrs(ds)["row_names"] = _strings(sym.U_NAMES)
-            _Attrs(ds)["names"] = _strings(sym.X_NAMES)
-            _Attrs(ds)["description"] = ("K[k, i, j] = d u_i / d x_j at step k, physical units: "
-                                         "u_k = u_plan_k + K_k (x_k - x_plan_k)")
+            _dataset(g, "gains", r.gains,
+                     units=gain_units().astype(object).astype(h5py.string_dtype()),
+                     row_names=_strings(sym.U_NAMES), names=_strings(sym.X_NAMES),
+                     description="K[k, i, j] = d u_i / d x_j at step k, physical units: "
+                     "u_k = u_plan_k + K_k (x_k - x_plan_k)")
         h = g.create_group("history")
         for k, v in r.history.items():
-            ds = h.create_dataset(k, data=v)
-            _Attrs(ds)["units"] = HISTORY_UNITS.get(k, "1")
+            _dataset(h, k, v, units=HISTORY_UNITS.get(k, "1"))
 
 
 def _write_part_clearance(g: h5py.Group, cpv: PartClearance, where: str) -> None:
     """``clearance_parts`` (samples, parts, obstacles) and its times ``clearance_parts_t``."""
-    ds = g.create_dataset("clearance_parts", data=cpv.values)
-    _Attrs(ds)["units"] = "m"
-    _Attrs(ds)["parts"] = _strings(cpv.parts)
-    _Attrs(ds)["obstacles"] = _strings(cpv.obstacles)
-    _Attrs(ds)["row_names"] = _strings(cpv.parts)  # axis 1
-    _Attrs(ds)["names"] = _strings(cpv.obstacles)  # axis 2
-    _Attrs(ds)["axes"] = _strings(("samples", "parts", "obstacles"))
-    _Attrs(ds)["description"] = (
-        "signed distance (negative: penetration) of every crane part (capsule or ball) "
-        f"from every obstacle, computed by the coal collision library on {where}; NaN: not "
-        "checked (the column's foot on the ground it stands on)")
-    ds = g.create_dataset("clearance_parts_t", data=cpv.t)
-    _Attrs(ds)["units"] = "s"
+    _dataset(g, "clearance_parts", cpv.values, units="m", parts=_strings(cpv.parts),
+             obstacles=_strings(cpv.obstacles),
+             row_names=_strings(cpv.parts),  # axis 1
+             names=_strings(cpv.obstacles),  # axis 2
+             axes=_strings(("samples", "parts", "obstacles")),
+             description="signed distance (negative: penetration) of every crane part (capsule "
+             f"or ball) from every obstacle, computed by the coal collision library on {where}; "
+             "NaN: not checked (the column's foot on the ground it stands on)")
+    _dataset(g, "clearance_parts_t", cpv.t, units="s")
 
 
 def read_result(path: str | Path) -> Result:
@@ -377,27 +415,18 @@ def _write_simulation_group(g: h5py.Group, sim: Simulation) -> None:
 def _write_motion(s: h5py.Group, sim: Simulation, attrs: dict[str, object],
                   clearance_names: list[str]) -> None:
     """An executed motion's attributes and datasets (t, x, u, payload, clearance)."""
-    for k, v in attrs.items():
-        _Attrs(s)[k] = v
-    _Attrs(s)["feasible"] = sim.feasible
-    _Attrs(s)["violations"] = np.array(sim.violations, dtype=h5py.string_dtype())
-    for k, v in sim.metrics.items():
-        _Attrs(s)[f"metric_{k}"] = v
-    ds = s.create_dataset("t", data=sim.t)
-    _Attrs(ds)["units"] = "s"
-    ds = s.create_dataset("x", data=sim.x)
-    _Attrs(ds)["names"] = np.array(sym.X_NAMES, dtype=h5py.string_dtype())
-    _Attrs(ds)["units"] = np.array(sym.X_UNITS, dtype=h5py.string_dtype())
-    ds = s.create_dataset("u", data=sim.u)
-    _Attrs(ds)["names"] = np.array(sym.U_NAMES, dtype=h5py.string_dtype())
-    _Attrs(ds)["units"] = np.array(sym.U_UNITS, dtype=h5py.string_dtype())
-    _Attrs(ds)["hold"] = sim.hold
-    ds = s.create_dataset("payload", data=sim.payload)
-    _Attrs(ds)["units"] = "m"
-    _Attrs(ds)["names"] = _strings(XYZ)
-    ds = s.create_dataset("clearance", data=sim.clearance)
-    _Attrs(ds)["units"] = "m"
-    _Attrs(ds)["names"] = _strings(clearance_names)
+    a = _Attrs(s, new=True)
+    a.update(attrs)
+    a["feasible"] = sim.feasible
+    a["violations"] = np.array(sim.violations, dtype=h5py.string_dtype())
+    a.update({f"metric_{k}": v for k, v in sim.metrics.items()})
+    _dataset(s, "t", sim.t, units="s")
+    _dataset(s, "x", sim.x, names=np.array(sym.X_NAMES, dtype=h5py.string_dtype()),
+             units=np.array(sym.X_UNITS, dtype=h5py.string_dtype()))
+    _dataset(s, "u", sim.u, names=np.array(sym.U_NAMES, dtype=h5py.string_dtype()),
+             units=np.array(sym.U_UNITS, dtype=h5py.string_dtype()), hold=sim.hold)
+    _dataset(s, "payload", sim.payload, units="m", names=_strings(XYZ))
+    _dataset(s, "clearance", sim.clearance, units="m", names=_strings(clearance_names))
     cpv = getattr(sim, "clearance_parts", None)
     if cpv is not None:
         _write_part_clearance(s, cpv, "the executed motion (the plant's geometry: a scaled "

@@ -93,7 +93,7 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
     """Plan one case with one backend; never raises (an error is a row with its message).
     ``scenario_yaml`` is the case's resolved scenario, ``Scenario.to_yaml()`` text as the
     sweep makes it (which loads and dumps to itself); the result file stores it as given."""
-    from kbplan.io.result import make_result, write_result, write_simulations
+    from kbplan.io.result import make_result, result_bytes, write_result, write_simulations
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import loads_scenario
     from kbplan.planner import execute, run_backend
@@ -114,13 +114,15 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
         t_exec = time.perf_counter()
         sims = execute(result, problem)
         t_exec = time.perf_counter() - t_exec
-        with tempfile.TemporaryDirectory(prefix="kbplan-sweep-") as tmp:
-            path = write_result(result, Path(tmp) / "case.h5")
-            executed: dict[str, Any] = {}  # none without verify cases: the file not read back
-            if any(sims.values()):
+        executed: dict[str, Any] = {}  # none without verify cases
+        if any(sims.values()):
+            with tempfile.TemporaryDirectory(prefix="kbplan-sweep-") as tmp:
+                path = write_result(result, Path(tmp) / "case.h5")
                 write_simulations(path, [s for v in sims.values() for s in v])
                 executed = _executed(path, run.name)
-            h5 = path.read_bytes()
+                h5 = path.read_bytes()
+        else:  # the file made in memory, never written nor read back
+            h5 = result_bytes(result)
         row = run_row(run, executed)
         # what the case asked to be executed (verify cases) apart from the rest of execute
         # (the model error) and the backend's own time (setup, solve, the Run's checks)
