@@ -404,3 +404,52 @@ def test_batched_part_frames_equal_those_made_one_at_a_time():
         np.testing.assert_array_equal(R[k], pt.getRotation())
         np.testing.assert_array_equal(centre[k], pt.getTranslation())
     assert L[2] == 0 and (L > 0).sum() == len(a) - 1
+
+
+def test_compiled_coal_loop_equals_coal_from_python_for_every_still_shape(tmp_path,
+                                                                           monkeypatch):
+    """With every obstacle still, verify asks coal for all samples of a part in one compiled
+    call (``kbplan.ocp.coal_batch``: coal's C++ API, the same objects and queries): the values
+    equal those of the Python loop and of fresh coal objects per sample (bit for bit) for a
+    sphere, box, cylinder and half-space and the ground, with the crane passing through them
+    (GJK and EPA, distances <= 0) and samples that are not finite."""
+    from kbplan.ocp import coal_batch
+    from kbplan.ocp import verify as V
+
+    if not coal_batch.available():
+        pytest.skip("no C++ compiler or coal headers: verify asks coal from Python")
+    text = Path(STATIC).read_text().split("obstacles:")[0] + """obstacles:
+  d_safe: 0.1
+  ground: {z: 0.0}
+  spheres:
+    - {center: [0.0, 10.0, 3.0], radius: 0.9}
+  boxes:
+    - {center: [-2.0, 8.5, 3.0], size: [1.0, 0.8, 2.5], yaw_deg: 20.0}
+  cylinders:
+    - {center: [2.0, 9.3, 4.0], radius: 0.7, height: 3.0}
+  half_spaces:
+    - {point: [0.0, 12.0, 0.0], normal: [0.0, -1.0, 0.1]}
+bounds:""" + Path(STATIC).read_text().split("\nbounds:")[1]
+    path = tmp_path / "still_shapes.yaml"
+    path.write_text(text)
+    prob = build_problem(load_scenario(path))
+    obs = prob.obstacles
+    assert {type(o.shape) for o in obs} == {Sphere, Box, VerticalCylinder, HalfSpace}
+    assert not any(o.shape.motion.moves for o in obs)
+    calls = []
+    batch = coal_batch.part_distances
+    monkeypatch.setattr(coal_batch, "part_distances",
+                        lambda *a: calls.append(len(a[0])) or batch(*a))
+    ref = verified_against_coal(prob, seed=3, noise=0.3, nan_row=9)
+    assert calls and (ref < 0).any() and (ref > 0).any() and np.isnan(ref).any()
+    t = prob.stage_times()
+    rng = np.random.default_rng(3)
+    s = np.linspace(0, 1, len(t))[:, None]
+    Q = (prob.x0 + s * (prob.xg - prob.x0))[:, :10] + 0.3 * rng.normal(size=(len(t), 10))
+    Q[9, :] = np.nan
+    fast = V.verify(obs[0].parts, obs, prob.model, t, Q).values
+    monkeypatch.setattr(coal_batch, "available", lambda: False)
+    n = len(calls)
+    slow = V.verify(obs[0].parts, obs, prob.model, t, Q).values
+    assert len(calls) == n  # the Python loop this time
+    assert fast.tobytes() == slow.tobytes() == ref.tobytes()

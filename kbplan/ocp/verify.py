@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kbplan.crane.collision import GROUND_EXEMPT, PART_NAMES, Part
+from kbplan.ocp import coal_batch
 from kbplan.ocp.constraints.obstacles import Obstacle
 from kbplan.ocp.constraints.shapes import Box, HalfSpace, Shape, Sphere, VerticalCylinder
 
@@ -66,6 +67,26 @@ def _coal_obstacle(shape: Shape, time: float):
     if isinstance(shape, HalfSpace):
         n = shape.normal
         return coal.Halfspace(n, float(n @ c)), coal.Transform3s()
+    raise TypeError(type(shape).__name__)
+
+
+def _obstacle_record(shape: Shape, time: float) -> tuple[int, list[float], np.ndarray,
+                                                       np.ndarray]:
+    """What ``_coal_obstacle`` makes, for the compiled loop (``kbplan.ocp.coal_batch``): the
+    shape's kind, its constructor's numbers, its transform's rotation and translation."""
+    cb = coal_batch
+    c = np.asarray(shape.motion.anchor_np(shape.anchor, time), dtype=float)
+    if isinstance(shape, Sphere):
+        return cb.SPHERE, [shape.radius, 0.0, 0.0, 0.0], np.eye(3), c
+    if isinstance(shape, Box):
+        cy, sy = np.cos(shape.yaw), np.sin(shape.yaw)
+        R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        return cb.BOX, [*map(float, shape.size), 0.0], R, c
+    if isinstance(shape, VerticalCylinder):
+        return cb.CYLINDER, [shape.radius, shape.height, 0.0, 0.0], np.eye(3), c
+    if isinstance(shape, HalfSpace):
+        n = np.asarray(shape.normal, dtype=float)
+        return cb.HALFSPACE, [*n.tolist(), float(n @ c)], np.eye(3), np.zeros(3)
     raise TypeError(type(shape).__name__)
 
 
@@ -226,6 +247,10 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
     # a positive one is never read), so a sample with any distance <= 0 (or NaN) is asked
     # again with the result cleared before every query
     clear()
+    # still obstacles: every part's samples in one compiled call (the same coal objects and
+    # queries, the result cleared before each; kbplan.ocp.coal_batch), where it is built
+    compiled = not moving and coal_batch.available()
+    records = [_obstacle_record(o.shape, 0.0) for o in obstacles] if compiled else []
     for j, (_r, ok, L, R, centre) in enumerate(frames):
         cj = checked[j]
         todo = np.flatnonzero(asked[j])
@@ -235,6 +260,16 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
         if geos is None:
             pc = [(calc[0][i], static[i][1]) for i in cj]
             pb = [(calc[1][i], static[i][1]) for i in cj]
+        if geos is None and compiled:
+            rec = [records[i] for i in cj]
+            vals = coal_batch.part_distances(
+                L[todo] / 2, R[todo], centre[todo], _r, np.array([r[0] for r in rec]),
+                np.array([r[1] for r in rec]), np.array([r[2] for r in rec]),
+                np.array([r[3] for r in rec]))
+            if vals is not None:
+                last = np.cumsum(asked[j]) - 1
+                out[np.ix_(np.flatnonzero(ok), [j], cj)] = vals[last[ok]][:, None, :]
+                continue
         rows = []
         for h, Rm, c, s in zip((L[todo] / 2).tolist(), list(R[todo]), list(centre[todo]),
                                todo.tolist(), strict=True):
