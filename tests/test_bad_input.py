@@ -266,6 +266,27 @@ CASES: list[Any] = [
                  id="extrapolate-not-above-one"),
     pytest.param(both(put("solver.ddp.reg_min", 1.0), put("solver.ddp.reg_max", 1e-3)),
                  ["solver.ddp.reg_min", "reg_max"], id="reg-min-above-reg-max"),
+    # verify cases the simulation cannot run: refused before the solve (they raised a
+    # traceback after it, and no result was written)
+    pytest.param(put("verify", [{"feedback": "gains", "dt": 0.003}]),
+                 ["verify[0].dt", "0.003", "task.dt"], id="verify-dt-not-dividing"),
+    pytest.param(put("verify", [{"feedback": "gains", "delay_s": 0.0015}]),
+                 ["verify[0].delay_s", "0.0015", "multiple"], id="verify-delay-off-grid"),
+    pytest.param(put("verify", [{"name": "a"}, {"name": "a", "mass_scale": 1.1}]),
+                 ["verify[1].name", "'a'"], id="verify-duplicate-name"),
+    # a boolean where a number belongs: read as 1 or 0 before (horizon: yes planned 1 s)
+    pytest.param(put("task.horizon", True), ["task.horizon", "boolean", "True"],
+                 id="bool-horizon"),
+    pytest.param(put("solver.ddp.max_iter", True), ["solver.ddp.max_iter", "boolean"],
+                 id="bool-max-iter"),
+    pytest.param(put("obstacles.spheres.0.radius", True),
+                 ["obstacles.spheres[0].radius", "boolean"], id="bool-radius"),
+    pytest.param(put("task.start.payload.2", False), ["task.start.payload[2]", "boolean"],
+                 id="bool-coordinate"),
+    pytest.param(put("crane.overrides", {"payload": {"mass": True}}),
+                 ["crane.overrides.payload.mass", "boolean"], id="bool-crane-number"),
+    pytest.param(put("verify", [{"mass_scale": True}]), ["verify[0].mass_scale", "boolean"],
+                 id="bool-verify-scale"),
 ]
 
 
