@@ -173,6 +173,10 @@ def _interval_function(prob: Problem, formulation: str) -> ca.Function:
         step, _ = prob.step_functions_sx
         r = xn - step(x, u, p, ca.DM(prob.step_c))
         return ca.Function("interval", [x, xn, v, ell], [r])
+    if prob.reduced:
+        raise KbplanError(f"ipopt:{formulation} is a transcription of the full (q, q') model "
+                          "with its multipliers; with task.coordinates: reduced use "
+                          "ipopt:baumgarte (the planner's own model)")
     if prob.foh:
         raise KbplanError(_foh_refused(formulation))
     q, qd, qn, qdn = x[:sym.NQ], x[sym.NQ:], xn[:sym.NQ], xn[sym.NQ:]
