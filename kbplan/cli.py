@@ -766,6 +766,10 @@ def mpc(
     if "diverged_at_s" in m.sim.metrics:
         console.print(f"[yellow]{m.name}: the motion diverged at t = "
                       f"{m.sim.metrics['diverged_at_s']:.3f} s[/]")
+    if m.overruns:  # exit 3 even when every constraint held: say so
+        console.print(f"[yellow]{m.name}: {m.overruns} of {len(m.cycles)} cycle(s) overran "
+                      f"the period of {settings.period:g} s (the previous plan's next control "
+                      "was sent)[/]")
     where = f"{dest}:/{offline.name}/mpc/{m.name}"
     console.print(f"wrote {where}" + (f" ({asked} exists and is kept; --force overwrites)"
                                       if asked else ""))

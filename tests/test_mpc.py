@@ -643,3 +643,34 @@ def test_a_sway_margin_that_leaves_no_sway_bound_is_refused(planned, margin: flo
     with pytest.raises(KbplanError, match="sway margin .* must stay above 0"):
         Controller(prob, run, MPCSettings(sway_margin_deg=margin, **ZOH))
     Controller(prob, run, MPCSettings(sway_margin_deg=1.9, **ZOH))  # 0.1 deg left: accepted
+
+
+def test_cli_says_when_only_an_overrun_fails_the_closed_loop(tmp_path, monkeypatch):
+    """One cycle made to take longer than the period (a real sleep) overruns it: kbplan mpc
+    exits 3 and says so in a line, though every constraint may hold (the table's 'hard
+    constraints met' was the only other word before)."""
+    import time
+
+    import yaml
+
+    scen = tmp_path / "s.yaml"
+    scen.write_text(yaml.safe_dump(SCENARIO))
+    orig = Controller.cycle
+    calls = []
+
+    def cycle(self, *a, **kw):  # noqa: ANN001, ANN202
+        calls.append(1)
+        if len(calls) == 4:
+            time.sleep(0.15)  # the period is 0.1 s
+        return orig(self, *a, **kw)
+
+    monkeypatch.setattr(Controller, "cycle", cycle)
+    r = runner.invoke(app, ["mpc", str(scen), "--out", str(tmp_path / "m.h5"), "--no-plots",
+                            "--quiet", "--fine-nodes", "0"])
+    assert r.exit_code == 3, r.output
+    import re
+
+    # at least the slowed cycle (a loaded machine may add others)
+    found = re.search(r"(\d+) of 15 cycle\(s\) overran the period of 0.1 s",
+                      " ".join(r.output.split()))
+    assert found and int(found.group(1)) >= 1, r.output
