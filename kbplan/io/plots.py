@@ -601,10 +601,16 @@ def plot_result(result: Result, out_dir: Path, fmt: str = "png",
     """
     if fmt not in FORMATS:
         raise ValueError(f"unknown figure format {fmt!r}; use one of {', '.join(FORMATS)}")
+    return _save(make_figures(result, reference), out_dir, fmt)
+
+
+def _save(figs: dict[str, Figure], out_dir: Path, fmt: str) -> list[Path]:
+    """Write each figure as ``<out_dir>/<name>.<fmt>`` (the folder made when missing) and
+    clear it, even when writing fails; return the paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, fig in make_figures(result, reference).items():
+    for name, fig in figs.items():
         path = out_dir / f"{name}.{fmt}"
         try:
             fig.savefig(path, format=fmt)
@@ -675,17 +681,7 @@ def mpc_figures(offline: Run, t: np.ndarray, payload: np.ndarray, x: np.ndarray,
 
 def plot_mpc(out_dir: Path, fmt: str = "png", **kw: object) -> list[Path]:
     """Write ``mpc_figures(**kw)`` into ``out_dir``; return the paths."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, fig in mpc_figures(**kw).items():  # type: ignore[arg-type]
-        path = out_dir / f"{name}.{fmt}"
-        try:
-            fig.savefig(path, format=fmt)
-        finally:
-            fig.clear()
-        paths.append(path)
-    return paths
+    return _save(mpc_figures(**kw), out_dir, fmt)  # type: ignore[arg-type]
 
 
 # -- executed on the continuous crane (verify cases) -------------------------------------------
@@ -726,12 +722,5 @@ def executed_figure(run: Run, sims: list, phi_max_deg: float | None = None) -> F
 def plot_executed(run: Run, sims: list, out_dir: Path, fmt: str = "png",
                   phi_max_deg: float | None = None) -> Path:
     """Write ``executed_figure`` as ``<out_dir>/executed_<run>.<fmt>``."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fig = executed_figure(run, sims, phi_max_deg)
-    path = out_dir / f"executed_{run.name}.{fmt}"
-    try:
-        fig.savefig(path, format=fmt)
-    finally:
-        fig.clear()
-    return path
+    return _save({f"executed_{run.name}": executed_figure(run, sims, phi_max_deg)},
+                 out_dir, fmt)[0]
