@@ -1,18 +1,18 @@
 """coal asked for many samples in one call: a few lines of C++ over coal's own C++ API.
 
-Python pays about 0.3-0.6 us per ``ComputeDistance`` call and 0.4 us per transform and half
-length set, several times coal's own work for a ball or a capsule against a sphere or a plane;
-a whole-crane check asks coal about 12,000 times per plan. :func:`part_distances` makes the
-same coal objects as ``kbplan.ocp.verify`` does in Python (``Capsule(radius, 1.0)`` and
-``Sphere(radius)`` for the part, the obstacle's shape and transform, a default
-``DistanceRequest``), sets the same transform and half length per sample and asks the same
-``ComputeDistance`` per part shape and obstacle, with the ``DistanceResult`` cleared before
-every query: the distances are coal's, computed by the coal library that the Python module
-wraps (``libcoal.so``), bit for bit those of the Python loop. The source is compiled once per
-machine with the C++ compiler (``$CXX``, default g++) against coal's installed headers and
-library, into the compile cache (``kbplan.codegen.cache_dir``); without a compiler, headers
-or library (or with ``KBPLAN_NO_COMPILE=1``) :func:`available` is false and the caller asks
-coal from Python.
+From Python a ``ComputeDistance`` query costs 0.3-0.7 us and a sample's transform and half
+length 0.4 us (measured alone), and a whole-crane check asks coal about 12,000 times per plan:
+the check of a ``goal_grid`` plan took 16.8 ms CPU with the Python loop and 6.5 ms with this.
+:func:`part_distances` makes the same coal objects as ``kbplan.ocp.verify`` does in Python
+(``Capsule(radius, 1.0)`` and ``Sphere(radius)`` for the part, the obstacle's shape and
+transform, a default ``DistanceRequest``), sets the same transform and half length per sample
+and asks the same ``ComputeDistance`` per part shape and obstacle, with the ``DistanceResult``
+cleared before every query: the distances are coal's, computed by the coal library that the
+Python module wraps (``libcoal.so``), bit for bit those of the Python loop. The source is
+compiled once per machine with the C++ compiler (``$CXX``, default g++) against coal's
+installed headers and library, into the compile cache (``kbplan.codegen.cache_dir``); without
+a compiler, headers or library (or with ``KBPLAN_NO_COMPILE=1``) :func:`available` is false
+and the caller asks coal from Python.
 """
 
 from __future__ import annotations
