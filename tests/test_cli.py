@@ -491,3 +491,59 @@ def test_a_result_reruns_from_itself(tmp_path: Path) -> None:
     bad.write_bytes(b"nonsense")
     r3 = invoke("solve", str(bad), "--no-plots", "--out", str(tmp_path / "c.h5"))
     assert r3.exit_code == 1 and "not an HDF5 file" in r3.output
+
+
+@pytest.mark.parametrize(("case", "words"), [
+    ({"set": "task.horizon=4.0"}, ["cases[0].set", "'task.horizon=4.0'", "list"]),
+    ({"set": [4.0]}, ["cases[0].set", "list"]),
+    ({"slow": "no"}, ["cases[0].slow", "'no'", "true or false"]),
+    ({"backend": "dpp"}, ["cases[0].backend", "'dpp'", "allowed"]),
+    ({"backend": 1}, ["cases[0].backend", "1"]),
+    ({"name": 7}, ["cases[0].name", "7"]),
+])
+def test_a_suite_case_of_a_wrong_type_is_refused(tmp_path: Path, case: dict,
+                                                 words: list[str]) -> None:
+    """Suite values are checked, not converted: a string 'set' was split into its characters
+    (and refused later as a bad override, one per character), 'slow: "no"' read as true (the
+    case silently skipped), an unknown backend found only when the case ran."""
+    suite = tmp_path / "suite.yaml"
+    suite.write_text(yaml.safe_dump({"cases": [{"scenario": str(SCENARIO), **case}]}))
+    r = invoke("regress", "--suite", suite, "--baselines", tmp_path)
+    no_traceback(r)
+    assert r.exit_code == 1, r.output
+    for w in words:
+        assert w in r.output, (w, r.output)
+    assert "case(s)" not in r.output  # refused before any case ran
+
+
+def test_two_suite_cases_of_one_baseline_name_are_refused(tmp_path: Path) -> None:
+    suite = tmp_path / "suite.yaml"
+    suite.write_text(yaml.safe_dump({"cases": [
+        {"scenario": str(SCENARIO)}, {"scenario": str(SCENARIO), "set": ["task.horizon=4.0"]}]}))
+    r = invoke("regress", "--suite", suite, "--baselines", tmp_path)
+    no_traceback(r)
+    assert r.exit_code == 1 and "cases[1]" in r.output and "'name'" in r.output, r.output
+
+
+def test_rerunning_a_result_file_without_its_scenario_is_a_clear_error(tmp_path: Path) -> None:
+    """A file tagged as a kbplan result but without scenario_yaml (damaged, or written by
+    something else) cannot be rerun: exit 1 naming the file and the attribute (a KeyError
+    traceback from h5py before)."""
+    f = tmp_path / "partial.h5"
+    with h5py.File(f, "w") as h:
+        h.attrs["format"] = "kbplan-result"
+        h.attrs["format_version"] = 1
+    r = invoke("solve", f, "--no-plots", "--out", tmp_path / "o.h5")
+    no_traceback(r)
+    assert r.exit_code == 1 and str(f) in r.output and "scenario_yaml" in r.output, r.output
+
+
+def test_the_version_is_the_changelogs_current_one() -> None:
+    """The README's changelog names the current version ('- X (this version)'); the package,
+    `kbplan --version` and every result file's kbplan_version say the same (the package said
+    0.1.0 under a changelog whose 0.2.0 changed the result file and the default crane)."""
+    import re
+
+    current = re.findall(r"^- (\d+\.\d+\.\d+) \(this version\)", (ROOT / "README.md").read_text(),
+                         flags=re.M)
+    assert current == [kbplan.__version__], current

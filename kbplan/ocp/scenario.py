@@ -23,6 +23,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from kbplan.crane.params import (
+    NOT_BOOL,
     CraneParams,
     JointLimits,
     NonNeg,
@@ -67,12 +68,15 @@ class Joints(_Strict):
     d4: Real
 
 
+BoomAngle = Annotated[float, Field(ge=-80, le=80, allow_inf_nan=False), NOT_BOOL]  # deg
+
+
 class Pose(_Strict):
     """A rest pose: a payload position (inverse kinematics) or boom joint values."""
 
     payload: Vec3 | None = Field(None, description="payload position in the world frame, m")
     joints: Joints | None = None
-    outer_boom_angle_deg: Annotated[float, Field(ge=-80, le=80, allow_inf_nan=False)] | None = \
+    outer_boom_angle_deg: BoomAngle | None = \
         Field(None, description="this pose's inverse-kinematics rule (with payload); default "
               "task.outer_boom_angle_deg")
 
@@ -92,12 +96,18 @@ class Task(_Strict):
     horizon: Pos = Field(5.0, description="s")
     dt: Pos = Field(0.1, description="s")
     integrator: Literal["euler", "rk4"] = "euler"
-    substeps: Annotated[int, Field(ge=1, le=20)] = Field(
+    substeps: Annotated[int, Field(ge=1, le=20), NOT_BOOL] = Field(
         1, description="integrator steps per planning interval dt (1: the paper's one step)")
     hold: Literal["zoh", "foh"] = Field(
         "zoh", description="controls between samples: zoh (held, the paper's) or foh (linear "
         "from node to node; the forces become states and their rates the decisions)")
-    outer_boom_angle_deg: Annotated[float, Field(ge=-80, le=80, allow_inf_nan=False)] = Field(
+    coordinates: Literal["full", "reduced"] = Field(
+        "full", description="the planner's crane state: full (q, q'), 20, on the Baumgarte "
+        "ODE (the paper's), or reduced (the independent coordinates theta1, theta2, theta3, "
+        "d4, phi1, phi2 and their rates, 12) on the exact constrained dynamics, the cylinder "
+        "coordinates in closed form from the loop closures; ipopt then needs formulation: "
+        "baumgarte")
+    outer_boom_angle_deg: BoomAngle = Field(
         0.0, description="inverse-kinematics rule: the outer boom's absolute angle at rest, "
         "for start and goal unless a pose gives its own")
     goal_tolerance: Pos = Field(0.02, description="m: the largest terminal payload error of a "
@@ -221,7 +231,7 @@ class Bounds(_Strict):
     d4: Range = _STROKES.d4
     d6: Range = _STROKES.d6
     d8: Range = _STROKES.d8
-    phi_max_deg: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 10.0
+    phi_max_deg: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False), NOT_BOOL] = 10.0
     u_min: tuple[Real, Real, Real, Real] = (-1e6, -1e6, -1e6, -1e6)
     u_max: tuple[Real, Real, Real, Real] = (1e6, 1e6, 1e6, 1e6)
     u_rate_max: tuple[Pos, Pos, Pos, Pos] | Literal["valve"] | None = Field(
@@ -250,11 +260,11 @@ class Margins(_Strict):
     every report judges against the untightened bounds."""
 
     clearance_m: NonNeg = Field(0.0, description="added to d_safe for planning, m")
-    sway_deg: Annotated[float, Field(ge=0, lt=60, allow_inf_nan=False)] = Field(
+    sway_deg: Annotated[float, Field(ge=0, lt=60, allow_inf_nan=False), NOT_BOOL] = Field(
         0.0, description="subtracted from phi_max_deg for planning")
-    force_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = Field(
+    force_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False), NOT_BOOL] = Field(
         0.0, description="control bounds shrunk by this fraction for planning")
-    rate_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = Field(
+    rate_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False), NOT_BOOL] = Field(
         0.0, description="u_rate_max shrunk by this fraction for planning")
 
 
@@ -265,15 +275,15 @@ class Baumgarte(_Strict):
 
 class Barrier(_Strict):
     omega: Pos = 0.1
-    delta: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.01
+    delta: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False), NOT_BOOL] = 0.01
     schedule: Literal["fixed", "shrink"] = "fixed"
-    shrink_factor: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.2
+    shrink_factor: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False), NOT_BOOL] = 0.2
     omega_min: Pos = Field(1e-3, description="the shrink schedule stops above this omega")
     clearance_scale: Pos = Field(
         1.0, description="m; clearance is saturated as s(y) = y/sqrt(1+y^2)")
 
 
-Fraction = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False), NOT_BOOL]
 
 
 class DDPSettings(_Strict):
@@ -282,7 +292,7 @@ class DDPSettings(_Strict):
     The barrier schedule (``schedule``, ``shrink_factor``, ``omega_min``) lives in ``Barrier``.
     """
 
-    max_iter: Annotated[int, Field(ge=1, le=100000)] = Field(
+    max_iter: Annotated[int, Field(ge=1, le=100000), NOT_BOOL] = Field(
         2000, description="iterations (accepted steps), 1 .. 100000; the paper's limit")
     tol: Pos = Field(
         1e-6, description="stop when the relative cost change or expected decrease is below")
@@ -296,10 +306,10 @@ class DDPSettings(_Strict):
     short_step: Fraction = Field(
         0.5, description="an accepted step alpha below this raises the regularization ...")
     reg_step: Pos = Field(1e-2, description="... to at least this (Levenberg-Marquardt)")
-    armijo: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = Field(
+    armijo: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False), NOT_BOOL] = Field(
         1e-4, description="backtracking accepts a decrease of at least armijo times the "
         "expected one, 0 <= armijo < 1")
-    threads: Annotated[int, Field(ge=1, le=64)] = Field(
+    threads: Annotated[int, Field(ge=1, le=64), NOT_BOOL] = Field(
         1, description="threads evaluating the stages' derivatives, 1 .. 64 (the same "
         "numbers on any count; more than the free cores only costs; the CasADi 3.8 wheel "
         "ran a thread map serially on the 2-core host measured, README)")
@@ -309,11 +319,11 @@ class DDPSettings(_Strict):
     tol_stage: Pos | None = Field(
         None, description="tol of the barrier stages before the last (shrink schedule); "
         "the last stage converges to tol. Unset: tol")
-    max_alpha: Annotated[float, Field(ge=1, le=64, allow_inf_nan=False)] = Field(
+    max_alpha: Annotated[float, Field(ge=1, le=64, allow_inf_nan=False), NOT_BOOL] = Field(
         1.0, description="longest step, 1 .. 64: an accepted full step whose decrease beat "
         "the model's by extrapolate times is doubled while the cost falls, up to max_alpha "
         "(1: never)")
-    extrapolate: Annotated[float, Field(gt=1, allow_inf_nan=False)] = Field(
+    extrapolate: Annotated[float, Field(gt=1, allow_inf_nan=False), NOT_BOOL] = Field(
         1.3, description="> 1: how much a step's decrease must beat the expected one before "
         "a longer step is tried (with max_alpha > 1)")
 
@@ -321,8 +331,8 @@ class DDPSettings(_Strict):
 class IpoptSettings(_Strict):
     formulation: Literal["dae", "dae_index1", "baumgarte"] = "dae"
     tol: Pos = 1e-6
-    max_iter: Annotated[int, Field(ge=1, le=100000)] = 3000
-    print_level: Annotated[int, Field(ge=0, le=12)] = 0
+    max_iter: Annotated[int, Field(ge=1, le=100000), NOT_BOOL] = 3000
+    print_level: Annotated[int, Field(ge=0, le=12), NOT_BOOL] = 0
     linear_solver: Literal["mumps"] = "mumps"
 
 
@@ -336,10 +346,10 @@ class VerifyCase(_Strict):
 
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,79}$")] | None = None
     feedback: Literal["none", "gains", "lqr", "track"] = "gains"
-    mass_scale: Annotated[float, Field(ge=0.1, le=10, allow_inf_nan=False)] = 1.0
-    cable_scale: Annotated[float, Field(ge=0.1, le=10, allow_inf_nan=False)] = 1.0
-    delay_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.0
-    dt: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 1e-3
+    mass_scale: Annotated[float, Field(ge=0.1, le=10, allow_inf_nan=False), NOT_BOOL] = 1.0
+    cable_scale: Annotated[float, Field(ge=0.1, le=10, allow_inf_nan=False), NOT_BOOL] = 1.0
+    delay_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False), NOT_BOOL] = 0.0
+    dt: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False), NOT_BOOL] = 1e-3
     saturate: bool = True
     predict: bool = Field(False, description="with a delay: the feedback predicts the state "
                           "one delay ahead with the nominal model")
@@ -773,9 +783,16 @@ def _check_semantics(sc: Scenario, problems: list[str]) -> None:
         if b.u_min[j] > 0 or b.u_max[j] < 0:
             problems.append(f"bounds.u_min/u_max[{j}]: the range [{b.u_min[j]}, {b.u_max[j]}] "
                             "must contain 0")
+    if sc.margins.sway_deg >= b.phi_max_deg:
+        problems.append(f"margins.sway_deg: {sc.margins.sway_deg} deg must be below "
+                        f"bounds.phi_max_deg = {b.phi_max_deg} deg (the planner keeps the sway "
+                        "within their difference)")
     if b.u_rate_max is not None and t.hold != "foh":
         problems.append("bounds.u_rate_max: a rate bound needs task.hold: foh (the forces as "
                         f"states); got task.hold: {t.hold}")
+    if t.coordinates == "reduced" and t.hold != "foh":
+        problems.append("task.coordinates: reduced needs task.hold: foh (the planner's "
+                        f"augmented state (x_r, u)); got task.hold: {t.hold}")
     R_rate = sc.weights.R_rate
     if (np.any(np.asarray(R_rate) > 0)) and t.hold != "foh":
         problems.append("weights.R_rate: a rate weight needs task.hold: foh")
@@ -790,6 +807,30 @@ def _check_semantics(sc: Scenario, problems: list[str]) -> None:
     s = sc.solver.ddp
     if not s.reg_min <= s.reg_max:
         problems.append(f"solver.ddp.reg_min: {s.reg_min} must not exceed reg_max = {s.reg_max}")
+    _check_verify_cases(sc, problems)
+
+
+def _check_verify_cases(sc: Scenario, problems: list[str]) -> None:
+    """Each verify case's plant step divides the plan's dt and its delay is a whole number of
+    plant steps (the rules kbplan.sim.execute.simulate applies, with its tolerances: here they
+    are found before the solve, not after it), and explicit names are unique (each names the
+    case's group in the result file: a second case of one name would replace the first)."""
+    dt_plan = sc.task.dt
+    seen: dict[str, int] = {}
+    for i, c in enumerate(sc.verify):
+        n = round(dt_plan / c.dt)
+        if n < 1 or abs(n * c.dt - dt_plan) > 1e-9 * dt_plan:
+            problems.append(f"verify[{i}].dt: {c.dt} s must divide task.dt = {dt_plan} s "
+                            f"(a whole number of plant steps per planning step)")
+        nd = round(c.delay_s / c.dt)
+        if abs(nd * c.dt - c.delay_s) > 1e-9:
+            problems.append(f"verify[{i}].delay_s: {c.delay_s} s must be a whole multiple of "
+                            f"the case's dt = {c.dt} s")
+        if c.name is not None:
+            if c.name in seen:
+                problems.append(f"verify[{i}].name: {c.name!r} is already the name of "
+                                f"verify[{seen[c.name]}]; each case needs its own name")
+            seen.setdefault(c.name, i)
 
 
 def crane_model(sc: Scenario) -> CraneModel:
@@ -945,7 +986,11 @@ def _scenario_of_result(path: Path) -> Any:
         with h5py.File(path, "r") as f:
             if f.attrs.get("format") != FORMAT:
                 raise KbplanError(f"{path}: not a kbplan result file")
-            text = str(f.attrs["scenario_yaml"])
+            text = f.attrs.get("scenario_yaml")
+            if text is None:
+                raise KbplanError(f"{path}: a kbplan result file without its scenario (no "
+                                  "'scenario_yaml' attribute): nothing to rerun")
+            text = text.decode() if isinstance(text, bytes) else str(text)
     except OSError:
         raise KbplanError(f"{path}: not an HDF5 file") from None
     return parse_yaml(text, f"{path} (scenario_yaml)")
