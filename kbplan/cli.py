@@ -243,6 +243,24 @@ def summary_table(result: Result) -> Table:
     return t
 
 
+#: the names a result file (HDF5) may have
+RESULT_SUFFIXES = (".h5", ".hdf5")
+
+
+def _check_result_name(out: Path) -> None:
+    """A result file's name must say HDF5 (``--out plan.txt`` wrote an HDF5 file under a text
+    file's name); a folder is left to ``check_writable``, whose error says what it is."""
+    if out.suffix.lower() not in RESULT_SUFFIXES and not out.is_dir():
+        raise UsageError(f"--out {out}: a result file is HDF5; give it a name ending in "
+                         f"{' or '.join(RESULT_SUFFIXES)}")
+
+
+def _result_destination(out: Path, force: bool) -> tuple[Path, Path | None]:
+    """``_destination`` for a result file (``_check_result_name``)."""
+    _check_result_name(out)
+    return _destination(out, force)
+
+
 def _destination(out: Path, force: bool) -> tuple[Path, Path | None]:
     """(where the result goes, the path asked for if that was taken and --force not given)."""
     from kbplan.io.result import check_writable, free_path
@@ -386,7 +404,7 @@ def solve(
         parse_backend(backend)
         sc = load_scenario(_scenario_path(scenario), set_ or [])
         check_backend(sc, backend)
-        out, asked = _destination(
+        out, asked = _result_destination(
             out or Path("results") / sc.name / f"{backend.replace(':', '_')}.h5", force)
         if reference is not None and not reference.is_file():
             raise KbplanError(f"--reference {reference}: no such file")
@@ -440,7 +458,7 @@ def compare(
         sc = load_scenario(_scenario_path(scenario or Path(COMPARISON_SCENARIO)), set_ or [])
         for b in backends:  # every backend refused before the first one runs
             check_backend(sc, b)
-        out, asked = _destination(out or Path("results") / sc.name / "compare.h5", force)
+        out, asked = _result_destination(out or Path("results") / sc.name / "compare.h5", force)
     except KbplanError as err:
         raise _fail(err) from None
     runs = []
@@ -575,6 +593,8 @@ def simulate(
         if settings.name and not settings.name.replace("_", "").replace(".", "").replace(
                 "-", "").isalnum():
             raise KbplanError(f"--name {settings.name!r}: letters, digits, _ . - only")
+        if out is not None:
+            _check_result_name(out)
         check_writable(out or result)
         sc = loads_scenario(res.scenario_yaml, str(result))
         problem = build_problem(sc)
@@ -728,7 +748,7 @@ def mpc(
         if settings.name and not settings.name.replace("_", "").replace(".", "").replace(
                 "-", "").isalnum():
             raise KbplanError(f"--name {settings.name!r}: letters, digits, _ . - only")
-        out, asked = _destination(out or Path("results") / sc.name / "mpc.h5", force)
+        out, asked = _result_destination(out or Path("results") / sc.name / "mpc.h5", force)
     except KbplanError as err:
         raise _fail(err) from None
     try:

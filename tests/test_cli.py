@@ -538,6 +538,42 @@ def test_rerunning_a_result_file_without_its_scenario_is_a_clear_error(tmp_path:
     assert r.exit_code == 1 and str(f) in r.output and "scenario_yaml" in r.output, r.output
 
 
+@pytest.mark.parametrize("command", ["simulate", "plot", "export", "animate"])
+def test_an_incomplete_result_file_is_a_clear_error(tmp_path: Path, command: str) -> None:
+    """A file tagged as a kbplan result whose run group is missing (damaged, or written by
+    something else): every command that reads it exits 1 naming the file and what is
+    missing (h5py's KeyError as a traceback before)."""
+    f = tmp_path / "partial.h5"
+    with h5py.File(f, "w") as h:
+        h.attrs["format"] = "kbplan-result"
+        h.attrs["format_version"] = 2
+        h.attrs["runs"] = np.array(["ddp"], dtype=h5py.string_dtype())
+    r = invoke(command, f, *(["--rate", "10"] if command == "export" else []))
+    no_traceback(r)
+    text = " ".join(r.output.split())
+    assert r.exit_code == 1 and "incomplete kbplan result file" in text, r.output
+    assert "ddp" in text, r.output
+
+
+@pytest.mark.parametrize("command", ["solve", "compare", "mpc"])
+def test_a_result_file_must_be_named_as_hdf5(tmp_path: Path, command: str) -> None:
+    """--out plan.txt wrote an HDF5 file under a text file's name: refused (exit 2, the name
+    and the suffixes allowed) before anything is planned."""
+    args = [command] + (["ddp", "-s", str(SCENARIO)] if command == "compare" else [str(SCENARIO)])
+    r = invoke(*args, "--no-plots", "--out", tmp_path / "plan.txt")
+    no_traceback(r)
+    text = " ".join(r.output.split())
+    assert r.exit_code == 2 and "plan.txt" in text and ".h5" in text, r.output
+    assert not (tmp_path / "plan.txt").exists()
+
+
+def test_simulate_refuses_a_non_hdf5_out(solved, tmp_path: Path) -> None:
+    _, stored_file = solved
+    r = invoke("simulate", stored_file, "--out", tmp_path / "sim.csv")
+    no_traceback(r)
+    assert r.exit_code == 2 and "sim.csv" in " ".join(r.output.split()), r.output
+
+
 def test_the_version_is_the_changelogs_current_one() -> None:
     """The README's changelog names the current version ('- X (this version)'); the package,
     `kbplan --version` and every result file's kbplan_version say the same (the package said

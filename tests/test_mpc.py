@@ -524,6 +524,12 @@ def test_cli_writes_the_mpc_group(tmp_path):
         assert n == 15 and g["solve_time_s"].shape == (n,) and g["plan_x"].shape == (n, 16, 20)
         assert g["x"].shape == (1501, 20) and list(g["u"].attrs["names"]) == list(sym.U_NAMES)
         assert g["status"].shape == (n,) and "metric_terminal_error_m" in g.attrs
+        # every dataset of the closed-loop group has units (the interface's rule; status had
+        # none)
+        missing = []
+        g.visititems(lambda k, v: missing.append(k) if isinstance(v, h5py.Dataset)
+                     and "units" not in v.attrs else None)
+        assert missing == []
     bad = runner.invoke(app, ["mpc", str(scen), "--period", "0.15", "--out", str(out)])
     assert bad.exit_code == 1 and "period" in bad.output
 

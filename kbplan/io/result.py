@@ -368,40 +368,50 @@ def read_result(path: str | Path) -> Result:
         if a.get("format") != FORMAT:
             raise KbplanError(f"{path}: not a kbplan result file (format = "
                               f"{a.get('format')!r})")
-        runs = []
-        for name in a["runs"]:
-            name = name.decode() if isinstance(name, bytes) else str(name)
-            g = f[name]
-            ga = g.attrs
-            metrics = {k[7:]: float(v) for k, v in ga.items() if k.startswith("metric_")}
-            runs.append(Run(
-                backend=str(ga["backend"]), spec=str(ga.get("spec", "")),
-                formulation=str(ga["formulation"]),
-                status=str(ga["status"]), message=str(ga["message"]),
-                iterations=int(ga["iterations"]), solve_time_s=float(ga["solve_time_s"]),
-                setup_time_s=float(ga["setup_time_s"]), cost=float(ga["cost"]),
-                t=g["t"][()], x=g["x"][()], u=g["u"][()], payload=g["payload"][()],
-                constraint_violation=g["constraint_violation"][()],
-                clearance=g["clearance"][()], crane_points=g["crane_points"][()],
-                history={k: v[()] for k, v in g["history"].items()},
-                metrics=metrics, violations=[str(v) for v in ga["violations"]],
-                gains=g["gains"][()] if "gains" in g else None, name=name,
-                hold=str(g["u"].attrs.get("hold", "zoh"))))
-            if "clearance_parts" in g:
-                ds = g["clearance_parts"]
-                runs[-1].clearance_parts = PartClearance(
-                    g["clearance_parts_t"][()], ds[()],
-                    tuple(str(v) for v in ds.attrs["parts"]),
-                    tuple(str(v) for v in ds.attrs["obstacles"]))
-        return Result(
-            scenario_name=str(a["scenario_name"]), scenario_yaml=str(a["scenario_yaml"]),
-            runs=runs,
-            obstacles={k: v[()] for k, v in f["obstacles"].items()},
-            limits={k: v[()] for k, v in f["limits"].items()},
-            obstacle_names=[str(v) for v in a["obstacle_names"]],
-            created=str(a["created"]),
-            versions={k: str(a[k]) for k in a if k.endswith("_version") and k != "format_version"},
-        )
+        try:
+            return _read_open(f)
+        except KeyError as err:  # h5py names the missing object or attribute
+            raise KbplanError(f"{path}: an incomplete kbplan result file (damaged, or not "
+                              f"written by kbplan): {err.args[0] if err.args else err}") from None
+
+
+def _read_open(f: h5py.File) -> Result:
+    """``read_result``'s reading of a file whose format tag it checked."""
+    a = f.attrs
+    runs = []
+    for name in a["runs"]:
+        name = name.decode() if isinstance(name, bytes) else str(name)
+        g = f[name]
+        ga = g.attrs
+        metrics = {k[7:]: float(v) for k, v in ga.items() if k.startswith("metric_")}
+        runs.append(Run(
+            backend=str(ga["backend"]), spec=str(ga.get("spec", "")),
+            formulation=str(ga["formulation"]),
+            status=str(ga["status"]), message=str(ga["message"]),
+            iterations=int(ga["iterations"]), solve_time_s=float(ga["solve_time_s"]),
+            setup_time_s=float(ga["setup_time_s"]), cost=float(ga["cost"]),
+            t=g["t"][()], x=g["x"][()], u=g["u"][()], payload=g["payload"][()],
+            constraint_violation=g["constraint_violation"][()],
+            clearance=g["clearance"][()], crane_points=g["crane_points"][()],
+            history={k: v[()] for k, v in g["history"].items()},
+            metrics=metrics, violations=[str(v) for v in ga["violations"]],
+            gains=g["gains"][()] if "gains" in g else None, name=name,
+            hold=str(g["u"].attrs.get("hold", "zoh"))))
+        if "clearance_parts" in g:
+            ds = g["clearance_parts"]
+            runs[-1].clearance_parts = PartClearance(
+                g["clearance_parts_t"][()], ds[()],
+                tuple(str(v) for v in ds.attrs["parts"]),
+                tuple(str(v) for v in ds.attrs["obstacles"]))
+    return Result(
+        scenario_name=str(a["scenario_name"]), scenario_yaml=str(a["scenario_yaml"]),
+        runs=runs,
+        obstacles={k: v[()] for k, v in f["obstacles"].items()},
+        limits={k: v[()] for k, v in f["limits"].items()},
+        obstacle_names=[str(v) for v in a["obstacle_names"]],
+        created=str(a["created"]),
+        versions={k: str(a[k]) for k in a if k.endswith("_version") and k != "format_version"},
+    )
 
 
 def _write_simulation_group(g: h5py.Group, sim: Simulation) -> None:
@@ -458,7 +468,7 @@ def write_mpc(path: str | Path, result: Result, mpc: MPCRun) -> Path:
         put("plan_t0", np.array([c.t_plan for c in cy]), "s")
         put("solve_time_s", np.array([c.solve_time_s for c in cy]), "s")
         put("iterations", np.array([c.iterations for c in cy], dtype=np.int64), "1")
-        s.create_dataset("status", data=_strings(c.status for c in cy))
+        s.create_dataset("status", data=_strings(c.status for c in cy)).attrs["units"] = "1"
         put("overrun", np.array([c.overrun for c in cy]), "1")
         put("cost", np.array([c.cost for c in cy]), "1")
         put("x_measured", np.array([c.x_measured for c in cy]), "SI", sym.X_NAMES)

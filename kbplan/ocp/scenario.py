@@ -871,10 +871,10 @@ def _check_poses(sc: Scenario, problems: list[str]) -> None:
             problems.append(f"task.{which}: the crane cannot be held at rest in this pose (the "
                             "static forces are not finite); check the crane's geometry")
             continue
-        for j, name in enumerate(("slew torque", "extension force", "inner cylinder force",
-                                  "outer cylinder force")):
+        for j, name in enumerate(("a slew torque", "an extension force", "an inner cylinder "
+                                  "force", "an outer cylinder force")):
             if not b.u_min[j] <= u[j] <= b.u_max[j]:
-                problems.append(f"task.{which}: holding the payload at rest needs a {name} of "
+                problems.append(f"task.{which}: holding the payload at rest needs {name} of "
                                 f"{u[j]:.4g}, outside bounds.u_min/u_max[{j}] = "
                                 f"[{b.u_min[j]:g}, {b.u_max[j]:g}]")
         problems.extend(_pose_clearance_problems(sc, model, x, which))
