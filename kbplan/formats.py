@@ -2,4 +2,5 @@
 replans from a result file)."""
 
 FORMAT = "kbplan-result"
-FORMAT_VERSION = 1
+#: 2 since kbplan 0.2.0: ``u`` carries ``hold`` and has N+1 rows under first-order hold
+FORMAT_VERSION = 2

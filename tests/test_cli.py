@@ -109,6 +109,8 @@ def test_root_attributes(stored) -> None:
     root, *_ = stored
     assert root["format"] == "kbplan-result"
     assert isinstance(root["format_version"], int | np.integer)
+    # the layout of 0.2.0 (u with its hold, N+1 rows under foh) is version 2
+    assert root["format_version"] == 2
     assert root["kbplan_version"] == kbplan.__version__
     created = dt.datetime.fromisoformat(str(root["created"]))
     assert created.tzinfo is not None
