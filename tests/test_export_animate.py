@@ -78,6 +78,41 @@ def test_export_between_samples_is_consistent(result_file: Path, tmp_path: Path)
         assert np.max(np.abs(integ - q)) < 1e-4, n
 
 
+def test_foh_export_accelerations_are_the_derivative_of_the_velocities() -> None:
+    """With first-order hold, q'' is the derivative of the exported q': integrated at 10 kHz
+    it gives back q' (linearly interpolated mean accelerations missed the change of q' over a
+    step by up to 0.13 m/s on the executable plan), its mean over each step is the step's
+    mean acceleration, and the controls are linear between the samples. A synthetic plan
+    (smooth, not a cubic, so the curve is not exact between the samples)."""
+    from types import SimpleNamespace
+
+    from kbplan.io.export import resample
+
+    dt, N = 0.1, 20
+    t = np.arange(N + 1) * dt
+    X = np.zeros((N + 1, 20))
+    for j in range(10):
+        X[:, j] = np.sin((j + 1) * 0.7 * t) + 0.1 * j
+        X[:, 10 + j] = (j + 1) * 0.7 * np.cos((j + 1) * 0.7 * t)
+    U = np.column_stack([np.exp(-t), t**2, np.cos(t), 1 + t])  # (N+1, 4): the node forces
+    run = SimpleNamespace(t=t, x=X, u=U, hold="foh")
+    ts, r = resample(run, 10_000.0)
+    h = ts[1] - ts[0]
+    qd, qdd = r["qd"], r["qdd"]
+    integ = qd[0] + np.concatenate([np.zeros((1, 10)),
+                                    np.cumsum((qdd[1:] + qdd[:-1]) / 2 * h, axis=0)])
+    at_nodes = np.round(np.arange(N + 1) * dt / h).astype(int)
+    # q'' jumps at the nodes (the curve is C1), so the trapezoid sum is compared at them
+    assert np.max(np.abs(integ[at_nodes] - X[:, 10:])) < 1e-3
+    for k in range(N):
+        inside = (ts >= t[k] - 1e-12) & (ts <= t[k + 1] + 1e-12)
+        mean = np.trapezoid(qdd[inside], ts[inside], axis=0) / dt
+        np.testing.assert_allclose(mean, (X[k + 1, 10:] - X[k, 10:]) / dt, atol=2e-2)
+    np.testing.assert_allclose(r["u"][at_nodes], U, atol=1e-12)
+    mid = at_nodes[:-1] + 500
+    np.testing.assert_allclose(r["u"][mid], (U[:-1] + U[1:]) / 2, atol=1e-12)
+
+
 def test_export_usage_errors(result_file: Path, tmp_path: Path) -> None:
     for args in (["--rate", "0"], ["--rate", "10", "--format", "xml"],
                  ["--rate", "10", "--run", "nope"]):

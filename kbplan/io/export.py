@@ -6,9 +6,12 @@ d8, the sway angles) with its velocity and acceleration; the payload position; t
 
 - q and q' follow the cubic Hermite curve through (q_k, q'_k) and (q_{k+1}, q'_{k+1}): exact at
   every sample, q' its derivative;
-- q'' is the plan's mean acceleration over the step, (q'_{k+1} - q'_k) / dt, held over the step
-  like the controls (``hold = zoh``); with ``hold = foh`` the controls and q'' are interpolated
-  linearly between the samples instead;
+- with ``hold = zoh`` q'' is the plan's mean acceleration over the step, (q'_{k+1} - q'_k) / dt,
+  held over the step like the controls; with ``hold = foh`` (the controls linear between the
+  samples) q'' is the Hermite curve's second derivative, linear over the step: the derivative of
+  the exported q', whose integral over each step is q'_{k+1} - q'_k (its mean over the step is
+  the mean acceleration). (Interpolating the steps' mean accelerations linearly instead missed
+  the change of q' over a step by up to 0.13 m/s on d6 of the executable plan);
 - the payload is the crane's forward kinematics at the resampled q.
 
 So at the plan's own rate (1 / dt) the export returns the stored samples exactly.
@@ -84,14 +87,15 @@ def resample(run: Run, rate_hz: float, payload_fn=None) -> tuple[np.ndarray, dic
     d00, d10 = (6 * tt**2 - 6 * tt) / dt, 3 * tt**2 - 4 * tt + 1
     d01, d11 = (-6 * tt**2 + 6 * tt) / dt, 3 * tt**2 - 2 * tt
     qd = d00 * q0 + d10 * v0 + d01 * q1 + d11 * v1
-    acc = (X[1:, 10:] - X[:-1, 10:]) / dt  # (N, 10): the mean acceleration of each step
     hold = getattr(run, "hold", "zoh") or "zoh"
     if hold == "foh":
         Uf = U if len(U) == N + 1 else np.vstack([U[:N], U[N - 1]])
         u = (1 - tt) * Uf[k] + tt * Uf[k + 1]
-        A = np.vstack([acc, acc[-1]])
-        qdd = (1 - tt) * A[k] + tt * A[k + 1]
+        e00, e10 = (12 * tt - 6) / dt**2, (6 * tt - 4) / dt
+        e01, e11 = (6 - 12 * tt) / dt**2, (6 * tt - 2) / dt
+        qdd = e00 * q0 + e10 * v0 + e01 * q1 + e11 * v1
     else:
+        acc = (X[1:, 10:] - X[:-1, 10:]) / dt  # (N, 10): the mean acceleration of each step
         u, qdd = U[k], acc[k]
     # at the final sample the zoh value is the last step's (held), and the states are x_N
     out = {"q": q, "qd": qd, "qdd": qdd, "u": u}
@@ -116,7 +120,8 @@ def export_table(result, run: Run, rate_hz: float) -> Table:
     meta = {"scenario": result.scenario_name, "run": run.name, "rate_hz": rate_hz,
             "plan_dt_s": float(run.t[1] - run.t[0]), "hold": getattr(run, "hold", "zoh"),
             "frame": FRAME, "interpolation": "q, q': cubic Hermite through the plan's samples; "
-            "q'' and controls held per step (zoh) or linear (foh)"}
+            "zoh: q'' the step's mean acceleration and the controls held per step; foh: q'' the "
+            "Hermite curve's second derivative and the controls linear"}
     return Table(names, units, np.hstack(parts), meta)
 
 
