@@ -124,9 +124,18 @@ def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
         # was running counts as a failure of that case (dask counts every case assigned to it)
         # and no statistical profiler sampling the case's thread every 10 ms (measured: the
         # worker spent 16% more CPU time per case than the same function in this process)
+        # and glibc left to its own heap trimming (Dask's nanny sets MALLOC_TRIM_THRESHOLD_ to
+        # 64 KiB, which returns freed memory to the system after every case's arrays: a
+        # worker's CPU per goal_grid case 88 / 87 ms without it against 89 / 91 ms with it,
+        # two alternations of the sweep bench, load 0.3-1.0), the thread counts of numeric
+        # libraries still 1
+        environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ",
+                                                    {}).items()
+                   if k != "MALLOC_TRIM_THRESHOLD_"}
         with dask.config.set({"distributed.scheduler.allowed-failures": 1,
                               "distributed.scheduler.worker-saturation": 1.0,
-                              "distributed.worker.profile.enabled": False}):
+                              "distributed.worker.profile.enabled": False,
+                              "distributed.nanny.pre-spawn-environ": environ}):
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(cluster)
