@@ -70,27 +70,43 @@ def compile_functions(tag: str, functions: list[ca.Function]) -> dict[str, ca.Fu
     stats["codegen_s"] += time.perf_counter() - t0
     if key in _loaded:
         return _loaded[key]
-    lib = cache_dir() / f"{tag}_{key}.so"
-    if not lib.exists():
-        t1 = time.perf_counter()
-        with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
-            src = Path(tmp) / f"{tag}.c"
-            src.write_text(source)
-            out = Path(tmp) / "lib.so"
-            proc = subprocess.run(
-                [cc, *CFLAGS, str(src), "-o", str(out), "-lm"],
-                capture_output=True, text=True,
-            )
-            if proc.returncode != 0:
-                raise RuntimeError(f"gcc failed on generated code:\n{proc.stderr[-2000:]}")
-            os.replace(out, lib)
-        stats["compile_s"] += time.perf_counter() - t1
-        stats["compiled"] += 1
-    else:
-        stats["loaded"] += 1
+    try:
+        lib = cached_library(f"{tag}_{key}", source, f"{tag}.c",
+                             lambda src, out: [cc, *CFLAGS, src, "-o", out, "-lm"])
+    except CompileError as err:
+        raise RuntimeError(f"gcc failed on generated code:\n{str(err)[-2000:]}") from None
     compiled = {f.name(): ca.external(f.name(), str(lib)) for f in functions}
     _loaded[key] = compiled
     return compiled
+
+
+class CompileError(RuntimeError):
+    """The compiler refused a source; the message is its stderr."""
+
+
+def cached_library(name: str, source: str, source_name: str,
+                   command: Callable[[str, str], list[str]]) -> Path:
+    """The shared library ``<cache>/<name>.so`` (``name`` carries the key of everything it is
+    built from), compiled from ``source`` when missing: written as ``source_name`` in a
+    temporary folder of the cache, compiled by ``command(source_path, output_path)``, and
+    renamed into place, so a crash or a parallel build never leaves a broken library.
+    Raises CompileError when the compiler fails."""
+    lib = cache_dir() / f"{name}.so"
+    if lib.exists():
+        stats["loaded"] += 1
+        return lib
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+        src = Path(tmp) / source_name
+        src.write_text(source)
+        out = Path(tmp) / "lib.so"
+        proc = subprocess.run(command(str(src), str(out)), capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise CompileError(proc.stderr)
+        os.replace(out, lib)
+    stats["compile_s"] += time.perf_counter() - t0
+    stats["compiled"] += 1
+    return lib
 
 
 def remembered(kind: str, key: Hashable, build: Callable[[], T]) -> T:

@@ -21,15 +21,12 @@ import ctypes
 import hashlib
 import os
 import shutil
-import subprocess
-import tempfile
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 
-from kbplan.codegen import cache_dir, stats
+from kbplan.codegen import CompileError, cached_library
 
 #: obstacle kinds passed to the C++ loop, with their parameters (4 numbers each)
 SPHERE, BOX, CYLINDER, HALFSPACE = 0, 1, 2, 3
@@ -152,20 +149,11 @@ def _build() -> ctypes.CDLL | None:
     libs = [f"-L{prefix / 'lib'}", "-lcoal", f"-Wl,-rpath,{prefix / 'lib'}"]
     key = hashlib.sha256("\n".join([SOURCE, cxx, *flags, *libs, coal.__version__,
                                     str(prefix)]).encode()).hexdigest()[:20]
-    lib = cache_dir() / f"coal_batch_{key}.so"
-    if not lib.exists():
-        t0 = time.perf_counter()
-        with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
-            src = Path(tmp) / "coal_batch.cpp"
-            src.write_text(SOURCE)
-            out = Path(tmp) / "lib.so"
-            proc = subprocess.run([cxx, *flags, str(src), "-o", str(out), *libs],
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                return None
-            os.replace(out, lib)
-        stats["compile_s"] += time.perf_counter() - t0
-        stats["compiled"] += 1
+    try:
+        lib = cached_library(f"coal_batch_{key}", SOURCE, "coal_batch.cpp",
+                             lambda src, out: [cxx, *flags, src, "-o", out, *libs])
+    except CompileError:
+        return None
     dll = ctypes.CDLL(str(lib))
     f = dll.kbplan_part_distances
     f.restype = ctypes.c_int
