@@ -89,11 +89,7 @@ def make_run(problem: Problem, backend: str, formulation: str, X: np.ndarray, U:
     for i in range(clearance.shape[1]):
         metrics[f"min_clearance_{i + 1}_m"] = float(clearance[:, i].min())
     if parts is not None:
-        least = parts.min_per_pair()
-        for j, n in enumerate(parts.parts):
-            v = float(least[j].min())
-            if np.isfinite(v):
-                metrics[f"min_clearance_{n}_m"] = v
+        metrics.update({f"min_clearance_{n}_m": v for n, v in parts.least_per_part().items()})
     hist = {k: np.asarray(v, dtype=float) for k, v in history.items()}
     for c in problem.constraints:
         if isinstance(c, RateBound):
@@ -134,13 +130,12 @@ def hard_violations(problem: Problem, X: np.ndarray, U: np.ndarray,
     traj = Trajectory(t, X, U, np.zeros((len(X), 0, 3)), ())
     viol: list[str] = []
     i_obs = 0
-    least = None if parts is None else parts.min_per_pair()
+    pairs = None if parts is None else (parts.parts, parts.min_per_pair())
     for c in problem.constraints:
         if isinstance(c, Obstacle):
-            if parts is not None and least is not None:
-                mins = least[:, i_obs]
-                for j, n in enumerate(parts.parts):
-                    viol += c.judge(n, float(mins[j]), FEAS_TOL)
+            if pairs is not None:
+                for j, n in enumerate(pairs[0]):
+                    viol += c.judge(n, float(pairs[1][j, i_obs]), FEAS_TOL)
             elif clearance.shape[0]:
                 viol += c.judge("payload", float(np.nanmin(clearance[:, i_obs])), FEAS_TOL)
             i_obs += 1

@@ -810,6 +810,17 @@ def _check_semantics(sc: Scenario, problems: list[str]) -> None:
     _check_verify_cases(sc, problems)
 
 
+def plant_steps(dt_plan: float, dt: float, delay_s: float) -> tuple[int | None, int | None]:
+    """(plant steps per planning step, plant steps of the delay) of an execution at RK4 step
+    ``dt``: None where ``dt`` does not divide ``dt_plan``, or the delay is not a whole number
+    of steps (the rules of ``kbplan.sim.execute.simulate``, one definition with the loader's
+    check of the verify cases)."""
+    n = round(dt_plan / dt)
+    nd = round(delay_s / dt)
+    return (n if n >= 1 and abs(n * dt - dt_plan) <= 1e-9 * dt_plan else None,
+            nd if abs(nd * dt - delay_s) <= 1e-9 else None)
+
+
 def _check_verify_cases(sc: Scenario, problems: list[str]) -> None:
     """Each verify case's plant step divides the plan's dt and its delay is a whole number of
     plant steps (the rules kbplan.sim.execute.simulate applies, with its tolerances: here they
@@ -818,12 +829,11 @@ def _check_verify_cases(sc: Scenario, problems: list[str]) -> None:
     dt_plan = sc.task.dt
     seen: dict[str, int] = {}
     for i, c in enumerate(sc.verify):
-        n = round(dt_plan / c.dt)
-        if n < 1 or abs(n * c.dt - dt_plan) > 1e-9 * dt_plan:
+        n, nd = plant_steps(dt_plan, c.dt, c.delay_s)
+        if n is None:
             problems.append(f"verify[{i}].dt: {c.dt} s must divide task.dt = {dt_plan} s "
                             f"(a whole number of plant steps per planning step)")
-        nd = round(c.delay_s / c.dt)
-        if abs(nd * c.dt - c.delay_s) > 1e-9:
+        if nd is None:
             problems.append(f"verify[{i}].delay_s: {c.delay_s} s must be a whole multiple of "
                             f"the case's dt = {c.dt} s")
         if c.name is not None:

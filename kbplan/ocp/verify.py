@@ -33,6 +33,13 @@ class PartClearance:
     parts: tuple[str, ...]
     obstacles: tuple[str, ...]
 
+    def least_per_part(self) -> dict[str, float]:
+        """Each part's least clearance from any obstacle (the parts checked at all), m: the
+        ``min_clearance_<part>_m`` metric of plans and executed motions."""
+        least = self.min_per_pair()
+        out = {n: float(least[j].min()) for j, n in enumerate(self.parts)}
+        return {n: v for n, v in out.items() if np.isfinite(v)}
+
     def min_per_pair(self) -> np.ndarray:
         """(parts, obstacles): the least clearance over the samples."""
         if self.values.size == 0:
@@ -256,40 +263,38 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
         todo = np.flatnonzero(asked[j])
         if not cj or not len(todo):
             continue
-        cap, ball, calc, pt = cols[j]
-        if geos is None:
-            pc = [(calc[0][i], static[i][1]) for i in cj]
-            pb = [(calc[1][i], static[i][1]) for i in cj]
-        if geos is None and compiled:
+        vals = None
+        if compiled:
             rec = [records[i] for i in cj]
             vals = coal_batch.part_distances(
                 L[todo] / 2, R[todo], centre[todo], _r, np.array([r[0] for r in rec]),
                 np.array([r[1] for r in rec]), np.array([r[2] for r in rec]),
                 np.array([r[3] for r in rec]))
-            if vals is not None:
-                last = np.cumsum(asked[j]) - 1
-                out[np.ix_(np.flatnonzero(ok), [j], cj)] = vals[last[ok]][:, None, :]
-                continue
-        rows = []
-        for h, Rm, c, s in zip((L[todo] / 2).tolist(), list(R[todo]), list(centre[todo]),
-                               todo.tolist(), strict=True):
-            if h:
-                cap.halfLength = h
-                pt.setTransform(Rm, c)
-            else:
-                pt.setTransform(_EYE, c)
-            if geos is not None:
-                k, pg, g = (0, cap, geos[s]) if h else (1, ball, geos[s])
-                pairs = [(calc[k][i] if calc[k][i] is not None else _distance(pg, g[i][0]),
-                          g[i][1]) for i in cj]
-            else:
-                pairs = pc if h else pb
-            row = [f(pt, ot, req, res) for f, ot in pairs]
-            if not min(row) > 0:
-                row = [(clear(), f(pt, ot, req, res))[1] for f, ot in pairs]
-                clear()
-            rows.append(row)
-        vals = np.array(rows)
+        if vals is None:  # coal from Python: moving obstacles, no compiled loop, or it threw
+            cap, ball, calc, pt = cols[j]
+            if geos is None:
+                pc = [(calc[0][i], static[i][1]) for i in cj]
+                pb = [(calc[1][i], static[i][1]) for i in cj]
+            rows = []
+            for h, Rm, c, s in zip((L[todo] / 2).tolist(), list(R[todo]), list(centre[todo]),
+                                   todo.tolist(), strict=True):
+                if h:
+                    cap.halfLength = h
+                    pt.setTransform(Rm, c)
+                else:
+                    pt.setTransform(_EYE, c)
+                if geos is not None:
+                    k, pg, g = (0, cap, geos[s]) if h else (1, ball, geos[s])
+                    pairs = [(calc[k][i] if calc[k][i] is not None
+                              else _distance(pg, g[i][0]), g[i][1]) for i in cj]
+                else:
+                    pairs = pc if h else pb
+                row = [f(pt, ot, req, res) for f, ot in pairs]
+                if not min(row) > 0:
+                    row = [(clear(), f(pt, ot, req, res))[1] for f, ot in pairs]
+                    clear()
+                rows.append(row)
+            vals = np.array(rows)
         # every sample the part is checked at takes the values of the last one asked
         last = np.cumsum(asked[j]) - 1
         out[np.ix_(np.flatnonzero(ok), [j], cj)] = vals[last[ok]][:, None, :]

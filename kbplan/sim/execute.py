@@ -37,6 +37,7 @@ from kbplan.errors import KbplanError
 from kbplan.ocp.constraints import RateBound, Trajectory, rate_limits
 from kbplan.ocp.evaluate import Run, hard_violations, verify_run
 from kbplan.ocp.problem import BOUNDED_STATES, Problem
+from kbplan.ocp.scenario import plant_steps
 from kbplan.ocp.verify import PartClearance
 from kbplan.sim.lqr import tvlqr_gains
 
@@ -211,11 +212,10 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     s.validate()
     t_start = time.perf_counter()
     N, dt_plan = problem.N, problem.dt
-    n = int(round(dt_plan / s.dt))
-    if n < 1 or abs(n * s.dt - dt_plan) > 1e-9 * dt_plan:
+    n, nd = plant_steps(dt_plan, s.dt, s.delay_s)
+    if n is None:
         raise KbplanError(f"dt = {s.dt:g} s must divide the plan's dt = {dt_plan:g} s")
-    nd = int(round(s.delay_s / s.dt))
-    if abs(nd * s.dt - s.delay_s) > 1e-9:
+    if nd is None:
         raise KbplanError(f"delay = {s.delay_s:g} s must be a whole multiple of dt = {s.dt:g} s")
     hold = getattr(run, "hold", "zoh") or "zoh"
     if hold not in HOLDS:
@@ -372,11 +372,7 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
     for i in range(clearance.shape[1]):
         metrics[f"min_clearance_{i + 1}_m"] = float(np.nanmin(clearance[:, i]))
     if parts is not None:  # as make_run: each part's least verified clearance
-        least = parts.min_per_pair()
-        for j, name in enumerate(parts.parts):
-            v = float(least[j].min())
-            if np.isfinite(v):
-                metrics[f"min_clearance_{name}_m"] = v
+        metrics.update({f"min_clearance_{n}_m": v for n, v in parts.least_per_part().items()})
     for con in problem.constraints:
         if isinstance(con, RateBound):  # on the fine grid: the applied forces' slopes
             metrics[f"max_rate_{con.index}"] = con.max_rate(Trajectory(t, X, U, payload))
