@@ -104,9 +104,7 @@ def state_size(coordinates: str) -> int:
 
 def reduced_state(X: np.ndarray) -> np.ndarray:
     """The reduced states (q_r, q_r') of full ones X (..., 20): a selection."""
-    X = np.asarray(X, dtype=float)
-    idx = list(sym.Q_INDEPENDENT)
-    return np.concatenate([X[..., idx], X[..., [sym.NQ + i for i in idx]]], axis=-1)
+    return np.asarray(X, dtype=float)[..., list(sym.X_INDEPENDENT)]
 
 
 def _integrate_interval(integrator: str, substeps: int, x: ca.SX, u_at: Callable,

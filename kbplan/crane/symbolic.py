@@ -289,6 +289,8 @@ def build_dynamics() -> Dynamics:
 #: phi2): the other four (theta5, d6, theta7, d8) follow from them by the loop closures
 Q_INDEPENDENT = (0, 1, 2, 3, 8, 9)
 NQR = len(Q_INDEPENDENT)
+#: where the reduced state x_r = (q_r, q_r') sits in the full state x = (q, q')
+X_INDEPENDENT = Q_INDEPENDENT + tuple(NQ + i for i in Q_INDEPENDENT)
 
 
 def closed_loop_coordinates(qr: ca.SX, p: ca.SX) -> ca.SX:

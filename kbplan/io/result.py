@@ -458,21 +458,18 @@ def write_mpc(path: str | Path, result: Result, mpc: MPCRun) -> Path:
         _write_motion(s, mpc.sim, mpc.attrs(), mpc.obstacle_names)
         cy = mpc.cycles
 
-        def put(name: str, data: np.ndarray, units: str, names: tuple[str, ...] = ()) -> None:
-            ds = s.create_dataset(name, data=data)
-            ds.attrs["units"] = units
-            if names:
-                ds.attrs["names"] = _strings(names)
-
-        put("cycle_t", np.array([c.t for c in cy]), "s")
-        put("plan_t0", np.array([c.t_plan for c in cy]), "s")
-        put("solve_time_s", np.array([c.solve_time_s for c in cy]), "s")
-        put("iterations", np.array([c.iterations for c in cy], dtype=np.int64), "1")
-        s.create_dataset("status", data=_strings(c.status for c in cy)).attrs["units"] = "1"
-        put("overrun", np.array([c.overrun for c in cy]), "1")
-        put("cost", np.array([c.cost for c in cy]), "1")
-        put("x_measured", np.array([c.x_measured for c in cy]), "SI", sym.X_NAMES)
-        put("x_start", np.array([c.x_start for c in cy]), "SI", sym.X_NAMES)
+        _dataset(s, "cycle_t", np.array([c.t for c in cy]), units="s")
+        _dataset(s, "plan_t0", np.array([c.t_plan for c in cy]), units="s")
+        _dataset(s, "solve_time_s", np.array([c.solve_time_s for c in cy]), units="s")
+        _dataset(s, "iterations", np.array([c.iterations for c in cy], dtype=np.int64),
+                 units="1")
+        _dataset(s, "status", _strings(c.status for c in cy), units="1")
+        _dataset(s, "overrun", np.array([c.overrun for c in cy]), units="1")
+        _dataset(s, "cost", np.array([c.cost for c in cy]), units="1")
+        _dataset(s, "x_measured", np.array([c.x_measured for c in cy]), units="SI",
+                 names=_strings(sym.X_NAMES))
+        _dataset(s, "x_start", np.array([c.x_start for c in cy]), units="SI",
+                 names=_strings(sym.X_NAMES))
         ds = s.create_dataset("plan_x", data=np.array([c.plan_x for c in cy]),
                               compression="gzip")
         ds.attrs["names"] = _strings(sym.X_NAMES)

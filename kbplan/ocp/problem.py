@@ -228,11 +228,8 @@ class Problem:
             Kp[:, :, self.n_state:] /= self.u_scale[None, None, :]
         if not self.reduced:
             return Kp
-        idx = list(sym.Q_INDEPENDENT)
-        cols = idx + [sym.NQ + i for i in idx] + list(range(sym.NX, sym.NX + Kp.shape[2]
-                                                             - self.n_state))
         full = np.zeros((Kp.shape[0], Kp.shape[1], sym.NX + Kp.shape[2] - self.n_state))
-        full[:, :, cols] = Kp
+        full[:, :, self._planner_columns(full.shape[2])] = Kp
         return full
 
     def normalized_gains(self, Kp: np.ndarray) -> np.ndarray:
@@ -244,9 +241,13 @@ class Problem:
             Kn[:, :, sym.NX:] *= self.u_scale[None, None, :]
         if not self.reduced:
             return Kn
-        idx = list(sym.Q_INDEPENDENT)
-        cols = idx + [sym.NQ + i for i in idx] + list(range(sym.NX, Kn.shape[2]))
-        return Kn[:, :, cols].copy()
+        return Kn[:, :, self._planner_columns(Kn.shape[2])].copy()
+
+    @staticmethod
+    def _planner_columns(n_full: int) -> list[int]:
+        """Where the reduced planner state's entries sit in a full one of ``n_full`` entries
+        (20, or 24 with the controls): q_r, q_r', then the controls."""
+        return list(sym.X_INDEPENDENT) + list(range(sym.NX, n_full))
 
     @property
     def obstacles(self) -> list[Obstacle]:
