@@ -69,3 +69,13 @@ def holding_run(problem):
                    iterations=0, solve_time_s=0.0, setup_time_s=0.0, history={})
     run.name = "hold"
     return run
+
+
+def fd_jacobian(f, z: np.ndarray, eps: float) -> np.ndarray:
+    """Central finite differences of f (its output raveled) at z: (outputs, len(z))."""
+    cols = []
+    for i in range(len(z)):
+        e = np.zeros(len(z))
+        e[i] = eps
+        cols.append((np.asarray(f(z + e)).ravel() - np.asarray(f(z - e)).ravel()) / (2 * eps))
+    return np.array(cols).T

@@ -257,6 +257,16 @@ def test_batched_verification_equals_coal_one_sample_at_a_time():
     assert np.isnan(ref).any() and (ref < 0).any()  # unchecked pairs and penetrations
 
 
+def static_with(tmp_path: Path, name: str, obstacles: str):
+    """The problem of the Sec. 4.2 scenario with its obstacles block replaced by
+    ``obstacles`` (the YAML lines under ``obstacles:``), written as ``<name>.yaml``."""
+    text = Path(STATIC).read_text()
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text.split("obstacles:")[0] + "obstacles:" + obstacles + "bounds:"
+                    + text.split("\nbounds:")[1])
+    return build_problem(load_scenario(path))
+
+
 def verified_against_coal(prob, seed: int, noise: float, nan_row: int) -> np.ndarray:
     """``verify`` on a random motion from the start to the goal (``noise`` rad or m on each
     coordinate, the nodes of row ``nan_row`` not finite) equals coal called one sample, part
@@ -303,7 +313,7 @@ def test_verification_equals_coal_one_at_a_time_for_every_shape_and_motion(tmp_p
     fresh coal objects and ``coal.distance`` per sample (bit for bit) for every shape, static
     and moving (a moving half-space takes coal.distance on its plane of the sample), with the
     crane passing through them (GJK and EPA) and samples that are not finite."""
-    text = Path(STATIC).read_text().split("obstacles:")[0] + """obstacles:
+    prob = static_with(tmp_path, "every_shape", """
   d_safe: 0.1
   ground: {z: 0.0}
   spheres:
@@ -319,10 +329,7 @@ def test_verification_equals_coal_one_at_a_time_for_every_shape_and_motion(tmp_p
   half_spaces:
     - {point: [0.0, 12.0, 0.0], normal: [0.0, -1.0, 0.1]}
     - {point: [-9.0, 0.0, 0.0], normal: [1.0, 0.0, 0.0], velocity: [0.6, 0.0, 0.0]}
-bounds:""" + Path(STATIC).read_text().split("\nbounds:")[1]
-    path = tmp_path / "every_shape.yaml"
-    path.write_text(text)
-    prob = build_problem(load_scenario(path))
+""")
     obs = prob.obstacles
     assert {type(o.shape) for o in obs} == {Sphere, Box, VerticalCylinder, HalfSpace}
     assert sum(o.shape.motion.moves for o in obs) == 4
@@ -418,7 +425,7 @@ def test_compiled_coal_loop_equals_coal_from_python_for_every_still_shape(tmp_pa
 
     if not coal_batch.available():
         pytest.skip("no C++ compiler or coal headers: verify asks coal from Python")
-    text = Path(STATIC).read_text().split("obstacles:")[0] + """obstacles:
+    prob = static_with(tmp_path, "still_shapes", """
   d_safe: 0.1
   ground: {z: 0.0}
   spheres:
@@ -429,10 +436,7 @@ def test_compiled_coal_loop_equals_coal_from_python_for_every_still_shape(tmp_pa
     - {center: [2.0, 9.3, 4.0], radius: 0.7, height: 3.0}
   half_spaces:
     - {point: [0.0, 12.0, 0.0], normal: [0.0, -1.0, 0.1]}
-bounds:""" + Path(STATIC).read_text().split("\nbounds:")[1]
-    path = tmp_path / "still_shapes.yaml"
-    path.write_text(text)
-    prob = build_problem(load_scenario(path))
+""")
     obs = prob.obstacles
     assert {type(o.shape) for o in obs} == {Sphere, Box, VerticalCylinder, HalfSpace}
     assert not any(o.shape.motion.moves for o in obs)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import fd_jacobian
 
 from kbplan.crane.model import foh_step_functions, step_functions
 from kbplan.errors import ScenarioError
@@ -33,15 +34,6 @@ def rate_data(horizon: float = 1.0, integrator: str = "euler", **task) -> dict:
         "weights": {"R_rate": 1e-4},
         "barrier": {"schedule": "shrink"},
     }
-
-
-def fd_jacobian(f, z, eps):
-    cols = []
-    for i in range(len(z)):
-        e = np.zeros(len(z))
-        e[i] = eps
-        cols.append((np.asarray(f(z + e)).ravel() - np.asarray(f(z - e)).ravel()) / (2 * eps))
-    return np.array(cols).T
 
 
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])

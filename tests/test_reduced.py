@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import fd_jacobian
 
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import (
@@ -27,15 +28,6 @@ from kbplan.ocp.scenario import load_scenario
 
 EXECUTABLE = "scenarios/static_obstacles_executable.yaml"
 IDX = list(sym.Q_INDEPENDENT)
-
-
-def fd_jacobian(f, z, eps):
-    cols = []
-    for i in range(len(z)):
-        e = np.zeros(len(z))
-        e[i] = eps
-        cols.append((np.asarray(f(z + e)).ravel() - np.asarray(f(z - e)).ravel()) / (2 * eps))
-    return np.array(cols).T
 
 
 def random_reduced_states(model, rng, n):
