@@ -254,7 +254,9 @@ def executable() -> None:
     run = runs.results[0]
     per_it = summarize([r.solve_time_s / max(r.iterations, 1) for r in runs.results],
                        load=runs.load)
-    print(f"DDP, {prob.scenario.name} (state {prob.nx}, {prob.dynamics_tag}), N = {prob.N}:")
+    threads = prob.scenario.solver.ddp.threads
+    print(f"DDP, {prob.scenario.name} (state {prob.nx}, {prob.dynamics_tag}), N = {prob.N}, "
+          f"{threads} thread(s) for the stages' derivatives:")
     print(f"  {run.status} in {run.iterations} iterations; solve {runs.fmt('s', 4)} "
           f"(target <= 0.1 s); per iteration {per_it.fmt(load=False)}")
     solver = ddp.DDPSolver(prob)
@@ -299,8 +301,9 @@ def _iteration_split(solver: DDPSolver, X: np.ndarray, V: np.ndarray, trials: fl
     t_rec = _timeit(_recursion_only(solver, X, V, w), 20)
     t_fused, t_roll = _pass_times(solver, X, V, w, 20)
     calls = 1e3 * (t_fused.median + trials * t_roll.median)
-    print(f"  per iteration: derivatives {t_deriv.fmt(load=False)}, backward recursion "
-          f"{t_rec.fmt(load=False)} (both in one call {t_fused.fmt(load=False)}), rollout "
+    print(f"  per iteration: derivatives {t_deriv.fmt(load=False)} (one thread), backward "
+          f"recursion {t_rec.fmt(load=False)} (both in one call, as the solver makes it: "
+          f"{t_fused.fmt(load=False)}), rollout "
           f"{t_roll.fmt(load=False)} x {trials:.2f} trials; compiled calls {calls:.2f} ms of "
           f"{per_it_ms:.2f} ms per iteration")
 

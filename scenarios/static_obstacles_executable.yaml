@@ -66,7 +66,10 @@ solver:
   # the same final cost. The whole crane is planned from the start: the payload-only warm
   # start took 50 + 29 iterations (README, speed)
   ddp: {max_iter: 2000, tol: 1.0e-6, line_search: backtracking, reg_init: 1.0e-5,
-        tol_stage: 3.0e-2, max_alpha: 4.0, warm_start: false}
+        tol_stage: 3.0e-2, max_alpha: 4.0, warm_start: false, threads: 2}
+  # threads: the stages' derivatives on both cores (the same numbers on any count): 0.079-
+  # 0.090 s against 0.102-0.116 s per solve, alternated (README, speed). MPC cycles and
+  # sweep workers use one
   ipopt: {formulation: baumgarte, tol: 1.0e-6}
 verify:                        # tracking TV-LQR on the rates (kbplan/sim/lqr.py), 1 ms RK4
   - {name: mass0.9, feedback: track, mass_scale: 0.9}

@@ -680,3 +680,22 @@ def test_cli_says_when_only_an_overrun_fails_the_closed_loop(tmp_path, monkeypat
     found = re.search(r"(\d+) of 15 cycle\(s\) overran the period of 0.1 s",
                       " ".join(r.output.split()))
     assert found and int(found.group(1)) >= 1, r.output
+
+
+def test_controller_solves_on_one_thread_whatever_the_scenario_asks(planned):
+    """The cycles run on one thread by default (a second thread costs more to wake between
+    cycles than it saves, README): a scenario's solver.ddp.threads = 2 reaches the offline
+    solve, not the controller's solvers; MPCSettings.threads sets theirs, within 1 .. 64."""
+    _, run = planned
+    sc = copy.deepcopy(SCENARIO)
+    sc["solver"] = {"ddp": {"threads": 2}}
+    prob = build_problem(scenario_from_data(sc, "<test>"))
+    assert prob.scenario.solver.ddp.threads == 2
+    ctl = Controller(prob, run, MPCSettings(**ZOH))
+    assert {s.threads for s in ctl.solvers.values()} == {1}
+    assert ctl.ddp.reg_max == prob.scenario.solver.ddp.reg_max  # the rest as the scenario's
+    two = Controller(prob, run, MPCSettings(threads=2, **ZOH))
+    assert {s.threads for s in two.solvers.values()} == {2}
+    for bad in (0, 65, True):
+        with pytest.raises(KbplanError, match="threads = .*: allowed 1 .. 64"):
+            MPCSettings(threads=bad).validate(0.1)

@@ -278,21 +278,31 @@ def flaky_case(scenario_yaml: str, backend: str, marks: Path, raise_on: float,
 
 
 def environ_case(scenario_yaml: str, backend: str, marks: Path) -> object:
-    """run_case, noting the worker process's allocator and thread settings in a file."""
+    """run_case, noting the worker process's allocator and thread settings in a file: the
+    environment, and the threads of a DDP solver built on the case (which asks for 2)."""
+    from kbplan.ocp.problem import build_problem
+    from kbplan.ocp.scenario import loads_scenario
+    from kbplan.solvers.ddp import DDPSolver
+
+    solver = DDPSolver(build_problem(loads_scenario(scenario_yaml, "case")))
+    assert solver.settings.threads == 2
     (marks / f"env_{os.getpid()}").write_text(
-        f"{os.environ.get('MALLOC_TRIM_THRESHOLD_', 'unset')} {os.environ.get('OMP_NUM_THREADS')}")
+        f"{os.environ.get('MALLOC_TRIM_THRESHOLD_', 'unset')} {os.environ.get('OMP_NUM_THREADS')}"
+        f" {solver.threads}")
     return run_case(scenario_yaml, backend)
 
 
 def test_workers_keep_glibcs_heap_trimming_and_single_threaded_libraries(tmp_path: Path) -> None:
     """The local workers run without Dask's MALLOC_TRIM_THRESHOLD_ of 64 KiB (glibc then
     returned freed memory after every case's arrays: 2-3 % more CPU per case than the
-    in-process loop), with numeric libraries still on one thread."""
-    p = write_sweep(tmp_path, {"grid": {"task.goal.payload[1]": [8.0, 8.2]}})
+    in-process loop), with numeric libraries still on one thread, and DDP on one thread
+    though the cases ask for two (one single-threaded worker per core)."""
+    p = write_sweep(tmp_path, {"grid": {"task.goal.payload[1]": [8.0, 8.2]},
+                               "set": ["solver.ddp.threads=2"]})
     fn = functools.partial(environ_case, marks=tmp_path)
     run_sweep(load_sweep(p), tmp_path / "out", workers=2, case_function=fn)
     seen = {f.read_text() for f in tmp_path.glob("env_*")}
-    assert seen == {"unset 1"}, seen
+    assert seen == {"unset 1 1"}, seen
 
 
 def test_raising_case_and_dying_workers(tmp_path: Path) -> None:

@@ -311,8 +311,8 @@ class DDPSettings(_Strict):
         "expected one, 0 <= armijo < 1")
     threads: Annotated[int, Field(ge=1, le=64), NOT_BOOL] = Field(
         1, description="threads evaluating the stages' derivatives, 1 .. 64 (the same "
-        "numbers on any count; more than the free cores only costs; the CasADi 3.8 wheel "
-        "ran a thread map serially on the 2-core host measured, README)")
+        "numbers on any count; more than the free cores only costs; MPC cycles and sweep "
+        "workers use one, README)")
     warm_start: bool = Field(
         True, description="with clearance kept for parts beside the payload: solve with the "
         "payload's clearance alone first and start from that solution")

@@ -137,6 +137,11 @@ class MPCSettings:
     fine_substeps: int | None = None  # its integrator steps per interval (None: twice the
     # controller's)
     budget_s: float | None = None  # converge: time budget per cycle (default: 0.8 x period)
+    threads: int = 1  # threads for the stages' derivatives in a cycle (the same numbers on
+    # any count): one, whatever the scenario's solver.ddp.threads. Between two cycles the
+    # plant runs on one core and the other goes idle; waking it costs more than it saves:
+    # on static_obstacles_executable, median cycle 4.2-4.4 ms with one thread, 4.6-5.5 ms
+    # with two (README, "Replanning in the loop")
     max_iter: int = 50  # converge: at most this many iterations per cycle
     mass_scale: float = 1.0
     cable_scale: float = 1.0
@@ -194,6 +199,8 @@ class MPCSettings:
             raise KbplanError(f"fine_nodes = {self.fine_nodes}: allowed >= 0")
         if self.max_iter < 1:
             raise KbplanError(f"max_iter = {self.max_iter}: allowed >= 1")
+        if isinstance(self.threads, bool) or not 1 <= self.threads <= 64:
+            raise KbplanError(f"threads = {self.threads!r}: allowed 1 .. 64")
         if self.budget_s is not None and not self.budget_s > 0:
             raise KbplanError(f"budget = {self.budget_s!r} s: allowed > 0")
         for g in self.gusts:
@@ -459,13 +466,13 @@ class Controller:
         sc = problem.scenario
         N = problem.N
         self.N = N
-        self.ddp = sc.solver.ddp
+        self.ddp = sc.solver.ddp.model_copy(update={"threads": settings.threads})
         sizes = range(2, N + 1) if settings.horizon == "shrink" else (N,)
         # the finer model (``fine``, the same problem on more integrator steps) plans the
         # horizons of at most fine_nodes nodes: built and compiled here, once
         self.fine_nodes = settings.fine_nodes if fine is not None else 0
         self.solvers = {n: DDPSolver((problem if fine is None or n > self.fine_nodes
-                                      else fine).with_horizon(n)) for n in sizes}
+                                      else fine).with_horizon(n), self.ddp) for n in sizes}
         self.m = int(round(settings.period / problem.dt))  # nodes per period
         omega, delta = final_barrier(sc)
         w = problem.with_barrier(omega, delta)

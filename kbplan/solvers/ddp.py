@@ -461,6 +461,11 @@ class _State:
     trials: int = 0
 
 
+#: at most this many threads for a solve's stage derivatives in this process, whatever
+#: solver.ddp.threads asks (None: no cap). A sweep's worker sets 1 (kbplan/sweep/_plugin.py)
+MAX_THREADS: int | None = None
+
+
 class DDPSolver:
     """DDP on one Problem. Holds compiled, horizon-mapped functions; no per-solve state.
 
@@ -476,7 +481,9 @@ class DDPSolver:
         self.barrier = barrier if barrier is not None else prob.scenario.barrier
         self.N = prob.N
         self._scale = prob.v_scale
-        self._backward = _iteration_function(prob, self.settings.threads)
+        self.threads = self.settings.threads if MAX_THREADS is None else min(
+            self.settings.threads, MAX_THREADS)
+        self._backward = _iteration_function(prob, self.threads)
         self._roll = _rollout_function(prob)
 
     # ----------------------------------------------------------------------------------------

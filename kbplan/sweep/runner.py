@@ -142,9 +142,9 @@ def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     finally:
         if main:
             signal.signal(signal.SIGINT, previous)
-    from kbplan.sweep._plugin import IgnoreSigint
+    from kbplan.sweep._plugin import WorkerSetup
 
-    client.register_plugin(IgnoreSigint(), name="kbplan-ignore-sigint")
+    client.register_plugin(WorkerSetup(), name="kbplan-worker-setup")
     return client, cluster
 
 
