@@ -56,6 +56,7 @@ from kbplan.solvers.ddp import (
     DDPSolver,
     Iterate,
     NotPositiveDefinite,
+    _Buffered,
     last_stage,
     reg_after_step,
     reg_increase,
@@ -1075,11 +1076,11 @@ def _predict_many(x: np.ndarray, cmds: np.ndarray, h: float, step, ps: list[np.n
             j = k
     else:
         cmds = cmds[:-1]
+        # the runs of equal commands: where a command differs from the one before it
+        starts = [*np.flatnonzero(np.any(cmds[1:] != cmds[:-1], axis=1)) + 1,
+                  len(cmds)] if len(cmds) else []
         j = 0
-        while j < len(cmds):
-            k = j + 1
-            while k < len(cmds) and np.array_equal(cmds[k], cmds[j]):
-                k += 1
+        for k in starts:
             n = max(1, math.ceil((k - j) * h / PREDICT_STEP - 1e-9))
             ua += [cmds[j]] * n
             hs += [(k - j) * h / n] * n
@@ -1087,12 +1088,29 @@ def _predict_many(x: np.ndarray, cmds: np.ndarray, h: float, step, ps: list[np.n
         ub = ua
     if not hs:
         return [x for _ in ps]
-    c = np.empty((1 + len(xi), len(hs)))
-    c[0] = hs
-    c[1:] = np.asarray(xi, dtype=float)[:, None]
     n = len(hs)
+    # zero-copy buffers take each matrix transposed (column-major): one row per step
+    c = np.empty((n, 1 + len(xi)))
+    c[:, 0] = hs
+    c[:, 1:] = np.asarray(xi, dtype=float)[None, :]
     # the chain maps p over its n steps too: each vector repeated n times, then the next
-    P = np.column_stack([np.asarray(q, dtype=float) for q in ps for _ in range(n)])
-    Xs = np.asarray(mapped(accumulated(step, n), len(ps))(x, np.asarray(ua).T,
-                                                          np.asarray(ub).T, P, c))
-    return [Xs[:, (i + 1) * n - 1].copy() for i in range(len(ps))]
+    P = np.repeat(np.asarray(ps, dtype=float), n, axis=0)
+    chain = _chain(step, n, len(ps))
+    k = len(ps)  # every input for each vector (a generic call repeats them itself)
+    chain(np.tile(np.asarray(x, dtype=float), (k, 1)), np.tile(np.asarray(ua, dtype=float),
+          (k, 1)), np.tile(np.asarray(ub, dtype=float), (k, 1)), P, np.tile(c, (k, 1)))
+    Xs = chain.out[0]  # (n k, nx): row j the state after step j (of its vector's chain)
+    return [Xs[(i + 1) * n - 1].copy() for i in range(len(ps))]
+
+
+_CHAINS: dict[tuple[int, int, int], tuple[object, _Buffered]] = {}
+
+
+def _chain(step, n: int, k: int) -> _Buffered:  # noqa: ANN001  (a CasADi Function)
+    """``step`` chained n times and mapped over k parameter vectors, in zero-copy buffers
+    (a generic CasADi call converts every argument: 0.35 of 0.68 ms for 2 x 10 RK4 steps),
+    built once per step function, n and k in this process."""
+    key = (id(step), n, k)
+    if key not in _CHAINS:  # the step is kept with it, so its id is not reused
+        _CHAINS[key] = (step, _Buffered(mapped(accumulated(step, n), k)))
+    return _CHAINS[key][1]
