@@ -364,23 +364,32 @@ def ipopt_beside(ddp_static: float = 0.0) -> None:
               f"{ratio.fmt('x', 0, load=False)}")
 
 
-def mpc_timing(path: str = STATIC) -> None:
+def mpc_timing() -> None:
+    """The closed loop's cycle times: Sec. 4.2 with RK4 (both horizons), then the executable
+    scenario as `kbplan mpc` runs it (shrinking horizon, its own model and cost)."""
+    _mpc_timing(STATIC, ["task.integrator=rk4"], ("shrink", "recede"))
+    _mpc_timing(EXECUTABLE, [], ("shrink",))
+
+
+def _mpc_timing(path: str, overrides: list[str], horizons: tuple[str, ...]) -> None:
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import load_scenario
     from kbplan.sim.mpc import MPCSettings, run_mpc
     from kbplan.solvers import ddp
 
-    sc = load_scenario(path, ["task.integrator=rk4"])
+    sc = load_scenario(path, overrides)
     prob = build_problem(sc)
     offs = repeat(lambda: ddp.solve(prob), key=lambda r: r.solve_time_s)
     offline = offs.results[0]
     offline.name = "ddp"
     per_it = summarize([r.solve_time_s / max(r.iterations, 1) for r in offs.results],
                        load=offs.load)
-    print(f"replanning in the loop, {sc.name} with RK4, rti, period 0.1 s ({load_line()}):")
+    print(f"replanning in the loop, {sc.name} ({prob.dynamics_tag}, state {prob.nx}), rti, "
+          f"period 0.1 s ({load_line()}):")
     print(f"  offline DDP solve: {offs.fmt('s', 3)} ({offline.iterations} iterations, "
-          f"{per_it.fmt(load=False)} each)")
-    for horizon in ("shrink", "recede"):
+          f"{per_it.fmt(load=False)} each, {sc.solver.ddp.threads} thread(s); the cycles run on "
+          "one)")
+    for horizon in horizons:
         runs = repeat(lambda h=horizon: run_mpc(prob, offline, MPCSettings(horizon=h)),
                       key=lambda m: m.timing()["solve_time_median_s"])
         tms = [m.timing() for m in runs.results]
