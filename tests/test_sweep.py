@@ -328,6 +328,21 @@ def test_raising_case_and_dying_workers(tmp_path: Path) -> None:
         assert df.loc[g, "exit_class"] == "solved" and (out / df.loc[g, "file"]).is_file()
 
 
+def test_a_case_waiting_behind_a_killer_is_not_lost(tmp_path: Path) -> None:
+    """One worker, two cases on it at a time (the next waits behind the running one): the
+    first kills its worker process every time, so the scheduler counts both deaths against
+    the waiting case too; it never began, so it is submitted again and solved, and only the
+    killer is lost (it began twice: retried once)."""
+    p = write_sweep(tmp_path, {"grid": {"task.goal.payload[1]": [8.4, 8.0]}})
+    out = tmp_path / "out"
+    fn = functools.partial(flaky_case, marks=tmp_path, raise_on=-1.0, die_once_on=-1.0,
+                           die_always_on=8.4)
+    run_sweep(load_sweep(p), out, workers=1, case_function=fn)
+    df = read_table(out).set_index("task.goal.payload[1]")
+    assert df.loc[8.4, "exit_class"] == "lost" and "retried once" in df.loc[8.4, "error"]
+    assert df.loc[8.0, "exit_class"] == "solved" and (out / df.loc[8.0, "file"]).is_file()
+
+
 @pytest.mark.slow
 def test_ctrl_c_keeps_finished_cases_and_resume_finishes(tmp_path: Path) -> None:
     # every goal valid on the default crane (from y = 8.8 m it cannot hold the payload at rest)

@@ -21,6 +21,7 @@ import shutil
 import signal
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -120,10 +121,13 @@ def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        # one case at a time per worker (saturation 1.0): when a worker dies, only the case it
-        # was running counts as a failure of that case (dask counts every case assigned to it)
-        # and no statistical profiler sampling the case's thread every 10 ms (measured: the
-        # worker spent 16% more CPU time per case than the same function in this process)
+        # two cases per worker (saturation 2.0): the next one waits on the worker, so no
+        # worker idles while the scheduler answers (3-4 ms per case at saturation 1.0; the
+        # sweep bench: 1.80x against 1.76x the loop, 62 cases, 3 alternations); a case that
+        # waited on a worker that died is submitted again (_run_on_dask), so only the case it
+        # was running counts the death; no statistical profiler sampling the case's thread
+        # every 10 ms (measured: the worker spent 16% more CPU time per case than the same
+        # function in this process)
         # and glibc left to its own heap trimming (Dask's nanny sets MALLOC_TRIM_THRESHOLD_ to
         # 64 KiB, which returns freed memory to the system after every case's arrays: a
         # worker's CPU per goal_grid case 88 / 87 ms without it against 89 / 91 ms with it,
@@ -133,7 +137,7 @@ def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
                                                     {}).items()
                    if k != "MALLOC_TRIM_THRESHOLD_"}
         with dask.config.set({"distributed.scheduler.allowed-failures": 1,
-                              "distributed.scheduler.worker-saturation": 1.0,
+                              "distributed.scheduler.worker-saturation": 2.0,
                               "distributed.worker.profile.enabled": False,
                               "distributed.nanny.pre-spawn-environ": environ}):
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
@@ -289,6 +293,23 @@ class _AtomicRows:
             self.previous = None
 
 
+#: the event topic of a case's start on a worker (``_note_start``)
+STARTED = "kbplan-case-started"
+#: at most this many submissions of one case (its own retry by the scheduler apart)
+MAX_SUBMISSIONS = 4
+
+
+def _note_start(case_function: Callable[[str, str], CaseOutcome], scenario_yaml: str,
+                backend: str) -> CaseOutcome:
+    """On a worker: tell the scheduler this case begins (event ``STARTED`` with the task's
+    key), then run it."""
+    from distributed import get_worker
+
+    worker = get_worker()
+    worker.log_event(STARTED, worker.get_current_task())
+    return case_function(scenario_yaml, backend)
+
+
 def _run_on_dask(client: Any, runnable: list[tuple[Case, str]],
                  case_function: Callable[[str, str], CaseOutcome],
                  record: Callable[[Case, str, CaseOutcome | None, dict], None],
@@ -303,13 +324,29 @@ def _run_on_dask(client: Any, runnable: list[tuple[Case, str]],
         from distributed.scheduler import KilledWorker
 
     by_key: dict[str, tuple[Case, str]] = {}
-    futures = []
-    for c, b in runnable:
-        key = f"kbplan-case-{c.hash}-{b}"
+    keys_of: dict[tuple[str, str], list[str]] = {}  # a case's keys: the first, resubmissions
+    futures: list[Any] = []
+    run_id = uuid.uuid4().hex[:8]  # this run's keys: events of an earlier run do not count
+
+    def submit(c: Case, b: str) -> Any:
+        keys = keys_of.setdefault((c.hash, b), [])
+        key = f"kbplan-case-{c.hash}-{b}-{run_id}" + (f"-again{len(keys)}" if keys else "")
+        keys.append(key)
         by_key[key] = (c, b)
-        futures.append(client.submit(case_function, c.scenario_yaml, b, key=key))
+        fut = client.submit(_note_start, case_function, c.scenario_yaml, b, key=key)
+        futures.append(fut)
+        return fut
+
+    for c, b in runnable:
+        submit(c, b)
     counts.started = time.perf_counter()
     handled: set[str] = set()
+    ac = as_completed(list(futures))
+
+    def starts(c: Case, b: str) -> int:
+        """How often a worker began this case (``_note_start``'s events, every key of it)."""
+        mine = set(keys_of[(c.hash, b)])
+        return sum(1 for _, k in client.get_events(STARTED) if k in mine)
 
     def handle(fut: Any) -> None:
         handled.add(fut.key)
@@ -319,6 +356,12 @@ def _run_on_dask(client: Any, runnable: list[tuple[Case, str]],
         except FutureCancelledError:
             return
         except KilledWorker:
+            # the scheduler counts a death against every case assigned to the worker, the one
+            # waiting behind the running one too (two per worker: no idle gap between cases);
+            # a case that had not begun twice is submitted again, up to MAX_SUBMISSIONS
+            if starts(c, b) < 2 and len(keys_of[(c.hash, b)]) < MAX_SUBMISSIONS:
+                ac.add(submit(c, b))
+                return
             record(c, b, None, {"exit_class": "lost", "error": "the worker died while running "
                                 "this case, twice (it was retried once)"})
             return
@@ -328,7 +371,7 @@ def _run_on_dask(client: Any, runnable: list[tuple[Case, str]],
         record(c, b, o, o.row)
 
     try:
-        for fut in as_completed(futures):
+        for fut in ac:
             handle(fut)
     except KeyboardInterrupt:
         # keep whatever has finished; cancel the rest
