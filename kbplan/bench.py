@@ -417,9 +417,10 @@ def planned_rows(rows: Iterable[dict]) -> list[dict]:
     return [r for r in rows if r.get("exit_class") in PLANNED]
 
 
-def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
+def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int | None = None,
                      workers: int = 2) -> None:
-    """The first ``n`` cases of a sweep: an in-process loop of the case function against
+    """The first ``n`` cases of a sweep (default: all 62 valid ones of goal_grid; fewer leave
+    the start and the last case a larger share): an in-process loop of the case function against
     ``kbplan sweep`` on a LocalCluster (both after warm-up; the cluster's start-up apart),
     alternated ``REPEATS`` times so that a change of load hits both alike."""
     import csv
@@ -429,8 +430,9 @@ def sweep_throughput(path: str = "scenarios/sweeps/goal_grid.yaml", n: int = 30,
     from kbplan.sweep.case import warm_case
 
     sw = load_sweep(path)
-    sw = dataclasses.replace(sw, cases=sw.valid[:n])
-    print(f"sweep: the first {len(sw.cases)} cases of {path} ({load_line()})")
+    sw = dataclasses.replace(sw, cases=sw.valid[:n])  # every valid case by default
+    what = "every valid case" if n is None or n >= len(sw.valid) else "the first"
+    print(f"sweep: {what} ({len(sw.cases)}) of {path} ({load_line()})")
     warm_case(sw.cases[0].scenario_yaml, sw.backends[0])
 
     cpu_loop: list[float] = []  # CPU time per case of each loop
