@@ -694,6 +694,9 @@ def mpc(
     estimate_mass: Annotated[bool, typer.Option(
         "--estimate-mass/--no-estimate-mass", help="Estimate the payload mass online from the "
         "measured motion and plan with it.")] = True,
+    recover: Annotated[bool, typer.Option(
+        "--recover/--no-recover", help="rti: a cycle whose plan leaves the planned bounds "
+        "(worst row violation above 0.1) iterates on within the budget.")] = True,
     substeps: Annotated[int | None, typer.Option(
         "--substeps", help="Integrator steps per plan interval of the controller's model "
         "(default the scenario's task.substeps).")] = None,
@@ -741,7 +744,8 @@ def mpc(
             gusts=[d for d in dist if isinstance(d, Gust)],
             spheres=[d for d in dist if not isinstance(d, Gust)], noise_q=nq, noise_qd=nqd,
             seed=seed, sway_margin_deg=sway_margin, clearance_margin_m=clearance_margin,
-            estimate_mass=estimate_mass, substeps=substeps, fine_nodes=fine_nodes,
+            estimate_mass=estimate_mass, recover=recover, substeps=substeps,
+            fine_nodes=fine_nodes,
             fine_substeps=fine_substeps, predict_s=predict,
             replan_cycles=replan_cycles, name=name or "")
         settings.validate(sc.task.dt)

@@ -255,7 +255,8 @@ def test_appearing_sphere_is_avoided_by_the_whole_crane(planned):
     kept d_safe away from every part of the crane at every 1 ms sample (coal, the sphere at
     its true position): the controller replans from several starts when it appears. The same
     sphere never seen hits the crane, and seen but without the multi-start replanning (one
-    DDP iteration per cycle) it is not kept d_safe away either: the test has teeth."""
+    DDP iteration per cycle, no recovery) it is not kept d_safe away either: the test has
+    teeth."""
     problem, run = planned
     target = run.payload[8]
     d_safe = problem.scenario.obstacles.d_safe
@@ -274,8 +275,12 @@ def test_appearing_sphere_is_avoided_by_the_whole_crane(planned):
     statuses = [c.status for c in m.cycles]
     assert statuses[4] in ("replan", "hold", "unsafe") and "replan" in statuses
     assert m.sim.metrics["replan_cycles"] == statuses.count("replan")
-    one = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)], replan_cycles=0, **ZOH))
+    one = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)], replan_cycles=0,
+                                            recover=False, **ZOH))
     assert _least_part_clearance(one) < d_safe
+    # one iteration per cycle, but iterating on while a plan leaves its bounds: clear too
+    rec = run_mpc(problem, run, MPCSettings(spheres=[sphere(0.4)], replan_cycles=0, **ZOH))
+    assert _least_part_clearance(rec) >= d_safe and "recover" in [c.status for c in rec.cycles]
     blind = run_mpc(problem, run, MPCSettings(spheres=[sphere(99.0)], **ZOH))
     assert _least_part_clearance(blind) < 0
     assert any("moving 1" in v and "inside it" in v for v in blind.sim.violations)
@@ -699,3 +704,23 @@ def test_controller_solves_on_one_thread_whatever_the_scenario_asks(planned):
     for bad in (0, 65, True):
         with pytest.raises(KbplanError, match="threads = .*: allowed 1 .. 64"):
             MPCSettings(threads=bad).validate(0.1)
+
+
+def test_rti_iterates_on_when_one_iteration_leaves_the_bounds(planned):
+    """rti with recovery (default): a cycle whose one-iteration plan leaves the planned
+    bounds by more than recover_tol iterates on within its budget (status recover). Here the
+    payload is twice as heavy as planned: the third cycle recovers; every cycle before it is
+    the same as without recovery, and the recovered plan costs less than the one-iteration
+    plan of the same cycle from the same state (each accepted step lowers the cost)."""
+    problem, run = planned
+    on = run_mpc(problem, run, MPCSettings(mass_scale=2.0, **ZOH))
+    off = run_mpc(problem, run, MPCSettings(mass_scale=2.0, recover=False, **ZOH))
+    assert all(c.iterations == 1 and c.status != "recover" for c in off.cycles)
+    rec = [i for i, c in enumerate(on.cycles) if c.status == "recover"]
+    assert rec and all(on.cycles[i].iterations > 1 for i in rec)
+    first = rec[0]
+    for a, b in zip(on.cycles[:first + 1], off.cycles[:first + 1], strict=True):
+        assert np.array_equal(a.x_measured, b.x_measured)
+    assert all(a.cost == b.cost for a, b in zip(on.cycles[:first], off.cycles[:first],
+                                                 strict=True))
+    assert on.cycles[first].cost < off.cycles[first].cost

@@ -130,6 +130,10 @@ class MPCSettings:
     feasible_tol: float = 0.02  # a plan whose worst normalized row violation is at most this
     # (the relaxed barrier's slack) counts as feasible
     estimate_mass: bool = True  # estimate the payload mass from the measured motion
+    recover: bool = True  # rti: a cycle whose plan leaves the planned bounds by more than
+    # recover_tol (the worst normalized row violation) iterates on (as converge does) within
+    # its budget
+    recover_tol: float = 0.1
     estimate_gain: float = 0.5  # the estimate moves this fraction to each cycle's fit
     substeps: int | None = None  # integrator steps per plan interval of the controller's
     # model (None: the scenario's task.substeps)
@@ -242,7 +246,7 @@ class Cycle:
     t_plan: float  # time of the plan's node 0 (t + delay), s
     solve_time_s: float  # measured: measurement to command
     iterations: int
-    status: str  # step | no_step | indefinite | converged | budget | max_iter | overrun
+    status: str  # step | no_step | indefinite | converged | budget | max_iter | recover | overrun
     overrun: bool
     cost: float  # the plan's cost with barrier terms
     x_measured: np.ndarray
@@ -916,6 +920,16 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
             replan_left -= 1
         else:
             plan, Kf, its, status = ctl.cycle(zs, t_plan, w, deadline)
+            if s.mode == "rti" and s.recover and plan is not None and \
+                    plan.metrics[2] > s.recover_tol and not deadline():
+                # one iteration left a plan outside the planned bounds (a payload heavier
+                # than the margins allow for, a late gust): iterate on within the budget
+                solver = ctl.solvers[len(plan.V)] if len(plan.V) in ctl.solvers else None
+                if solver is not None:
+                    plan, Kf, more, status = ctl.iterate(solver, plan, Kf, w, deadline,
+                                                         "converge")
+                    its += more
+                    status = "recover" if more else status
         elapsed = clock() - t_start
         overrun = elapsed > s.period
         unsafe_plan = bool(seen) and plan is not None and plan.metrics[2] > s.feasible_tol
