@@ -694,6 +694,9 @@ def mpc(
     estimate_mass: Annotated[bool, typer.Option(
         "--estimate-mass/--no-estimate-mass", help="Estimate the payload mass online from the "
         "measured motion and plan with it.")] = True,
+    estimate_cable: Annotated[bool, typer.Option(
+        "--estimate-cable/--no-estimate-cable", help="Estimate the cable length online too "
+        "(from the sway) and plan to the goal's rest state for it.")] = False,
     recover: Annotated[bool, typer.Option(
         "--recover/--no-recover", help="rti: a cycle whose plan leaves the planned bounds "
         "(worst row violation above 0.1) iterates on within the budget.")] = True,
@@ -744,7 +747,8 @@ def mpc(
             gusts=[d for d in dist if isinstance(d, Gust)],
             spheres=[d for d in dist if not isinstance(d, Gust)], noise_q=nq, noise_qd=nqd,
             seed=seed, sway_margin_deg=sway_margin, clearance_margin_m=clearance_margin,
-            estimate_mass=estimate_mass, recover=recover, substeps=substeps,
+            estimate_mass=estimate_mass, estimate_cable=estimate_cable, recover=recover,
+            substeps=substeps,
             fine_nodes=fine_nodes,
             fine_substeps=fine_substeps, predict_s=predict,
             replan_cycles=replan_cycles, name=name or "")

@@ -21,6 +21,7 @@ from typer.testing import CliRunner
 
 from kbplan.cli import app
 from kbplan.crane import symbolic as sym
+from kbplan.crane.params import PARAM_INDEX
 from kbplan.errors import KbplanError
 from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import scenario_from_data
@@ -442,7 +443,6 @@ def test_prediction_chain_equals_step_by_step(planned):
         x = np.asarray(step(x, ramp[j], ramp[j + 10], p, np.r_[10 * h, xi])).ravel()
     np.testing.assert_array_equal(_predict(x0, ramp, h, step, p, xi, foh=True), x)
     # the mass fit's two predictions in one mapped call: each bit for bit its own call
-    from kbplan.crane.params import PARAM_INDEX
     from kbplan.sim.mpc import _predict_many
 
     q = np.array(p, dtype=float)
@@ -724,3 +724,36 @@ def test_rti_iterates_on_when_one_iteration_leaves_the_bounds(planned):
     assert all(a.cost == b.cost for a, b in zip(on.cycles[:first], off.cycles[:first],
                                                  strict=True))
     assert on.cycles[first].cost < off.cycles[first].cost
+
+
+def test_cable_length_estimate_plans_to_the_goal_for_the_measured_cable(planned):
+    """--estimate-cable: the controller fits the cable length to the measured sway (2 % of
+    the nominal per cycle at most) and plans to the rest state that puts the payload at the
+    goal with that cable: with a cable 15 % longer than planned the estimate ends within 2 %
+    of the truth and the payload nearer the goal than without it (without it the payload
+    hangs the cable's difference too low)."""
+    problem, run = planned
+    kw = {"cable_scale": 1.15, **ZOH}
+    on = run_mpc(problem, run, MPCSettings(estimate_cable=True, **kw))
+    off = run_mpc(problem, run, MPCSettings(**kw))
+    true = on.sim.metrics["cable_true_m"]
+    assert abs(on.sim.metrics["cable_estimate_final_m"] - true) < 0.02 * true
+    assert "cable_estimate_final_m" not in off.sim.metrics
+    # the short test horizon ends short of the goal anyway (goal_tolerance 0.5 m), and the
+    # estimate needs 8 of its 15 cycles to get there: it removes a third of the cable's
+    # 0.3 m difference from the miss (0.105 m measured), asserted: a quarter
+    gain = off.sim.metrics["terminal_error_m"] - on.sim.metrics["terminal_error_m"]
+    assert gain > 0.25 * (true - true / 1.15)
+    # a length with which no rest state reaches the goal is not taken (on a copy of the
+    # crane, as run_mpc makes one: the fixture's stays as it is)
+    own = problem.with_horizon(problem.N)
+    own.model = copy.copy(own.model)
+    own.model.p = own.model.p.copy()
+    ctl = Controller(own, run, MPCSettings(**ZOH))
+    w, xg = ctl.w.copy(), ctl.xg.copy()
+    assert not ctl.set_cable(50.0)
+    assert np.array_equal(ctl.w, w) and np.array_equal(ctl.xg, xg)
+    length = 1.1 * problem.model.p[PARAM_INDEX["payload.cable_length"]]
+    assert ctl.set_cable(length) and not np.array_equal(ctl.xg, xg)
+    # the new goal state holds the payload at the goal with the new cable
+    assert np.allclose(own.model.payload_position(ctl.xg[:10]), problem.scenario.task.goal.payload)

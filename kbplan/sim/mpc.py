@@ -38,11 +38,11 @@ import numpy as np
 from kbplan.codegen import accumulated, mapped
 from kbplan.crane import symbolic as sym
 from kbplan.crane.params import PARAM_INDEX
-from kbplan.errors import KbplanError
+from kbplan.errors import KbplanError, UnreachableError
 from kbplan.ocp.constraints import Obstacle, SwayBound, rate_limits
 from kbplan.ocp.evaluate import Run, hard_violations
 from kbplan.ocp.problem import Problem, build_problem
-from kbplan.ocp.scenario import Scenario
+from kbplan.ocp.scenario import Scenario, pose_state
 from kbplan.ocp.verify import verify
 from kbplan.sim.execute import (
     Simulation,
@@ -68,6 +68,7 @@ from kbplan.solvers.ddp import (
 MODES = ("rti", "converge")
 HORIZONS = ("shrink", "recede")
 PREDICT_STEP = 0.01  # s, the RK4 step of the delay prediction
+CABLE_STEP = 0.02  # the cable estimate moves at most this fraction of the nominal per cycle
 REPLAN_MARGIN = 0.15  # a multi-start cycle leaves this fraction of the period unused (an
 # iteration's time varies with the machine's load: the period must not be overrun)
 PARK = np.array([0.0, 0.0, -1.0e4])  # where a sphere the planner does not know yet sits in w
@@ -135,6 +136,8 @@ class MPCSettings:
     # its budget
     recover_tol: float = 0.1
     estimate_gain: float = 0.5  # the estimate moves this fraction to each cycle's fit
+    estimate_cable: bool = False  # estimate the cable length too (and plan to the goal's
+    # rest state for it: the payload's goal is a position)
     substeps: int | None = None  # integrator steps per plan interval of the controller's
     # model (None: the scenario's task.substeps)
     fine_nodes: int = 10  # horizons of at most this many nodes are planned on a finer model
@@ -498,6 +501,7 @@ class Controller:
                 tight = math.radians(tight_deg)
                 w[L.slots[f"c{i}"]] = [v for _ in c.indices for v in (-tight, tight)]
         self.w = w
+        self.xg = problem.xg.copy()  # the goal's rest state on the controller's crane
         # the obstacles' slots of w, in obstacle order: the shape's numbers (a sphere: centre,
         # radius and, when it may move, its velocity); the part radii follow
         self.obs_slots = [slice(L.slots[f"c{i}"].start,
@@ -785,7 +789,31 @@ class Controller:
         m = self.prob.model
         m.p[PARAM_INDEX["payload.mass"]] = mass
         self.w[self.prob.layout.slots["p"]] = m.p
-        self._goal_forces(self.w, self.prob.xg)
+        self._goal_forces(self.w, self.xg)
+
+    def set_cable(self, length: float) -> bool:
+        """Plan with cable length ``length`` (m): the model's parameter, w's copy, and the
+        goal: the rest state that puts the payload at the scenario's goal position with this
+        cable (inverse kinematics, ``pose_state``; the boom tip is the payload's position
+        raised by the cable, so the model's own cable length is kept and the payload goal
+        raised by the difference) and its holding forces. A goal given as joints stays. False
+        (and nothing changed) when no rest state reaches the goal with this cable."""
+        m, L = self.prob.model, self.prob.layout
+        goal = self.prob.scenario.task.goal
+        if goal.payload is not None:
+            px, py, pz = goal.payload
+            tip = goal.model_copy(update={
+                "payload": [px, py, pz + length - m.crane.payload.cable_length]})
+            try:
+                xg = pose_state(m, tip)
+            except UnreachableError:  # no rest state reaches the goal with it: not taken
+                return False
+            self.xg = xg
+            self.w[L.slots["xd"]] = xg
+        m.p[PARAM_INDEX["payload.cable_length"]] = length
+        self.w[L.slots["p"]] = m.p
+        self._goal_forces(self.w, self.xg)
+        return True
 
     def accept(self, t_plan: float, plan: Iterate, Kf: np.ndarray) -> None:
         self.plan = (t_plan, plan.X, plan.V, Kf)
@@ -845,6 +873,8 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
     p_nom = mprob.model.p  # the controller's model: nominal, then its mass estimate
     i_mass = PARAM_INDEX["payload.mass"]
     mass_nom = float(p_nom[i_mass])
+    i_cable = PARAM_INDEX["payload.cable_length"]
+    cable_nom = float(p_nom[i_cable])
     x_prev: np.ndarray | None = None
     c_fine = np.array([h, *mprob.model.xi])
     step_f = plant_step_forced()
@@ -887,6 +917,16 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
             if m_fit is not None:
                 m_new = float(p_nom[i_mass]) + s.estimate_gain * (m_fit - p_nom[i_mass])
                 ctl.set_mass(float(np.clip(m_new, 0.5 * mass_nom, 2.0 * mass_nom)))
+        if s.estimate_cable and x_prev is not None and np.all(np.isfinite(xm)):
+            l_fit = _fit_mass(x_prev, xm, issued[i0 - nP:i0 + 1], h, step_nom, p_nom,
+                              mprob.model.xi, foh, i_cable, sway_only=True)
+            if l_fit is not None:
+                # at most CABLE_STEP of the nominal length per cycle: a force on the payload
+                # the model does not know (a gust) looks like a change of length for a while
+                step = s.estimate_gain * (l_fit - p_nom[i_cable])
+                step = float(np.clip(step, -CABLE_STEP * cable_nom, CABLE_STEP * cable_nom))
+                ctl.set_cable(float(np.clip(p_nom[i_cable] + step, 0.5 * cable_nom,
+                                            2.0 * cable_nom)))
         x_prev = xm
         xs = xm
         if nd and s.compensate_delay:
@@ -1009,6 +1049,9 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
         sim.metrics[f"{st}_cycles"] = float(sum(c.status == st for c in cycles))
     sim.metrics["mass_estimate_final_kg"] = mass_est[-1] if mass_est else mass_nom
     sim.metrics["mass_true_kg"] = mass_nom * s.mass_scale
+    if s.estimate_cable:
+        sim.metrics["cable_estimate_final_m"] = float(p_nom[i_cable])
+        sim.metrics["cable_true_m"] = cable_nom * s.cable_scale
     for cy, m_e in zip(cycles, mass_est, strict=False):
         cy.mass_estimate = m_e
     run.wall_time_s = time.perf_counter() - t_wall
@@ -1044,23 +1087,30 @@ def _judge_whole_crane(truth: Problem, sim: Simulation, t: np.ndarray, X: np.nda
         if str(v) not in seen)
 
 
+#: the sway rates in the state (phi1', phi2'): what the cable length shows in
+SWAY_RATES = slice(18, 20)
+
+
 def _fit_mass(x0: np.ndarray, x1: np.ndarray, cmds: np.ndarray, h: float, step,
               p: np.ndarray, xi: np.ndarray, foh: bool, i_mass: int,
-              rel: float = 0.01) -> float | None:
-    """The payload mass that best explains the measured velocities x1[10:] one period after
-    x0 under the commands applied in between (one Gauss-Newton step from ``p``'s mass on
-    the controller's model, the derivative by a 1 % difference); None when the motion does
-    not tell (a zero derivative)."""
+              rel: float = 0.01, sway_only: bool = False) -> float | None:
+    """The value of parameter ``i_mass`` of ``p`` (the payload mass; with ``sway_only`` the
+    cable length, fitted to the sway rates alone) that best explains the measured velocities
+    x1[10:] one period after x0 under the commands applied in between (one Gauss-Newton step
+    from ``p``'s value on the controller's model, the derivative by a 1 % difference); None
+    when the motion does not tell (the derivative zero, or for the cable below 1e-4 per m:
+    no sway to measure it by)."""
     m = float(p[i_mass])
     q = p.copy()
     q[i_mass] = m * (1 + rel)
-    both = _predict_many(x0, cmds, h, step, [p, q], xi, foh)  # one call for the two masses
-    base = both[0][10:]
-    J = (both[1][10:] - base) / (m * rel)
+    both = _predict_many(x0, cmds, h, step, [p, q], xi, foh)  # one call for the two values
+    rows = SWAY_RATES if sway_only else slice(10, 20)
+    base = both[0][rows]
+    J = (both[1][rows] - base) / (m * rel)
     jj = float(J @ J)
-    if not (np.isfinite(jj) and jj > 1e-18):
+    if not (np.isfinite(jj) and jj > (1e-8 if sway_only else 1e-18)):
         return None
-    return m + float(J @ (x1[10:] - base)) / jj
+    return m + float(J @ (x1[rows] - base)) / jj
 
 
 def _predict(x: np.ndarray, cmds: np.ndarray, h: float, step, p: np.ndarray,
