@@ -8,6 +8,7 @@ import pytest
 
 from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import Barrier, DDPSettings, load_scenario
+from kbplan.solvers import ddp
 from kbplan.solvers.ddp import (
     BACKTRACK_ALPHAS,
     DDPSolver,
@@ -276,3 +277,32 @@ def test_threads_change_no_number() -> None:
     b = two.backward(cur.X, cur.V, prob.w, 1e-3)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     assert a[2:] == b[2:]
+
+
+def _moved(centers: list[list[float]], retry: bool) -> list[str]:
+    """The whole-crane Sec. 4.2 scenario planned directly (no warm start) with its three
+    spheres at ``centers``."""
+    return ["solver.ddp.warm_start=false", f"solver.ddp.retry_warm={str(retry).lower()}",
+            *(f"obstacles.spheres[{i}].center={c}" for i, c in enumerate(centers))]
+
+
+def test_an_infeasible_direct_plan_is_retried_from_the_warm_start() -> None:
+    """retry_warm: with the spheres moved (0.1-0.25 m), the direct solve ends in a plan whose
+    cable passes through sphere 3 (a local minimum of the relaxed barrier); the retry from the
+    payload-only warm start keeps every hard constraint, and its iterations and time are
+    reported with the direct solve's. Where the retry does no better, the direct plan is kept
+    as it was, and the message says so."""
+    path = "scenarios/paper_static_obstacles_whole_crane.yaml"
+    helped = [[0.113, 9.933, 3.0], [-2.219, 8.633, 3.0], [2.015, 9.186, 4.0]]
+    direct = ddp.solve(build_problem(load_scenario(path, _moved(helped, False))))
+    assert not direct.feasible and "cable clearance" in direct.violations[0]
+    retried = ddp.solve(build_problem(load_scenario(path, _moved(helped, True))))
+    assert retried.feasible and "retried from the payload-only warm start" in retried.message
+    assert retried.iterations > direct.iterations
+    assert len(retried.history["cost"]) == retried.iterations + 1  # one row per iteration, + 0
+    assert retried.solve_time_s > direct.solve_time_s
+    kept = [[0.064, 10.138, 3.0], [-1.974, 8.761, 3.0], [2.19, 9.002, 4.0]]
+    a = ddp.solve(build_problem(load_scenario(path, _moved(kept, False))))
+    b = ddp.solve(build_problem(load_scenario(path, _moved(kept, True))))
+    assert not a.feasible and not b.feasible and "did no better" in b.message
+    assert np.array_equal(a.x, b.x) and a.iterations == b.iterations

@@ -316,6 +316,10 @@ class DDPSettings(_Strict):
     warm_start: bool = Field(
         True, description="with clearance kept for parts beside the payload: solve with the "
         "payload's clearance alone first and start from that solution")
+    retry_warm: bool = Field(
+        True, description="with warm_start false: when the plan violates a hard constraint, "
+        "solve again from the payload-only warm start and keep that plan if it keeps every "
+        "hard constraint (or violates fewer)")
     tol_stage: Pos | None = Field(
         None, description="tol of the barrier stages before the last (shrink schedule); "
         "the last stage converges to tol. Unset: tol")

@@ -679,7 +679,10 @@ def solve(problem: Problem, variant: str | None = None,
           progress: Callable[[dict], None] | None = None) -> Run:
     """The DDP backend: ``variant`` is the barrier schedule (``fixed`` | ``shrink``; default the
     scenario's). With clearance kept for parts beside the payload, a payload-only solve
-    warm-starts the full one (unless ``solver.ddp.warm_start`` is false)."""
+    warm-starts the full one (unless ``solver.ddp.warm_start`` is false; then, with
+    ``retry_warm``, only when the direct solve's plan violates a hard constraint: the retry's
+    plan is kept when it keeps every hard constraint or violates fewer, and the reported
+    iterations and solve time are those of both solves)."""
     sc = problem.scenario
     barrier = sc.barrier if variant is None else sc.barrier.model_copy(
         update={"schedule": variant})
@@ -692,6 +695,38 @@ def solve(problem: Problem, variant: str | None = None,
         warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
     setup = problem.setup_time_s + time.perf_counter() - t0
     res = _solve_warm(solver, warm, progress)
+    run = _run_of(problem, res, setup, barrier)
+    if warm is None and problem.whole_crane and sc.solver.ddp.retry_warm and \
+            not run.feasible and res.status != "interrupted":
+        # the direct solve can end in a plan that breaks a bound (a local minimum of the
+        # relaxed barrier): the payload-only warm start finds another (executable scenario,
+        # spheres moved by up to 0.3 m: 59 of 60 plans feasible against 44 of 60, README)
+        t1 = time.perf_counter()
+        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
+        setup += time.perf_counter() - t1
+        again = _solve_warm(solver, warm, progress)
+        first = run.violations[0]
+        if again.status != "interrupted":
+            retry = _run_of(problem, again, setup, barrier)
+            if retry.feasible or len(retry.violations) < len(run.violations):
+                again.iterations += res.iterations
+                again.solve_time_s += res.solve_time_s
+                again.history = {k: res.history[k] + again.history[k][1:]
+                                 for k in again.history}
+                again.message += (f"; retried from the payload-only warm start after "
+                                  f"{res.iterations} iterations of a plan that violated: "
+                                  f"{first}")
+                return _run_of(problem, again, setup, barrier)
+        res.solve_time_s += again.solve_time_s
+        outcome = "was interrupted" if again.status == "interrupted" else "did no better"
+        res.message += (f"; a retry from the payload-only warm start ({again.iterations} "
+                        f"iterations, {again.solve_time_s:.3f} s) {outcome}")
+        return _run_of(problem, res, setup, barrier)
+    return run
+
+
+def _run_of(problem: Problem, res: DDPResult, setup: float, barrier: Barrier) -> Run:
+    """The backend's Run of a DDP result (the plan in physical units, its gains, its checks)."""
     X, U = problem.controls(res.X, res.V)
     gains = None if res.K is None else problem.physical_gains(res.K)
     run = make_run(problem, "ddp", f"baumgarte-{problem.dynamics_tag}", X, U,
