@@ -272,11 +272,11 @@ def _recursion_only(solver: DDPSolver, X: np.ndarray, V: np.ndarray,
     function), on the derivatives at (X, V)."""
     import casadi as ca
 
-    from kbplan.solvers.ddp import _Buffered
+    from kbplan.solvers.ddp import _Buffered, backward_step
 
     D = solver.derivatives(X, V, w)
     N = solver.N
-    step = solver.prob.step_cache["backward"]["ddp_backward_step"]
+    step = backward_step(solver.prob)
 
     def cols(a: np.ndarray) -> np.ndarray:  # (N, r, c) in reverse time -> r x (c N) columns
         return np.hstack(list(a[::-1]))

@@ -331,6 +331,22 @@ def _wrapped(prob: Problem, kind: str, threads: int,
     return _Buffered(remembered("ddp_wrapper", _wrapper_key(prob, kind, threads), build))
 
 
+def backward_step(prob: Problem) -> ca.Function:
+    """The compiled backward step of ``prob``'s planner (independent of N: kept in its step
+    cache, shared by horizon copies). Only the dynamics' structural zeros are used: the cost
+    Hessians stay dense, so one compiled step serves every cost (obstacle count, bounds) of an
+    integrator and hold."""
+    if "backward" not in prob.step_cache:
+        nx, nu = prob.nx, prob.nv
+        sj = prob.step_jac_function
+        patterns = {"A": sj.sparsity_out(1), "B": sj.sparsity_out(2)}
+        tag = "kbplan_ddp_backward" + ("" if nx == sym.NX else f"_nx{nx}")
+        prob.step_cache["backward"] = compiled_once(
+            tag, (prob.dynamics_tag, nx, nu),
+            lambda: [_backward_step_function(patterns, nx, nu)])
+    return prob.step_cache["backward"]["ddp_backward_step"]
+
+
 def _iteration_function(prob: Problem, threads: int = 1) -> _Buffered:
     """``_iteration_casadi`` in its own buffers (the function built once per wrapper key)."""
     return _wrapped(prob, "iteration", threads, lambda: _iteration_casadi(prob, threads))
@@ -347,18 +363,8 @@ def _iteration_casadi(prob: Problem, threads: int = 1) -> ca.Function:
     nx, nu = prob.nx, prob.nv
     scale = ca.DM(prob.v_scale)
     sj, sd = prob.step_jac_function, c["stage_derivs"]
-    # the dynamics' structural zeros only: the cost Hessians stay dense, so one compiled
-    # backward step serves every cost (obstacle count, bounds) of an integrator
-    patterns = {"A": sj.sparsity_out(1), "B": sj.sparsity_out(2)}
     assert all(sd.sparsity_out(i).is_dense() for i in (3, 4, 5))
-    if "backward" not in prob.step_cache:  # independent of N: shared by horizon copies
-        tag = "kbplan_ddp_backward" + ("" if nx == sym.NX else f"_nx{nx}")
-        # the patterns are those of the planner's step: fixed by its integrator and hold
-        prob.step_cache["backward"] = compiled_once(
-            tag, (prob.dynamics_tag, nx, nu),
-            lambda: [_backward_step_function(patterns, nx, nu)])
-    bstep = prob.step_cache["backward"]
-    bw = bstep["ddp_backward_step"].mapaccum("backward", N, 2)
+    bw = backward_step(prob).mapaccum("backward", N, 2)
     Xr = ca.MX.sym("Xr", nx, N)
     Vr = ca.MX.sym("Vr", nu, N)
     xN = ca.MX.sym("xN", nx)
