@@ -243,6 +243,13 @@ def summary_table(result: Result) -> Table:
     return t
 
 
+def _check_group_name(name: str) -> None:
+    """``--name`` of a simulation or closed-loop group: letters, digits, _ . - (or empty: the
+    default name)."""
+    if name and not name.replace("_", "").replace(".", "").replace("-", "").isalnum():
+        raise KbplanError(f"--name {name!r}: letters, digits, _ . - only")
+
+
 #: the names a result file (HDF5) may have
 RESULT_SUFFIXES = (".h5", ".hdf5")
 
@@ -590,9 +597,7 @@ def simulate(
                                cable_scale=cable_scale, delay_s=delay, dt=dt, saturate=saturate,
                                predict=predict, name=name or "")
         settings.validate()
-        if settings.name and not settings.name.replace("_", "").replace(".", "").replace(
-                "-", "").isalnum():
-            raise KbplanError(f"--name {settings.name!r}: letters, digits, _ . - only")
+        _check_group_name(settings.name)
         if out is not None:
             _check_result_name(out)
         check_writable(out or result)
@@ -753,9 +758,7 @@ def mpc(
             fine_substeps=fine_substeps, predict_s=predict,
             replan_cycles=replan_cycles, name=name or "")
         settings.validate(sc.task.dt)
-        if settings.name and not settings.name.replace("_", "").replace(".", "").replace(
-                "-", "").isalnum():
-            raise KbplanError(f"--name {settings.name!r}: letters, digits, _ . - only")
+        _check_group_name(settings.name)
         out, asked = _result_destination(out or Path("results") / sc.name / "mpc.h5", force)
     except KbplanError as err:
         raise _fail(err) from None

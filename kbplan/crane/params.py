@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 import yaml
@@ -27,9 +27,22 @@ def _not_bool(value: object) -> object:
 
 
 NOT_BOOL = BeforeValidator(_not_bool)
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False), NOT_BOOL]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False), NOT_BOOL]
-Real = Annotated[float, Field(allow_inf_nan=False), NOT_BOOL]
+
+
+def Number(**bounds: float) -> Any:  # noqa: N802  (a type, as pydantic's constr)
+    """The field type of a finite real number, not a boolean, within ``bounds`` (pydantic's
+    ge, gt, le, lt)."""
+    return Annotated[float, Field(allow_inf_nan=False, **bounds), NOT_BOOL]
+
+
+def Count(**bounds: int) -> Any:  # noqa: N802
+    """The field type of an integer, not a boolean, within ``bounds`` (ge, le)."""
+    return Annotated[int, Field(**bounds), NOT_BOOL]
+
+
+Pos = Number(gt=0)
+NonNeg = Number(ge=0)
+Real = Number()
 Vec2 = tuple[Real, Real]
 
 

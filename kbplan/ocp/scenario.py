@@ -23,10 +23,11 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from kbplan.crane.params import (
-    NOT_BOOL,
+    Count,
     CraneParams,
     JointLimits,
     NonNeg,
+    Number,
     Pos,
     Real,
     preset_data,
@@ -68,7 +69,7 @@ class Joints(_Strict):
     d4: Real
 
 
-BoomAngle = Annotated[float, Field(ge=-80, le=80, allow_inf_nan=False), NOT_BOOL]  # deg
+BoomAngle = Number(ge=-80, le=80)  # deg
 
 
 class Pose(_Strict):
@@ -96,7 +97,7 @@ class Task(_Strict):
     horizon: Pos = Field(5.0, description="s")
     dt: Pos = Field(0.1, description="s")
     integrator: Literal["euler", "rk4"] = "euler"
-    substeps: Annotated[int, Field(ge=1, le=20), NOT_BOOL] = Field(
+    substeps: Count(ge=1, le=20) = Field(
         1, description="integrator steps per planning interval dt (1: the paper's one step)")
     hold: Literal["zoh", "foh"] = Field(
         "zoh", description="controls between samples: zoh (held, the paper's) or foh (linear "
@@ -231,7 +232,7 @@ class Bounds(_Strict):
     d4: Range = _STROKES.d4
     d6: Range = _STROKES.d6
     d8: Range = _STROKES.d8
-    phi_max_deg: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False), NOT_BOOL] = 10.0
+    phi_max_deg: Number(gt=0, le=60) = 10.0
     u_min: tuple[Real, Real, Real, Real] = (-1e6, -1e6, -1e6, -1e6)
     u_max: tuple[Real, Real, Real, Real] = (1e6, 1e6, 1e6, 1e6)
     u_rate_max: tuple[Pos, Pos, Pos, Pos] | Literal["valve"] | None = Field(
@@ -260,11 +261,11 @@ class Margins(_Strict):
     every report judges against the untightened bounds."""
 
     clearance_m: NonNeg = Field(0.0, description="added to d_safe for planning, m")
-    sway_deg: Annotated[float, Field(ge=0, lt=60, allow_inf_nan=False), NOT_BOOL] = Field(
+    sway_deg: Number(ge=0, lt=60) = Field(
         0.0, description="subtracted from phi_max_deg for planning")
-    force_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False), NOT_BOOL] = Field(
+    force_fraction: Number(ge=0, lt=1) = Field(
         0.0, description="control bounds shrunk by this fraction for planning")
-    rate_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False), NOT_BOOL] = Field(
+    rate_fraction: Number(ge=0, lt=1) = Field(
         0.0, description="u_rate_max shrunk by this fraction for planning")
 
 
@@ -275,15 +276,15 @@ class Baumgarte(_Strict):
 
 class Barrier(_Strict):
     omega: Pos = 0.1
-    delta: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False), NOT_BOOL] = 0.01
+    delta: Number(gt=0, lt=1) = 0.01
     schedule: Literal["fixed", "shrink"] = "fixed"
-    shrink_factor: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False), NOT_BOOL] = 0.2
+    shrink_factor: Number(gt=0, lt=1) = 0.2
     omega_min: Pos = Field(1e-3, description="the shrink schedule stops above this omega")
     clearance_scale: Pos = Field(
         1.0, description="m; clearance is saturated as s(y) = y/sqrt(1+y^2)")
 
 
-Fraction = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False), NOT_BOOL]
+Fraction = Number(gt=0, le=1)
 
 
 class DDPSettings(_Strict):
@@ -292,7 +293,7 @@ class DDPSettings(_Strict):
     The barrier schedule (``schedule``, ``shrink_factor``, ``omega_min``) lives in ``Barrier``.
     """
 
-    max_iter: Annotated[int, Field(ge=1, le=100000), NOT_BOOL] = Field(
+    max_iter: Count(ge=1, le=100000) = Field(
         2000, description="iterations (accepted steps), 1 .. 100000; the paper's limit")
     tol: Pos = Field(
         1e-6, description="stop when the relative cost change or expected decrease is below")
@@ -306,10 +307,10 @@ class DDPSettings(_Strict):
     short_step: Fraction = Field(
         0.5, description="an accepted step alpha below this raises the regularization ...")
     reg_step: Pos = Field(1e-2, description="... to at least this (Levenberg-Marquardt)")
-    armijo: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False), NOT_BOOL] = Field(
+    armijo: Number(ge=0, lt=1) = Field(
         1e-4, description="backtracking accepts a decrease of at least armijo times the "
         "expected one, 0 <= armijo < 1")
-    threads: Annotated[int, Field(ge=1, le=64), NOT_BOOL] = Field(
+    threads: Count(ge=1, le=64) = Field(
         1, description="threads evaluating the stages' derivatives, 1 .. 64 (the same "
         "numbers on any count; more than the free cores only costs; MPC cycles and sweep "
         "workers use one, README)")
@@ -323,11 +324,11 @@ class DDPSettings(_Strict):
     tol_stage: Pos | None = Field(
         None, description="tol of the barrier stages before the last (shrink schedule); "
         "the last stage converges to tol. Unset: tol")
-    max_alpha: Annotated[float, Field(ge=1, le=64, allow_inf_nan=False), NOT_BOOL] = Field(
+    max_alpha: Number(ge=1, le=64) = Field(
         1.0, description="longest step, 1 .. 64: an accepted full step whose decrease beat "
         "the model's by extrapolate times is doubled while the cost falls, up to max_alpha "
         "(1: never)")
-    extrapolate: Annotated[float, Field(gt=1, allow_inf_nan=False), NOT_BOOL] = Field(
+    extrapolate: Number(gt=1) = Field(
         1.3, description="> 1: how much a step's decrease must beat the expected one before "
         "a longer step is tried (with max_alpha > 1)")
 
@@ -335,8 +336,8 @@ class DDPSettings(_Strict):
 class IpoptSettings(_Strict):
     formulation: Literal["dae", "dae_index1", "baumgarte"] = "dae"
     tol: Pos = 1e-6
-    max_iter: Annotated[int, Field(ge=1, le=100000), NOT_BOOL] = 3000
-    print_level: Annotated[int, Field(ge=0, le=12), NOT_BOOL] = 0
+    max_iter: Count(ge=1, le=100000) = 3000
+    print_level: Count(ge=0, le=12) = 0
     linear_solver: Literal["mumps"] = "mumps"
 
 
@@ -350,10 +351,10 @@ class VerifyCase(_Strict):
 
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,79}$")] | None = None
     feedback: Literal["none", "gains", "lqr", "track"] = "gains"
-    mass_scale: Annotated[float, Field(ge=0.1, le=10, allow_inf_nan=False), NOT_BOOL] = 1.0
-    cable_scale: Annotated[float, Field(ge=0.1, le=10, allow_inf_nan=False), NOT_BOOL] = 1.0
-    delay_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False), NOT_BOOL] = 0.0
-    dt: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False), NOT_BOOL] = 1e-3
+    mass_scale: Number(ge=0.1, le=10) = 1.0
+    cable_scale: Number(ge=0.1, le=10) = 1.0
+    delay_s: Number(ge=0, le=10) = 0.0
+    dt: Number(gt=0, le=1) = 1e-3
     saturate: bool = True
     predict: bool = Field(False, description="with a delay: the feedback predicts the state "
                           "one delay ahead with the nominal model")

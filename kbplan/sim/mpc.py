@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from kbplan.codegen import accumulated, mapped
+from kbplan.codegen import accumulated, mapped, remembered
 from kbplan.crane import symbolic as sym
 from kbplan.crane.params import PARAM_INDEX
 from kbplan.errors import KbplanError, UnreachableError
@@ -611,9 +611,19 @@ class Controller:
               mode: str | None = None) -> tuple[Iterate, np.ndarray, int, str]:
         """Warm start and DDP iteration(s) from ``x_start``: (plan, its gains Kf, iterations,
         status). ``deadline()`` True stops a cycle (rti: only its retries after a Q_uu that
-        is not positive definite). ``mode``: rti or converge (default the settings')."""
+        is not positive definite). ``mode``: rti or converge (default the settings'). rti
+        with ``recover``: a plan that one iteration left outside the planned bounds (worst
+        row above ``recover_tol``: a payload heavier than the margins allow for, a late gust)
+        is iterated on as converge does, within the budget (status recover)."""
+        mode = mode or self.s.mode
         solver, cur, Kf = self.warm(x_start, t_plan, w)
-        return self.iterate(solver, cur, Kf, w, deadline, mode or self.s.mode)
+        plan, Kf, its, status = self.iterate(solver, cur, Kf, w, deadline, mode)
+        if mode == "rti" and self.s.recover and plan.metrics[2] > self.s.recover_tol and \
+                not deadline():
+            plan, Kf, more, status = self.iterate(solver, plan, Kf, w, deadline, "converge")
+            its += more
+            status = "recover" if more else status
+        return plan, Kf, its, status
 
     def iterate(self, solver: DDPSolver, cur: Iterate, Kf: np.ndarray, w: np.ndarray,
                 deadline: Callable[[], bool], mode: str,
@@ -786,8 +796,13 @@ class Controller:
     def set_mass(self, mass: float) -> None:
         """Plan with payload mass ``mass`` (kg): the model's parameter (the step Jacobians),
         w's copy of it (the rollouts) and the goal's holding forces the cost ends on."""
+        self._set_param("payload.mass", mass)
+
+    def _set_param(self, name: str, value: float) -> None:
+        """The crane parameter ``name`` of the controller's model set to ``value``, in w's
+        copy too, and the goal's holding forces with it."""
         m = self.prob.model
-        m.p[PARAM_INDEX["payload.mass"]] = mass
+        m.p[PARAM_INDEX[name]] = value
         self.w[self.prob.layout.slots["p"]] = m.p
         self._goal_forces(self.w, self.xg)
 
@@ -810,9 +825,7 @@ class Controller:
                 return False
             self.xg = xg
             self.w[L.slots["xd"]] = xg
-        m.p[PARAM_INDEX["payload.cable_length"]] = length
-        self.w[L.slots["p"]] = m.p
-        self._goal_forces(self.w, self.xg)
+        self._set_param("payload.cable_length", length)
         return True
 
     def accept(self, t_plan: float, plan: Iterate, Kf: np.ndarray) -> None:
@@ -875,6 +888,13 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
     mass_nom = float(p_nom[i_mass])
     i_cable = PARAM_INDEX["payload.cable_length"]
     cable_nom = float(p_nom[i_cable])
+    # what the controller estimates from the measured motion: (parameter, its nominal value,
+    # fitted to the sway rates alone, the most it moves per cycle as a fraction of the
+    # nominal, the controller's setter). The cable at most CABLE_STEP: a force on the payload
+    # the model does not know (a gust) looks like a change of length for a while
+    estimates = [e for on, e in (
+        (s.estimate_mass, (i_mass, mass_nom, False, None, ctl.set_mass)),
+        (s.estimate_cable, (i_cable, cable_nom, True, CABLE_STEP, ctl.set_cable))) if on]
     x_prev: np.ndarray | None = None
     c_fine = np.array([h, *mprob.model.xi])
     step_f = plant_step_forced()
@@ -911,22 +931,16 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
         if s.noise_q or s.noise_qd:
             xm[:10] += rng.normal(0.0, s.noise_q, 10) if s.noise_q else 0.0
             xm[10:] += rng.normal(0.0, s.noise_qd, 10) if s.noise_qd else 0.0
-        if s.estimate_mass and x_prev is not None and np.all(np.isfinite(xm)):
-            m_fit = _fit_mass(x_prev, xm, issued[i0 - nP:i0 + 1], h, step_nom, p_nom,
-                              mprob.model.xi, foh, i_mass)
-            if m_fit is not None:
-                m_new = float(p_nom[i_mass]) + s.estimate_gain * (m_fit - p_nom[i_mass])
-                ctl.set_mass(float(np.clip(m_new, 0.5 * mass_nom, 2.0 * mass_nom)))
-        if s.estimate_cable and x_prev is not None and np.all(np.isfinite(xm)):
-            l_fit = _fit_mass(x_prev, xm, issued[i0 - nP:i0 + 1], h, step_nom, p_nom,
-                              mprob.model.xi, foh, i_cable, sway_only=True)
-            if l_fit is not None:
-                # at most CABLE_STEP of the nominal length per cycle: a force on the payload
-                # the model does not know (a gust) looks like a change of length for a while
-                step = s.estimate_gain * (l_fit - p_nom[i_cable])
-                step = float(np.clip(step, -CABLE_STEP * cable_nom, CABLE_STEP * cable_nom))
-                ctl.set_cable(float(np.clip(p_nom[i_cable] + step, 0.5 * cable_nom,
-                                            2.0 * cable_nom)))
+        if x_prev is not None and np.all(np.isfinite(xm)):
+            for i, nom, sway_only, most, set_value in estimates:
+                fit = _fit_param(x_prev, xm, issued[i0 - nP:i0 + 1], h, step_nom, p_nom,
+                                 mprob.model.xi, foh, i, sway_only=sway_only)
+                if fit is not None:  # the estimate moves estimate_gain of the way, at most
+                    # ``most`` of the nominal per cycle (None: no limit), within 0.5 .. 2x it
+                    step = s.estimate_gain * (fit - p_nom[i])
+                    if most is not None:
+                        step = float(np.clip(step, -most * nom, most * nom))
+                    set_value(float(np.clip(p_nom[i] + step, 0.5 * nom, 2.0 * nom)))
         x_prev = xm
         xs = xm
         if nd and s.compensate_delay:
@@ -960,16 +974,6 @@ def run_mpc(problem: Problem, offline: Run, settings: MPCSettings | None = None,
             replan_left -= 1
         else:
             plan, Kf, its, status = ctl.cycle(zs, t_plan, w, deadline)
-            if s.mode == "rti" and s.recover and plan is not None and \
-                    plan.metrics[2] > s.recover_tol and not deadline():
-                # one iteration left a plan outside the planned bounds (a payload heavier
-                # than the margins allow for, a late gust): iterate on within the budget
-                solver = ctl.solvers[len(plan.V)] if len(plan.V) in ctl.solvers else None
-                if solver is not None:
-                    plan, Kf, more, status = ctl.iterate(solver, plan, Kf, w, deadline,
-                                                         "converge")
-                    its += more
-                    status = "recover" if more else status
         elapsed = clock() - t_start
         overrun = elapsed > s.period
         unsafe_plan = bool(seen) and plan is not None and plan.metrics[2] > s.feasible_tol
@@ -1091,18 +1095,18 @@ def _judge_whole_crane(truth: Problem, sim: Simulation, t: np.ndarray, X: np.nda
 SWAY_RATES = slice(18, 20)
 
 
-def _fit_mass(x0: np.ndarray, x1: np.ndarray, cmds: np.ndarray, h: float, step,
-              p: np.ndarray, xi: np.ndarray, foh: bool, i_mass: int,
-              rel: float = 0.01, sway_only: bool = False) -> float | None:
-    """The value of parameter ``i_mass`` of ``p`` (the payload mass; with ``sway_only`` the
-    cable length, fitted to the sway rates alone) that best explains the measured velocities
-    x1[10:] one period after x0 under the commands applied in between (one Gauss-Newton step
-    from ``p``'s value on the controller's model, the derivative by a 1 % difference); None
-    when the motion does not tell (the derivative zero, or for the cable below 1e-4 per m:
-    no sway to measure it by)."""
-    m = float(p[i_mass])
+def _fit_param(x0: np.ndarray, x1: np.ndarray, cmds: np.ndarray, h: float, step,
+               p: np.ndarray, xi: np.ndarray, foh: bool, index: int,
+               rel: float = 0.01, sway_only: bool = False) -> float | None:
+    """The value of crane parameter ``index`` of ``p`` (the payload mass; with ``sway_only``
+    fitted to the sway rates alone: the cable length) that best explains the measured
+    velocities x1[10:] one period after x0 under the commands applied in between (one
+    Gauss-Newton step from ``p``'s value on the controller's model, the derivative by a 1 %
+    difference); None when the motion does not tell (the derivative zero, or with
+    ``sway_only`` below 1e-4 per unit: no sway to measure it by)."""
+    m = float(p[index])
     q = p.copy()
-    q[i_mass] = m * (1 + rel)
+    q[index] = m * (1 + rel)
     both = _predict_many(x0, cmds, h, step, [p, q], xi, foh)  # one call for the two values
     rows = SWAY_RATES if sway_only else slice(10, 20)
     base = both[0][rows]
@@ -1167,14 +1171,10 @@ def _predict_many(x: np.ndarray, cmds: np.ndarray, h: float, step, ps: list[np.n
     return [Xs[(i + 1) * n - 1].copy() for i in range(len(ps))]
 
 
-_CHAINS: dict[tuple[int, int, int], tuple[object, _Buffered]] = {}
-
-
 def _chain(step, n: int, k: int) -> _Buffered:  # noqa: ANN001  (a CasADi Function)
     """``step`` chained n times and mapped over k parameter vectors, in zero-copy buffers
     (a generic CasADi call converts every argument: 0.35 of 0.68 ms for 2 x 10 RK4 steps),
-    built once per step function, n and k in this process."""
-    key = (id(step), n, k)
-    if key not in _CHAINS:  # the step is kept with it, so its id is not reused
-        _CHAINS[key] = (step, _Buffered(mapped(accumulated(step, n), k)))
-    return _CHAINS[key][1]
+    built once per step function, n and k in this process (the entry holds the step, so its
+    id is not reused while it lives)."""
+    return remembered("mpc_chain", (id(step), n, k),
+                      lambda: (step, _Buffered(mapped(accumulated(step, n), k))))[1]

@@ -706,29 +706,34 @@ def solve(problem: Problem, variant: str | None = None,
             not run.feasible and res.status != "interrupted":
         # the direct solve can end in a plan that breaks a bound (a local minimum of the
         # relaxed barrier): the payload-only warm start finds another (executable scenario,
-        # spheres moved by up to 0.3 m: 59 of 60 plans feasible against 44 of 60, README)
+        # spheres moved by up to 0.3 m: 60 of 60 plans feasible against 44 of 60, README)
         t1 = time.perf_counter()
         warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
-        setup += time.perf_counter() - t1
+        run.setup_time_s = setup = setup + time.perf_counter() - t1
         again = _solve_warm(solver, warm, progress)
-        first = run.violations[0]
+        its, took = again.iterations, again.solve_time_s
         if again.status != "interrupted":
-            retry = _run_of(problem, again, setup, barrier)
+            retry = _run_of(problem, _chained(res, again, (
+                f"; retried from the payload-only warm start after {res.iterations} "
+                f"iterations of a plan that violated: {run.violations[0]}")), setup, barrier)
             if retry.feasible or len(retry.violations) < len(run.violations):
-                again.iterations += res.iterations
-                again.solve_time_s += res.solve_time_s
-                again.history = {k: res.history[k] + again.history[k][1:]
-                                 for k in again.history}
-                again.message += (f"; retried from the payload-only warm start after "
-                                  f"{res.iterations} iterations of a plan that violated: "
-                                  f"{first}")
-                return _run_of(problem, again, setup, barrier)
-        res.solve_time_s += again.solve_time_s
+                return retry
         outcome = "was interrupted" if again.status == "interrupted" else "did no better"
-        res.message += (f"; a retry from the payload-only warm start ({again.iterations} "
-                        f"iterations, {again.solve_time_s:.3f} s) {outcome}")
-        return _run_of(problem, res, setup, barrier)
+        run.solve_time_s += took
+        run.message += (f"; a retry from the payload-only warm start ({its} iterations, "
+                        f"{took:.3f} s) {outcome}")
     return run
+
+
+def _chained(first: DDPResult, then: DDPResult, note: str) -> DDPResult:
+    """``then`` as the continuation of ``first``: their iterations, solve times and histories
+    (``first``'s, then ``then``'s after its start row) summed, ``note`` added to its
+    message."""
+    then.iterations += first.iterations
+    then.solve_time_s += first.solve_time_s
+    then.history = {k: first.history[k] + then.history[k][1:] for k in then.history}
+    then.message += note
+    return then
 
 
 def _run_of(problem: Problem, res: DDPResult, setup: float, barrier: Barrier) -> Run:
@@ -751,9 +756,5 @@ def _solve_warm(solver: DDPSolver, warm: DDPSolver | None,
     first = warm.solve(progress=progress)
     if first.status == "interrupted":
         return first
-    res = solver.solve(V0=first.V, progress=progress)
-    res.iterations += first.iterations
-    res.solve_time_s += first.solve_time_s
-    res.history = {k: first.history[k] + res.history[k][1:] for k in res.history}
-    res.message += f" (warm start: {first.iterations} iterations with the payload alone)"
-    return res
+    return _chained(first, solver.solve(V0=first.V, progress=progress),
+                    f" (warm start: {first.iterations} iterations with the payload alone)")
