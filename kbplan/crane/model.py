@@ -240,10 +240,10 @@ def foh_step_functions(integrator: str, substeps: int = 1,
     return step, step_jac
 
 
-def _dyn_tag(integrator: str, substeps: int, hold: str, coordinates: str = "full") -> str:
-    tag = f"kbplan_dyn_{integrator}"
-    if substeps != 1:
-        tag += f"_s{substeps}"
+def dynamics_tag(integrator: str, substeps: int, hold: str, coordinates: str = "full") -> str:
+    """The planner step's name, e.g. ``rk4_s2_foh_red``: its compiled library's and every
+    cache key's that depends on the step."""
+    tag = integrator + (f"_s{substeps}" if substeps != 1 else "")
     return tag + ("_foh" if hold == "foh" else "") + ("_red" if coordinates == "reduced" else "")
 
 
@@ -252,7 +252,8 @@ def compiled_steps(integrator: str, substeps: int = 1, hold: str = "zoh",
                    coordinates: str = "full") -> tuple[ca.Function, ca.Function]:
     fs = foh_step_functions if hold == "foh" else step_functions
     step, step_jac = fs(integrator, substeps, coordinates)
-    lib = compile_functions(_dyn_tag(integrator, substeps, hold, coordinates),
+    lib = compile_functions("kbplan_dyn_" + dynamics_tag(integrator, substeps, hold,
+                                                         coordinates),
                             [step, step_jac])
     return lib["step"], lib["step_jac"]
 

@@ -36,6 +36,7 @@ from kbplan.crane.model import (
     CraneModel,
     _dynamics,
     compiled_steps,
+    dynamics_tag,
     foh_step_functions,
     reduced_full_state,
     reduced_state,
@@ -190,8 +191,7 @@ class Problem:
     @property
     def dynamics_tag(self) -> str:
         m = self.model
-        tag = m.integrator + (f"_s{m.substeps}" if m.substeps != 1 else "")
-        return tag + ("_foh" if self.foh else "") + ("_red" if self.reduced else "")
+        return dynamics_tag(m.integrator, m.substeps, self.hold, self.coordinates)
 
     def rollout(self, V: np.ndarray) -> np.ndarray:
         """Planner states (N+1, nx) from z0 under normalized decisions V (N, 4), open loop."""

@@ -60,21 +60,17 @@ def resample(t: np.ndarray, Q: np.ndarray, dt: float = RESAMPLE_DT) -> tuple[np.
 
 
 def _coal_obstacle(shape: Shape, time: float):
+    """The coal geometry and transform of an obstacle's shape at ``time``, made from
+    ``_obstacle_record`` (the numbers the compiled loop builds the same objects from)."""
     import coal
 
-    c = shape.motion.anchor_np(shape.anchor, time)
-    if isinstance(shape, Sphere):
-        return coal.Sphere(shape.radius), coal.Transform3s(np.eye(3), c)
-    if isinstance(shape, Box):
-        cy, sy = np.cos(shape.yaw), np.sin(shape.yaw)
-        R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        return coal.Box(*shape.size), coal.Transform3s(R, c)
-    if isinstance(shape, VerticalCylinder):
-        return coal.Cylinder(shape.radius, shape.height), coal.Transform3s(np.eye(3), c)
-    if isinstance(shape, HalfSpace):
-        n = shape.normal
-        return coal.Halfspace(n, float(n @ c)), coal.Transform3s()
-    raise TypeError(type(shape).__name__)
+    kind, a, R, c = _obstacle_record(shape, time)
+    cb = coal_batch
+    if kind == cb.HALFSPACE:
+        return coal.Halfspace(np.array(a[:3]), a[3]), coal.Transform3s()
+    geometry = {cb.SPHERE: lambda: coal.Sphere(a[0]), cb.BOX: lambda: coal.Box(*a[:3]),
+                cb.CYLINDER: lambda: coal.Cylinder(a[0], a[1])}[kind]()
+    return geometry, coal.Transform3s(R, c)
 
 
 def _obstacle_record(shape: Shape, time: float) -> tuple[int, list[float], np.ndarray,
