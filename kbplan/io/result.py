@@ -276,11 +276,11 @@ def _write(f: h5py.File, res: Result) -> None:
     a["scenario_name"] = res.scenario_name
     a["scenario_yaml"] = res.scenario_yaml
     a.update(res.versions)
-    a["obstacle_names"] = _strings(res.obstacle_names)
+    obstacle_names = _strings(res.obstacle_names)
+    a["obstacle_names"] = obstacle_names
     a["runs"] = _strings(r.name for r in res.runs)
     a["frame"] = FRAME
     og = f.create_group("obstacles")
-    obstacle_names = _strings(res.obstacle_names)
     for k, v in res.obstacles.items():
         units = "m" if k in ("center", "radius") else "1"
         if k == "center":
