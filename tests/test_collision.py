@@ -245,9 +245,24 @@ def test_big_sphere_on_the_path_is_avoided_or_exits_3(tmp_path, whole_crane):
         assert any(w in res.output for w in ("clearance", "goal missed", "ground"))
 
 
+#: how close verify's clearances must be to coal asked afresh, m. The two compute the same
+#: frames by different floating-point paths (numpy's batched kernels against one sample at a
+#: time), whose last bits depend on the CPU's vector units; GJK and EPA may then stop at a
+#: slightly different iterate. A micrometre is far below any clearance that matters and far
+#: above those last bits.
+CLEARANCE_ATOL = 1e-6
+
+
+def assert_same_clearance(actual: np.ndarray, ref: np.ndarray) -> None:
+    """The same clearances to CLEARANCE_ATOL, NaN (not checked) at the same places."""
+    assert actual.shape == ref.shape
+    np.testing.assert_array_equal(np.isnan(actual), np.isnan(ref))
+    np.testing.assert_allclose(actual, ref, rtol=0, atol=CLEARANCE_ATOL)
+
+
 def test_batched_verification_equals_coal_one_sample_at_a_time():
     """verify builds every part's frames for all samples at once; the values are those of
-    coal called one sample, part and obstacle at a time with ``_coal_part`` (bit for bit),
+    coal called one sample, part and obstacle at a time with ``_coal_part`` (to CLEARANCE_ATOL),
     on a motion that passes through obstacles, with a moving one, the ground (the column's
     foot not checked) and samples that are not finite."""
     prob = build_problem(load_scenario("scenarios/moving_obstacle.yaml"))
@@ -270,7 +285,7 @@ def static_with(tmp_path: Path, name: str, obstacles: str):
 def verified_against_coal(prob, seed: int, noise: float, nan_row: int) -> np.ndarray:
     """``verify`` on a random motion from the start to the goal (``noise`` rad or m on each
     coordinate, the nodes of row ``nan_row`` not finite) equals coal called one sample, part
-    and obstacle at a time (bit for bit); returns that reference array."""
+    and obstacle at a time (to CLEARANCE_ATOL); returns that reference array."""
     from kbplan.ocp.verify import part_points, resample, verify
 
     obs = prob.obstacles
@@ -282,7 +297,7 @@ def verified_against_coal(prob, seed: int, noise: float, nan_row: int) -> np.nda
     cp = verify(obs[0].parts, obs, prob.model, t, Q)
     ts, Qs = resample(t, Q)
     ref = coal_one_at_a_time(obs[0].parts, obs, part_points(prob.model, Qs), ts, cp.parts)
-    np.testing.assert_array_equal(cp.values, ref)
+    assert_same_clearance(cp.values, ref)
     return ref
 
 
@@ -310,7 +325,7 @@ def coal_one_at_a_time(parts, obs, pts, ts, names):
 def test_verification_equals_coal_one_at_a_time_for_every_shape_and_motion(tmp_path):
     """verify asks coal through one ``ComputeDistance`` per part and obstacle, changing only
     the transforms and a capsule's half length from sample to sample; the values are those of
-    fresh coal objects and ``coal.distance`` per sample (bit for bit) for every shape, static
+    fresh coal objects and ``coal.distance`` per sample (to CLEARANCE_ATOL) for every shape, static
     and moving (a moving half-space takes coal.distance on its plane of the sample), with the
     crane passing through them (GJK and EPA) and samples that are not finite."""
     prob = static_with(tmp_path, "every_shape", """
@@ -358,7 +373,7 @@ def test_verification_of_parts_that_stand_still_equals_coal_one_at_a_time(scenar
     ref = coal_one_at_a_time(obs[0].parts, obs, pts, ts, cp.parts)
     still = np.all(pts["payload"][1:] == pts["payload"][:-1], axis=1)
     assert still.sum() > 100 and (~still).sum() > 100 and np.isnan(ref).any()
-    np.testing.assert_array_equal(cp.values, ref)
+    assert_same_clearance(cp.values, ref)
 
 
 def test_verification_of_a_capsule_that_shrinks_to_a_ball_and_back():
@@ -385,12 +400,12 @@ def test_verification_of_a_capsule_that_shrinks_to_a_ball_and_back():
     ref = coal_one_at_a_time(parts, obs, {m: P[:, i] for i, m in enumerate(POINT_NAMES)},
                              cp.t, cp.parts)
     assert (ref < 0).any()
-    np.testing.assert_array_equal(cp.values, ref)
+    assert_same_clearance(cp.values, ref)
 
 
 def test_batched_part_frames_equal_those_made_one_at_a_time():
     """The capsules' lengths, rotations and centres for many samples at once, against
-    ``_coal_part`` per sample (bit for bit): random directions, the z axis and its opposite,
+    ``_coal_part`` per sample (to CLEARANCE_ATOL): random directions, the z axis and its opposite,
     and a capsule shrunk to a point (a ball)."""
     from kbplan.crane.collision import Part
     from kbplan.ocp.verify import _part_frames
@@ -405,11 +420,11 @@ def test_batched_part_frames_equal_those_made_one_at_a_time():
     for k in range(len(a)):
         pg, pt = _coal_part(part, a[k], b[k])
         if isinstance(pg, coal.Capsule):
-            assert pg.halfLength == L[k] / 2 and L[k] > 0
+            assert pg.halfLength == pytest.approx(L[k] / 2, rel=1e-12) and L[k] > 0
         else:
             assert L[k] == 0
-        np.testing.assert_array_equal(R[k], pt.getRotation())
-        np.testing.assert_array_equal(centre[k], pt.getTranslation())
+        np.testing.assert_allclose(R[k], pt.getRotation(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(centre[k], pt.getTranslation(), rtol=0, atol=1e-12)
     assert L[2] == 0 and (L > 0).sum() == len(a) - 1
 
 
@@ -417,7 +432,7 @@ def test_compiled_coal_loop_equals_coal_from_python_for_every_still_shape(tmp_pa
                                                                            monkeypatch):
     """With every obstacle still, verify asks coal for all samples of a part in one compiled
     call (``kbplan.ocp.coal_batch``: coal's C++ API, the same objects and queries): the values
-    equal those of the Python loop and of fresh coal objects per sample (bit for bit) for a
+    equal those of the Python loop and of fresh coal objects per sample (to CLEARANCE_ATOL) for a
     sphere, box, cylinder and half-space and the ground, with the crane passing through them
     (GJK and EPA, distances <= 0) and samples that are not finite."""
     from kbplan.ocp import coal_batch
@@ -456,4 +471,5 @@ def test_compiled_coal_loop_equals_coal_from_python_for_every_still_shape(tmp_pa
     n = len(calls)
     slow = V.verify(obs[0].parts, obs, prob.model, t, Q).values
     assert len(calls) == n  # the Python loop this time
-    assert fast.tobytes() == slow.tobytes() == ref.tobytes()
+    assert_same_clearance(fast, slow)
+    assert_same_clearance(slow, ref)

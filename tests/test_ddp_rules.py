@@ -152,42 +152,61 @@ def test_extrapolate_doubles_a_full_step_that_beat_the_model() -> None:
 FULL = "task.coordinates=full"
 
 
-def test_lengthened_step_is_the_rollout_at_the_longer_alpha() -> None:
-    """On the executable scenario's first stage (where the Gauss-Newton steps stop short),
-    ``lengthen`` returns a trial that is the rollout at its alpha, with a lower cost than the
-    full step, and stops at the first longer step that does not lower the cost."""
-    prob = build_problem(load_scenario("scenarios/static_obstacles_executable.yaml",
-                                       ["solver.ddp.max_alpha=16", FULL]))
-    sv = DDPSolver(prob)
-    cur = sv.open_loop(prob.z0, prob.start_controls(), prob.w)
-    refused = 0
-    for _ in range(40):
-        K, d, dv1, dv2 = sv.backward(cur.X, cur.V, prob.w, 0.0)
-        a, trial, _ = sv.line_search(cur, K, d, dv1, dv2, prob.w)
-        assert trial is not None
-        if a == 1.0 and extrapolate(1.0, cur.cost - trial.cost, dv1, dv2, sv.settings):
-            alpha, longer, n = sv.lengthen(cur, K, d, dv1, dv2, prob.w, a, trial)
-            if alpha > 1.0:
-                break
-            # refused: one rollout at alpha 2, not lower, and the full step kept
-            assert n == 1 and longer is trial
-            assert not sv.rollout(cur.X, cur.V, K, d, 2.0, prob.w).cost < trial.cost
-            refused += 1
-        cur = trial
-    else:
-        pytest.fail("no full step was lengthened")
-    assert longer.cost < trial.cost
-    again = sv.rollout(cur.X, cur.V, K, d, alpha, prob.w)
-    assert again.cost == longer.cost and np.array_equal(again.V, longer.V)
-    half = sv.rollout(cur.X, cur.V, K, d, alpha / 2, prob.w)
-    assert longer.cost < half.cost  # every doubling lowered the cost
-    doublings = round(np.log2(alpha))
-    more = extrapolate(alpha, cur.cost - longer.cost, dv1, dv2, sv.settings)
-    if more is None:  # it stopped because the rule asked for no longer step
-        assert n == doublings
-    else:  # or because the longer one was refused
-        assert n == doublings + 1
-        assert not sv.rollout(cur.X, cur.V, K, d, more, prob.w).cost < longer.cost
+def _line(solver: DDPSolver):
+    """The first Newton direction from the holding controls, and the cost along it at
+    alpha = 2^-8 .. 2^2 (rollouts with the direction's feedback; inf where one diverged)."""
+    prob = solver.prob
+    cur = solver.open_loop(prob.x0, prob.start_controls(), prob.w)
+    K, d, dv1, dv2 = solver.backward(cur.X, cur.V, prob.w, 1e-5)
+    alphas = 2.0 ** np.arange(-8, 3)
+    costs = np.array([solver.rollout(cur.X, cur.V, K, d, a, prob.w).cost for a in alphas])
+    costs[~np.isfinite(costs)] = np.inf  # a rollout that diverged
+    return cur, K, d, dv1, dv2, alphas, costs
+
+
+def test_lengthened_step_is_the_rollout_at_the_longer_alpha(solver: DDPSolver) -> None:
+    """``lengthen`` returns a trial that is the rollout at its alpha, with a lower cost than
+    the full step, and stops at the first longer step that does not lower the cost; a full
+    step at the line's minimum is refused at once. The premise is constructed, not hoped for
+    along some iteration path: the step is a fraction s of the Newton step along which the
+    cost falls, and the model handed over expects a quarter of the step's linear decrease, so
+    every full step beats it and ``extrapolate`` always asks for a longer one."""
+    prob = solver.prob
+    base = solver.settings
+    cur, K, d, dv1, dv2, alphas, costs = _line(solver)
+    best = int(np.argmin(costs[:-1]))  # the line's lowest grid point (2 alpha on the grid too)
+    assert best >= 3 and costs[best] < cur.cost, costs  # the cost falls along the direction
+    try:
+        solver.settings = base.model_copy(update={"max_alpha": 16.0, "extrapolate": 1.5})
+        # lengthened: from an eighth of the line's lowest point, every doubling lowers the
+        # cost up to that point (the grid's costs fall monotonically there)
+        s = alphas[best - 3]
+        assert np.all(np.diff(costs[best - 3:best + 1]) < 0), costs
+        ds, m1, m2 = s * d, 0.25 * s * dv1, 0.0
+        trial = solver.rollout(cur.X, cur.V, K, ds, 1.0, prob.w)
+        assert extrapolate(1.0, cur.cost - trial.cost, m1, m2, solver.settings) == 2.0
+        alpha, longer, n = solver.lengthen(cur, K, ds, m1, m2, prob.w, 1.0, trial)
+        assert alpha >= 8.0 and longer.cost < trial.cost
+        again = solver.rollout(cur.X, cur.V, K, ds, alpha, prob.w)
+        assert again.cost == longer.cost and np.array_equal(again.V, longer.V)
+        half = solver.rollout(cur.X, cur.V, K, ds, alpha / 2, prob.w)
+        assert longer.cost < half.cost  # every doubling lowered the cost
+        doublings = round(np.log2(alpha))
+        more = extrapolate(alpha, cur.cost - longer.cost, m1, m2, solver.settings)
+        if more is None:  # it stopped because max_alpha asks for no longer step
+            assert n == doublings and alpha == 16.0
+        else:  # or because the longer one was refused
+            assert n == doublings + 1
+            assert not solver.rollout(cur.X, cur.V, K, ds, more, prob.w).cost < longer.cost
+        # refused: a full step at the line's lowest point; its double costs more
+        s = alphas[best]
+        trial = solver.rollout(cur.X, cur.V, K, s * d, 1.0, prob.w)
+        m1 = 0.25 * s * dv1
+        assert extrapolate(1.0, cur.cost - trial.cost, m1, 0.0, solver.settings) == 2.0
+        alpha, kept, n = solver.lengthen(cur, K, s * d, m1, 0.0, prob.w, 1.0, trial)
+        assert (alpha, n) == (1.0, 1) and kept is trial
+    finally:
+        solver.settings = base
 
 
 @pytest.fixture(scope="module")
@@ -279,30 +298,66 @@ def test_threads_change_no_number() -> None:
     assert a[2:] == b[2:]
 
 
-def _moved(centers: list[list[float]], retry: bool) -> list[str]:
-    """The whole-crane Sec. 4.2 scenario planned directly (no warm start) with its three
-    spheres at ``centers``."""
-    return ["solver.ddp.warm_start=false", f"solver.ddp.retry_warm={str(retry).lower()}",
-            *(f"obstacles.spheres[{i}].center={c}" for i, c in enumerate(centers))]
+def _direct(retry: bool) -> list[str]:
+    """The whole-crane Sec. 4.2 scenario planned directly (no warm start)."""
+    return ["solver.ddp.warm_start=false", f"solver.ddp.retry_warm={str(retry).lower()}"]
 
 
-def test_an_infeasible_direct_plan_is_retried_from_the_warm_start() -> None:
-    """retry_warm: with the spheres moved (0.1-0.25 m), the direct solve ends in a plan whose
-    cable passes through sphere 3 (a local minimum of the relaxed barrier); the retry from the
-    payload-only warm start keeps every hard constraint, and its iterations and time are
-    reported with the direct solve's. Where the retry does no better, the direct plan is kept
-    as it was, and the message says so."""
-    path = "scenarios/paper_static_obstacles_whole_crane.yaml"
-    helped = [[0.113, 9.933, 3.0], [-2.219, 8.633, 3.0], [2.015, 9.186, 4.0]]
-    direct = ddp.solve(build_problem(load_scenario(path, _moved(helped, False))))
-    assert not direct.feasible and "cable clearance" in direct.violations[0]
-    retried = ddp.solve(build_problem(load_scenario(path, _moved(helped, True))))
+PATH_WHOLE = "scenarios/paper_static_obstacles_whole_crane.yaml"
+
+
+def _cut_direct(monkeypatch, max_iter: int) -> None:
+    """The direct solve (no warm start) stops after ``max_iter`` iterations, so its plan is
+    far from the goal and violates a hard constraint on any machine; a solve from the warm
+    start runs as it would."""
+    real = ddp._solve_warm
+
+    def cut(solver, warm, progress):
+        if warm is not None:
+            return real(solver, warm, progress)
+        kept = solver.settings
+        solver.settings = kept.model_copy(update={"max_iter": max_iter})
+        try:
+            return real(solver, warm, progress)
+        finally:
+            solver.settings = kept
+
+    monkeypatch.setattr(ddp, "_solve_warm", cut)
+
+
+def test_an_infeasible_direct_plan_is_retried_from_the_warm_start(monkeypatch) -> None:
+    """retry_warm: a direct solve whose plan violates a hard constraint (constructed: it is
+    stopped after 2 iterations) is solved again from the payload-only warm start; the retry's
+    plan keeps every hard constraint, and its iterations, history and time are reported with
+    the direct solve's. Without retry_warm the direct plan is returned as it is."""
+    _cut_direct(monkeypatch, 2)
+    direct = ddp.solve(build_problem(load_scenario(PATH_WHOLE, _direct(False))))
+    assert not direct.feasible and direct.iterations == 2
+    retried = ddp.solve(build_problem(load_scenario(PATH_WHOLE, _direct(True))))
     assert retried.feasible and "retried from the payload-only warm start" in retried.message
     assert retried.iterations > direct.iterations
     assert len(retried.history["cost"]) == retried.iterations + 1  # one row per iteration, + 0
+    assert np.array_equal(retried.history["cost"][:3], direct.history["cost"])  # direct rows
     assert retried.solve_time_s > direct.solve_time_s
-    kept = [[0.064, 10.138, 3.0], [-1.974, 8.761, 3.0], [2.19, 9.002, 4.0]]
-    a = ddp.solve(build_problem(load_scenario(path, _moved(kept, False))))
-    b = ddp.solve(build_problem(load_scenario(path, _moved(kept, True))))
+
+
+def test_a_retry_that_does_no_better_keeps_the_direct_plan(monkeypatch) -> None:
+    """When the retry's plan violates as many hard constraints as the direct one
+    (constructed: the retry returns the direct solve's result again), the direct plan is kept
+    as it was, its time grows by the retry's, and the message says so."""
+    _cut_direct(monkeypatch, 2)
+    first: list = []
+    real = ddp._solve_warm
+
+    def same_again(solver, warm, progress):
+        if warm is None:
+            first.append(real(solver, warm, progress))
+            return first[-1]
+        res = first[-1]
+        return ddp.DDPResult(**{**res.__dict__, "history": dict(res.history)})
+
+    monkeypatch.setattr(ddp, "_solve_warm", same_again)
+    a = ddp.solve(build_problem(load_scenario(PATH_WHOLE, _direct(False))))
+    b = ddp.solve(build_problem(load_scenario(PATH_WHOLE, _direct(True))))
     assert not a.feasible and not b.feasible and "did no better" in b.message
     assert np.array_equal(a.x, b.x) and a.iterations == b.iterations
