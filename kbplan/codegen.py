@@ -10,13 +10,16 @@ parallel run never leaves a broken library under the final name.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import json
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Iterator
 from pathlib import Path
 from typing import TypeVar
 
@@ -84,27 +87,137 @@ class CompileError(RuntimeError):
     """The compiler refused a source; the message is its stderr."""
 
 
+#: what each library is, for the line printed before it compiles (by its name's prefix)
+WHAT = (("kbplan_dyn", "the crane's dynamics"), ("kbplan_cost", "the cost and constraints"),
+        ("kbplan_roll", "the rollout"), ("kbplan_ddp_backward", "the DDP backward step"),
+        ("kbplan_plant", "the plant model for execution"),
+        ("coal_batch", "the collision checker"))
+#: gcc's speed on generated code at CFLAGS, seconds per MB of source, before the cache has
+#: timed a compile of the same kind (then that one's rate is used)
+DEFAULT_S_PER_MB = 25.0
+#: the compiler's start-up, s: a small source's time says nothing of the rate
+STARTUP_S = 0.5
+#: seconds between progress reports while the compiler runs
+TICK_S = 1.0
+#: who is told about compiles: each gets dicts with ``event`` start | tick | done, ``what``,
+#: ``expected_s`` and ``elapsed_s``; :func:`reporting` installs one for a block
+_reporters: list[Callable[[dict], None]] = []
+
+
+def describe(name: str) -> str:
+    """The words for a library named ``name`` (its tag and key)."""
+    return next((w for p, w in WHAT if name.startswith(p)), name)
+
+
+def _times_file() -> Path:
+    return cache_dir() / "compile_times.json"
+
+
+def expected_seconds(name: str, size: int) -> float:
+    """The expected compile time of a source of ``size`` bytes: the rate of the last compile
+    of the same kind in this cache, else DEFAULT_S_PER_MB."""
+    try:
+        rate = float(json.loads(_times_file().read_text())[describe(name)])
+    except (OSError, ValueError, KeyError, TypeError):
+        rate = DEFAULT_S_PER_MB
+    return STARTUP_S + rate * size / 1e6
+
+
+def _record_time(name: str, size: int, seconds: float) -> None:
+    if size < 100_000:
+        return
+    path = _times_file()
+    try:
+        data = json.loads(path.read_text())
+        if not isinstance(data, dict):
+            data = {}
+    except (OSError, ValueError):
+        data = {}
+    data[describe(name)] = max(seconds - STARTUP_S, 0.0) / size * 1e6
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    with contextlib.suppress(OSError):
+        tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
+        os.replace(tmp, path)
+
+
+def _stderr_reporter(event: dict) -> None:
+    """The default: a line on stderr before a compile and one after it; on a terminal the
+    line counts the seconds while the compiler runs."""
+    tty = sys.stderr.isatty()
+    head = f"kbplan: compiling {event['what']} (one-time, about {event['expected_s']:.0f} s)"
+    if event["event"] == "start":
+        print(head + " ...", file=sys.stderr, end="" if tty else "\n", flush=True)
+    elif event["event"] == "tick" and tty:
+        print(f"\r{head} ... {event['elapsed_s']:.0f} s", file=sys.stderr, end="", flush=True)
+    elif event["event"] == "done":
+        line = f"kbplan: compiled {event['what']} in {event['elapsed_s']:.0f} s"
+        print(f"\r{line}\033[K" if tty else line, file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def reporting(reporter: Callable[[dict], None]) -> Iterator[None]:
+    """Within the block, compiles are told to ``reporter`` instead of printed on stderr."""
+    _reporters.append(reporter)
+    try:
+        yield
+    finally:
+        _reporters.remove(reporter)
+
+
+def _report(event: dict) -> None:
+    (_reporters[-1] if _reporters else _stderr_reporter)(event)
+
+
+def _run_compiler(cmd: list[str], what: str, expected: float) -> subprocess.CompletedProcess:
+    """``cmd`` run to its end, reporting start, a tick every TICK_S and done."""
+    t0 = time.perf_counter()
+    event = {"what": what, "expected_s": expected}
+    _report({**event, "event": "start", "elapsed_s": 0.0})
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True)
+        try:
+            while True:
+                try:
+                    proc.wait(timeout=TICK_S)
+                    break
+                except subprocess.TimeoutExpired:
+                    _report({**event, "event": "tick", "elapsed_s": time.perf_counter() - t0})
+        except BaseException:  # Ctrl-C: no compiler left running
+            proc.kill()
+            proc.wait()
+            raise
+        err.seek(0)
+        stderr = err.read()
+    _report({**event, "event": "done", "elapsed_s": time.perf_counter() - t0})
+    return subprocess.CompletedProcess(cmd, proc.returncode, "", stderr)
+
+
 def cached_library(name: str, source: str, source_name: str,
                    command: Callable[[str, str], list[str]]) -> Path:
     """The shared library ``<cache>/<name>.so`` (``name`` carries the key of everything it is
     built from), compiled from ``source`` when missing: written as ``source_name`` in a
     temporary folder of the cache, compiled by ``command(source_path, output_path)``, and
     renamed into place, so a crash or a parallel build never leaves a broken library.
-    Raises CompileError when the compiler fails."""
+    The compile is reported before it starts (what, the expected time) and while it runs
+    (see :func:`reporting`). Raises CompileError when the compiler fails."""
     lib = cache_dir() / f"{name}.so"
     if lib.exists():
         stats["loaded"] += 1
         return lib
     t0 = time.perf_counter()
+    size = len(source.encode())
     with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
         src = Path(tmp) / source_name
         src.write_text(source)
         out = Path(tmp) / "lib.so"
-        proc = subprocess.run(command(str(src), str(out)), capture_output=True, text=True)
+        proc = _run_compiler(command(str(src), str(out)), describe(name),
+                             expected_seconds(name, size))
         if proc.returncode != 0:
             raise CompileError(proc.stderr)
         os.replace(out, lib)
-    stats["compile_s"] += time.perf_counter() - t0
+    took = time.perf_counter() - t0
+    _record_time(name, size, took)
+    stats["compile_s"] += took
     stats["compiled"] += 1
     return lib
 

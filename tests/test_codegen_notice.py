@@ -1,0 +1,63 @@
+"""A compile is announced before it starts (what, one-time, the expected time), reported while
+it runs and when it ends; a library found in the cache is not announced."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from kbplan import codegen
+
+
+@pytest.fixture
+def fresh_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("KBPLAN_CACHE", str(tmp_path))
+    if codegen.compiler() is None:
+        pytest.skip("no C compiler: nothing is compiled")
+    return tmp_path
+
+
+def _fn(name: str, n: int) -> ca.Function:
+    x = ca.SX.sym("x", n)
+    return ca.Function(name, [x], [ca.sin(x) * ca.cos(x) + x**3])
+
+
+def test_a_compile_is_announced_then_reported_done(fresh_cache, monkeypatch) -> None:
+    monkeypatch.setattr(codegen, "TICK_S", 0.01)
+    events: list[dict] = []
+    with codegen.reporting(events.append):
+        f = codegen.compile_functions("kbplan_dyn_notice", [_fn("f_notice", 40)])
+    kinds = [e["event"] for e in events]
+    assert kinds[0] == "start" and kinds[-1] == "done" and set(kinds) <= {"start", "tick",
+                                                                           "done"}
+    assert events[0]["what"] == "the crane's dynamics" and events[0]["expected_s"] > 0
+    ticks = [e["elapsed_s"] for e in events if e["event"] == "tick"]
+    assert ticks == sorted(ticks) and events[-1]["elapsed_s"] >= (ticks or [0])[-1]
+    assert float(f["f_notice"](0.5)[0]) == pytest.approx(np.sin(0.5) * np.cos(0.5) + 0.125,
+                                                         rel=1e-12)
+    # loaded from the cache in a new process (the memo forgotten): nothing announced
+    codegen.forget()
+    events.clear()
+    with codegen.reporting(events.append):
+        codegen.compile_functions("kbplan_dyn_notice", [_fn("f_notice", 40)])
+    assert events == []
+
+
+def test_the_default_notice_is_a_line_on_stderr(fresh_cache, capsys) -> None:
+    codegen.compile_functions("kbplan_cost_notice", [_fn("f_notice2", 30)])
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("kbplan: compiling the cost and constraints (one-time, about ")
+    assert err[-1].startswith("kbplan: compiled the cost and constraints in ")
+
+
+def test_the_expected_time_follows_the_last_compile_of_its_kind(fresh_cache) -> None:
+    big = 1_000_000
+    assert codegen.expected_seconds("kbplan_roll_x", big) == pytest.approx(
+        codegen.STARTUP_S + codegen.DEFAULT_S_PER_MB)
+    codegen._record_time("kbplan_roll_x_123", big, codegen.STARTUP_S + 7.0)
+    assert codegen.expected_seconds("kbplan_roll_other", 2 * big) == pytest.approx(
+        codegen.STARTUP_S + 14.0)
+    codegen._record_time("kbplan_roll_x_123", 10, 99.0)  # too small to say anything of rates
+    assert codegen.expected_seconds("kbplan_roll_other", big) == pytest.approx(
+        codegen.STARTUP_S + 7.0)
