@@ -3,7 +3,7 @@ name: static_obstacles_cable
 description: >
   Slew the payload from 60 to 120 deg at radius 9.46 m past three spheres, keeping the cable (boom tip to payload) clear too.
 crane:
-  preset: default              # the paper gives no crane; see kbplan/cranes/default.yaml
+  preset: default              # the paper gives no crane; see kbplan/crane/presets/default.yaml
 task:
   # reconstructed: the extraction printed both as (4.7321, 8.1962, 3); see docs/paper.md, sec. 6
   start: {payload: [4.7321, 8.1962, 3.0]}
@@ -11,8 +11,8 @@ task:
   horizon: 5.0                 # s (paper)
   dt: 0.1                      # s (paper), N = 50
   integrator: euler            # paper
-  goal_tolerance: 0.2           # ours: with the paper's weights the default crane ends 6-16 cm
-                               # from the goal (README, 'Known limits'); the default is 0.02 m
+  goal_tolerance: 0.2           # ours: with the paper's weights the default crane ends
+                               # farther from the goal than the default 0.02 m (docs/paper.md)
 obstacles:
   d_safe: 0.1                  # m; chosen: the paper gives no value
   parts: [payload, cable]      # ours: the cable (boom tip to payload) kept clear too
@@ -37,7 +37,7 @@ barrier:
   omega: 0.1                   # paper
   delta: 0.01                  # paper
   schedule: shrink             # ours: omega, delta shrink x0.2 per stage down to 1e-3;
-                               # the paper keeps them fixed (backend ddp:fixed), see README
+                               # the paper keeps them fixed (backend ddp:fixed), docs/problem.md
   omega_min: 1.0e-3
 solver:
   ddp: {max_iter: 2000, tol: 1.0e-6, line_search: backtracking, reg_init: 1.0e-5}

@@ -1,7 +1,6 @@
 # The Sec. 4.2 task (same start, goal and three spheres) planned so that the real crane can
 # execute it: an accurate planning model, forces a valve-fed cylinder can deliver, a gentle
-# cost, margins for execution, and verification on the continuous crane (README,
-# "Plans a real crane can execute").
+# cost, margins for execution, and verification on the continuous crane (docs/execution.md).
 name: static_obstacles_executable
 description: >
   Sec. 4.2 (three spheres) with RK4 substeps, first-order hold and the valve's force-rate
@@ -10,20 +9,20 @@ description: >
 crane:
   preset: default
   # the rated load with room for +10 % mass: 6.0 t instead of 7.2 t. At 7.2 t x1.1 the outer
-  # cylinder needs 995 kN only to hold the payload at the start, against its 1 MN bound (no
-  # force left to move it); at 6.0 t x1.1 it holds with 865 kN (measured, README)
+  # cylinder would need nearly its whole 1 MN bound only to hold the payload at the start,
+  # leaving no force to move it
   overrides: {payload: {mass: 6000.0}}
 task:
   start: {payload: [4.7321, 8.1962, 3.0]}     # as paper_static_obstacles
   goal: {payload: [-4.7321, 8.1962, 3.0]}
   horizon: 5.0
   dt: 0.1
-  integrator: rk4              # ours: one Euler step of 0.1 s misses the crane by 62 mm
-  substeps: 1                  # one RK4 step per interval already misses the crane by at
-                               # most 0.64 mm here (2 substeps: 0.005 mm, 5x the solve time)
+  integrator: rk4              # ours: one Euler step of 0.1 s is too coarse a model here
+  substeps: 1                  # one RK4 step per interval is accurate enough here; more
+                               # substeps cost solve time (docs/execution.md)
   hold: foh                    # forces linear between nodes, their rates the decisions
   coordinates: reduced         # plan in theta1, theta2, theta3, d4, phi1, phi2 (state 16
-                               # instead of 24, exact loop closures): 1.5x faster (README)
+                               # instead of 24, exact loop closures): a faster solve
 obstacles:
   d_safe: 0.1
   spheres:
@@ -37,7 +36,8 @@ bounds:
   phi_max_deg: 10.0
   u_min: [-1.0e6, -1.0e6, -1.0e6, -1.0e6]
   u_max: [1.0e6, 1.0e6, 1.0e6, 1.0e6]
-  u_rate_max: valve            # 2 MN/s (N m/s): pressure build-up of the valve, README
+  u_rate_max: valve            # 2 MN/s (N m/s): pressure build-up of the valve,
+                               # kbplan/ocp/hydraulics.py
 margins:                       # planning only; execution is judged against the bounds above
   clearance_m: 0.05            # the path between nodes and the tracking error
   sway_deg: 1.0
@@ -62,23 +62,21 @@ barrier:
 solver:
   # the stages before the last converge to 3e-2 only (they only start the next one), and
   # full steps that beat the model's decrease are lengthened up to 4x (the Gauss-Newton
-  # model is too curved here: each step closed half the gap): 28 iterations instead of 42,
-  # the same final cost. The whole crane is planned from the start: the payload-only warm
-  # start took 50 + 29 iterations (README, speed)
+  # model is too curved here): fewer iterations to the same final cost. The whole crane is
+  # planned from the start: here the payload-only warm start costs more than it saves
   ddp: {max_iter: 2000, tol: 1.0e-6, line_search: backtracking, reg_init: 1.0e-5,
         tol_stage: 3.0e-2, max_alpha: 4.0, warm_start: false, threads: 2}
-  # threads: the stages' derivatives on both cores (the same numbers on any count): 0.079-
-  # 0.090 s against 0.102-0.116 s per solve, alternated (README, speed). MPC cycles and
-  # sweep workers use one
+  # threads: the stages' derivatives on both cores (the same numbers on any count; figures
+  # in docs/speed.md). MPC cycles and sweep workers use one
   ipopt: {formulation: baumgarte, tol: 1.0e-6}
 verify:                        # tracking TV-LQR on the rates (kbplan/sim/lqr.py), 1 ms RK4
   - {name: mass0.9, feedback: track, mass_scale: 0.9}
   - {name: nominal, feedback: track}
   - {name: mass1.1, feedback: track, mass_scale: 1.1}
   # a 0.1 s control delay: the law feeds back the state predicted one delay ahead (without
-  # the prediction every closed loop diverges, README)
+  # the prediction the closed loop diverges)
   - {name: delay0.1_predict, feedback: track, delay_s: 0.1, predict: true}
   # with the delay and 10 % more payload the loop is stable and keeps every constraint but
-  # ends 3.1 cm off (measured): a stability case, allowed 5 cm
+  # ends a few cm off: a stability case, allowed 5 cm
   - {name: delay0.1_predict_mass1.1, feedback: track, delay_s: 0.1, predict: true,
      mass_scale: 1.1, goal_tolerance: 0.05}

@@ -34,7 +34,7 @@ barrier:
   omega: 0.1                   # paper
   delta: 0.01                  # paper
   schedule: shrink             # ours: omega, delta shrink x0.2 per stage down to 1e-3;
-                               # the paper keeps them fixed (backend ddp:fixed), see README
+                               # the paper keeps them fixed (backend ddp:fixed), docs/problem.md
   omega_min: 1.0e-3
 solver:
   ddp: {max_iter: 2000, tol: 1.0e-6, line_search: backtracking, reg_init: 1.0e-5}

@@ -50,7 +50,7 @@ class _Strict(BaseModel):
 
 
 class CraneRef(_Strict):
-    preset: str | None = Field(None, description="a shipped crane preset (kbplan/cranes/)")
+    preset: str | None = Field(None, description="a shipped crane preset (kbplan/crane/presets/)")
     path: str | None = Field(None, description="a crane YAML file, relative to the scenario")
     overrides: dict[str, Any] = Field(default_factory=dict,
                                       description="partial mapping merged over the crane")

@@ -10,10 +10,10 @@ cases:
   - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: ipopt}
   - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: "ipopt:dae_index1"}
   - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: "ipopt:baumgarte"}
-  # RK4: the first compile of its derivatives takes about 20 s, so it is kept out of CI
+  # RK4: the first compile of its derivatives is long, so it is kept out of CI
   - {scenario: scenarios/paper_static_obstacles.yaml, backend: ddp, set: [task.integrator=rk4],
      name: paper_static_obstacles__ddp_rk4, slow: true}
-  # issue 10: the whole crane kept clear (column, booms, cylinders, cable, payload, ground)
+  # the whole crane kept clear (column, booms, cylinders, cable, payload, ground)
   - {scenario: scenarios/paper_static_obstacles_whole_crane.yaml, backend: ddp}
   - {scenario: scenarios/moving_obstacle.yaml, backend: ddp}
   - {scenario: scenarios/wall_and_ground.yaml, backend: ddp, slow: true}
