@@ -577,11 +577,11 @@ def test_simulate_refuses_a_non_hdf5_out(solved, tmp_path: Path) -> None:
 
 
 def test_the_version_is_the_changelogs_current_one() -> None:
-    """The README's changelog names the current version ('- X (this version)'); the package,
-    `kbplan --version` and every result file's kbplan_version say the same (the package said
-    0.1.0 under a changelog whose 0.2.0 changed the result file and the default crane)."""
+    """The changelog's newest version (its first '## X.Y.Z' heading, after Unreleased) is the
+    package's; `kbplan --version` and every result file's kbplan_version say the same (the
+    package once said 0.1.0 under a changelog whose 0.2.0 changed the result file)."""
     import re
 
-    current = re.findall(r"^- (\d+\.\d+\.\d+) \(this version\)", (ROOT / "README.md").read_text(),
-                         flags=re.M)
-    assert current == [kbplan.__version__], current
+    versions = re.findall(r"^## (\d+\.\d+\.\d+)\b", (ROOT / "CHANGELOG.md").read_text(),
+                          flags=re.M)
+    assert versions and versions[0] == kbplan.__version__, versions
