@@ -5,9 +5,10 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+DOCS_STAMP := $(VENV)/.docs-installed
 export MPLBACKEND := Agg
 
-.PHONY: all install demo test test-all regress regress-update bench compare lint mutation clean
+.PHONY: all install demo test test-all regress regress-update bench compare lint mutation docs clean
 
 all: test
 
@@ -58,5 +59,13 @@ mutation: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+$(DOCS_STAMP): $(STAMP) pyproject.toml
+	$(BIN)/python -m pip install --quiet -e ".[docs]"
+	@touch $(DOCS_STAMP)
+
+## the documentation site in site/ (README, docs/, API pages from the docstrings); no warning allowed
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) build site *.egg-info .pytest_cache .ruff_cache

@@ -1,0 +1,107 @@
+"""Every internal link of the documentation resolves: README.md, CONTRIBUTING.md, CHANGELOG.md
+and docs/*.md. A link to a file needs the file; a link with #anchor needs a heading whose
+GitHub slug is that anchor (in the target file, or in the same file for "#anchor" alone).
+Links to web addresses are not followed (no network). Fast: text only."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = sorted([ROOT / "README.md", ROOT / "CONTRIBUTING.md", ROOT / "CHANGELOG.md",
+               *(ROOT / "docs").glob("*.md")])
+
+_FENCE = re.compile(r"^\s*(```|~~~)")
+_LINK = re.compile(r"!?\[(?:[^\]]*)\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
+_HEADING = re.compile(r"^(#{1,6})\s+(.*?)\s*#*\s*$")
+
+
+def prose_lines(text: str) -> list[str]:
+    """The lines outside fenced and indented code blocks (links there are examples)."""
+    out, fenced = [], False
+    for line in text.splitlines():
+        if _FENCE.match(line):
+            fenced = not fenced
+            continue
+        if not fenced and not line.startswith("    "):
+            out.append(line)
+    return out
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor for a heading: markup dropped, lower case, punctuation removed but
+    - and _, each space a hyphen."""
+    text = re.sub(r"!?\[([^\]]*)\]\([^)]*\)", r"\1", heading)  # a link keeps its text
+    text = re.sub(r"[`*]", "", text).strip().lower()
+    text = re.sub(r"[^\w\- ]", "", text)
+    return text.replace(" ", "-")
+
+
+def anchors(path: Path) -> set[str]:
+    """Every heading anchor of a Markdown file, duplicates numbered as GitHub numbers them."""
+    seen: dict[str, int] = {}
+    out = set()
+    for line in prose_lines(path.read_text(encoding="utf-8")):
+        m = _HEADING.match(line)
+        if not m:
+            continue
+        s = slug(m.group(2))
+        n = seen.get(s, 0)
+        seen[s] = n + 1
+        out.add(s if n == 0 else f"{s}-{n}")
+    return out
+
+
+def links(path: Path) -> list[str]:
+    return [t for line in prose_lines(path.read_text(encoding="utf-8"))
+            for t in _LINK.findall(line)]
+
+
+def broken_links(path: Path) -> list[str]:
+    """The internal links of one file that do not resolve, each with the reason."""
+    bad = []
+    for target in links(path):
+        if re.match(r"^[a-z][a-z0-9+.-]*:", target):
+            continue  # https:, mailto: ...: not followed
+        file_part, _, anchor = target.partition("#")
+        dest = (path.parent / file_part).resolve() if file_part else path
+        if file_part.startswith("/"):
+            bad.append(f"{target}: an absolute path (use a relative link)")
+        elif not dest.exists():
+            bad.append(f"{target}: no such file")
+        elif anchor and dest.suffix == ".md" and anchor not in anchors(dest):
+            bad.append(f"{target}: no heading with the anchor #{anchor} in {dest.name}")
+    return bad
+
+
+@pytest.mark.parametrize("path", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_internal_link_resolves(path: Path) -> None:
+    assert broken_links(path) == [], path
+
+
+def test_the_documentation_is_all_found() -> None:
+    """The files the test reads exist, and the docs folder is not empty: a moved README or
+    docs folder would otherwise leave nothing to check."""
+    assert all(p.is_file() for p in DOCS)
+    assert len(DOCS) > 3 and any(p.parent.name == "docs" for p in DOCS)
+
+
+def test_the_checker_finds_broken_links(tmp_path: Path) -> None:
+    """The checker itself: a missing file, a missing anchor and an absolute path are reported;
+    a good file link, a good anchor (also of a heading with code and punctuation, and a second
+    heading of the same text), a web address and a link inside a code block are not."""
+    (tmp_path / "other.md").write_text("# Other\n\n## `kbplan sweep`: a grid, again\n\n"
+                                       "## Twice\n\n## Twice\n")
+    page = tmp_path / "page.md"
+    page.write_text(
+        "# Page\n\n## Local heading\n\n"
+        "[ok](other.md) [ok](other.md#kbplan-sweep-a-grid-again) [ok](other.md#twice-1)\n"
+        "[ok](#local-heading) [web](https://example.org/x.md)\n"
+        "[gone](missing.md) [no anchor](other.md#nowhere) [abs](/etc/passwd)\n"
+        "```\n[in code](missing_in_code.md)\n```\n"
+        "    [indented code](missing_indented.md)\n")
+    bad = broken_links(page)
+    assert [b.split(":")[0] for b in bad] == ["missing.md", "other.md#nowhere", "/etc/passwd"]
