@@ -1,4 +1,4 @@
-"""Speed figures (``make bench``): prints, does not judge. Targets are in the README.
+"""Speed figures (``make bench``): prints, does not judge. Targets are in docs/speed.md.
 
 1. The one-time setup, in a fresh cache (a subprocess): model derivation, code generation and
    compilation of the DDP functions.

@@ -689,7 +689,7 @@ def test_cli_says_when_only_an_overrun_fails_the_closed_loop(tmp_path, monkeypat
 
 def test_controller_solves_on_one_thread_whatever_the_scenario_asks(planned):
     """The cycles run on one thread by default (a second thread costs more to wake between
-    cycles than it saves, README): a scenario's solver.ddp.threads = 2 reaches the offline
+    cycles than it saves, docs/speed.md): a scenario's solver.ddp.threads = 2 reaches the offline
     solve, not the controller's solvers; MPCSettings.threads sets theirs, within 1 .. 64."""
     _, run = planned
     sc = copy.deepcopy(SCENARIO)

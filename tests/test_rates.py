@@ -204,7 +204,8 @@ def test_shipped_executable_scenario_survives_its_verify_cases() -> None:
     sims = {s.name: s for s in run_verify(run, pr)}
     # executions are judged as the plan (issue 10), the goal tolerance included; the 0.1 s
     # delay with 10 % more payload is a stability case with its own 5 cm tolerance (it ends
-    # 3.1 cm off, README): every case keeps every hard constraint, and so the plan is solved
+    # 3.1 cm off, docs/execution.md): every case keeps every hard constraint, and so the plan
+    # is solved
     assert all(s.feasible for s in sims.values()), {n: s.violations for n, s in sims.items()}
     assert sims["delay0.1_predict_mass1.1"].metrics["terminal_error_m"] <= 0.05
     for s in sims.values():

@@ -1,4 +1,4 @@
-"""The HDF5 result file (format: README, "Result file").
+"""The HDF5 result file (format: docs/result-file.md).
 
 A ``Result`` holds one scenario and one or more ``Run``s (one per backend, see
 :mod:`kbplan.ocp.evaluate`). Files are written to a temporary name beside the target

@@ -1,6 +1,6 @@
 """Scenario files: schema, loading, and validation that lists every problem at once.
 
-A scenario describes one planning problem (see README, "Scenario format"). Validation runs in
+A scenario describes one planning problem (docs/scenario.md). Validation runs in
 three stages, all before anything expensive: YAML syntax (safe loader only: a tag that would
 construct a Python object is an error), the schema (types, ranges, unknown keys; pydantic), and
 the meaning (bounds ordered, horizon a multiple of dt, start and goal reachable and outside every
@@ -237,7 +237,8 @@ class Bounds(_Strict):
     u_max: tuple[Real, Real, Real, Real] = (1e6, 1e6, 1e6, 1e6)
     u_rate_max: tuple[Pos, Pos, Pos, Pos] | Literal["valve"] | None = Field(
         None, description="bound on |du/dt| per control, N m/s and N/s (needs task.hold: "
-        "foh); 'valve': the default from hydraulic valve dynamics (README); none: no bound")
+        "foh); 'valve': the default from hydraulic valve dynamics (docs/execution.md); none: "
+        "no bound")
 
 
 Weight = Pos | list[NonNeg]
@@ -313,7 +314,7 @@ class DDPSettings(_Strict):
     threads: Count(ge=1, le=64) = Field(
         1, description="threads evaluating the stages' derivatives, 1 .. 64 (the same "
         "numbers on any count; more than the free cores only costs; MPC cycles and sweep "
-        "workers use one, README)")
+        "workers use one, docs/speed.md)")
     warm_start: bool = Field(
         True, description="with clearance kept for parts beside the payload: solve with the "
         "payload's clearance alone first and start from that solution")
@@ -475,7 +476,7 @@ def _pydantic_problems(err: ValidationError, prefix: str = "",
             close = difflib.get_close_matches(str(loc[-1]), valid, n=1, cutoff=0.6)
             msg = "unknown key" + (f" (did you mean '{close[0]}'?)" if close else "")
             msg += ("; allowed here: " + ", ".join(valid)) if valid else \
-                " (check the spelling; see README, 'Scenario format')"
+                " (check the spelling; see docs/scenario.md)"
         elif e["type"] == "missing" and loc and isinstance(loc[-1], int):
             # a tuple with too few values: pydantic reports each absent position
             loc, msg = loc[:-1], "too few values"

@@ -51,7 +51,8 @@ def linearize(problem: Problem, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarra
 
 
 #: weights of the tracking law (``feedback: track``): per unit of the planner's normalized
-#: coordinates (rad, m; rad/s, m/s; forces / u_scale), rates / rate_scale; chosen, see README
+#: coordinates (rad, m; rad/s, m/s; forces / u_scale), rates / rate_scale;
+#: chosen, see docs/execution.md
 TRACK_Q_POS, TRACK_Q_VEL, TRACK_Q_U, TRACK_R = 1e6, 1e3, 1.0, 1.0
 TRACK_TERMINAL = 10.0
 

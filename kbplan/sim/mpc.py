@@ -149,7 +149,7 @@ class MPCSettings:
     # any count): one, whatever the scenario's solver.ddp.threads. Between two cycles the
     # plant runs on one core and the other goes idle; waking it costs more than it saves:
     # on static_obstacles_executable, median cycle 4.2-4.4 ms with one thread, 4.6-5.5 ms
-    # with two (README, "Replanning in the loop")
+    # with two (docs/speed.md)
     max_iter: int = 50  # converge: at most this many iterations per cycle
     mass_scale: float = 1.0
     cable_scale: float = 1.0

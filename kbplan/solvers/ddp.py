@@ -706,7 +706,7 @@ def solve(problem: Problem, variant: str | None = None,
             not run.feasible and res.status != "interrupted":
         # the direct solve can end in a plan that breaks a bound (a local minimum of the
         # relaxed barrier): the payload-only warm start finds another (executable scenario,
-        # spheres moved by up to 0.3 m: 60 of 60 plans feasible against 44 of 60, README)
+        # spheres moved by up to 0.3 m: 60 of 60 plans feasible against 44 of 60, docs/execution.md)
         t1 = time.perf_counter()
         warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
         run.setup_time_s = setup = setup + time.perf_counter() - t1

@@ -42,7 +42,7 @@ function of its few local variables. The exact sparse Jacobian, gradient and Hes
 Lagrangian are derived per block once and mapped over the horizon in MX, then scattered into
 the global sparse matrices; they are handed to nlpsol as ``jac_g``, ``grad_f`` and ``hess_lag``.
 Symbolic work does not grow with N, and evaluation costs what the blocks cost (the
-alternatives measured: README, "Speed").
+alternatives measured: docs/speed.md).
 
 Start: the open-loop rollout of the holding controls (as DDP), lambda_k = multipliers(x_k, u_k)
 of the Baumgarte model along it.
