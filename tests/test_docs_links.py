@@ -105,3 +105,26 @@ def test_the_checker_finds_broken_links(tmp_path: Path) -> None:
         "    [indented code](missing_indented.md)\n")
     bad = broken_links(page)
     assert [b.split(":")[0] for b in bad] == ["missing.md", "other.md#nowhere", "/etc/passwd"]
+
+
+def test_the_readme_python_snippet_names_what_exists() -> None:
+    """The README's Python snippet imports only names the package has (a rename in the code
+    would otherwise leave the user guide's first example broken); running it is the slow
+    test below."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "the README has no Python snippet"
+    imports = [ln for b in blocks for ln in b.splitlines()
+               if re.match(r"^(from \S+ )?import ", ln)]
+    assert imports
+    exec("\n".join(imports), {})  # noqa: S102 (the repository's own README)
+
+
+@pytest.mark.slow
+def test_the_readme_python_snippet_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The README's snippet, run from a folder outside the repository as a user would."""
+    monkeypatch.chdir(tmp_path)
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    code = re.findall(r"```python\n(.*?)```", text, flags=re.S)[0]
+    exec(code, {"__name__": "snippet"})  # noqa: S102
+    assert not any(tmp_path.iterdir())  # the API writes nothing unasked
