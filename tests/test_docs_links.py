@@ -128,3 +128,25 @@ def test_the_readme_python_snippet_runs(tmp_path: Path, monkeypatch: pytest.Monk
     code = re.findall(r"```python\n(.*?)```", text, flags=re.S)[0]
     exec(code, {"__name__": "snippet"})  # noqa: S102
     assert not any(tmp_path.iterdir())  # the API writes nothing unasked
+
+
+def test_every_docs_page_is_in_the_site_navigation() -> None:
+    """mkdocs.yml's nav lists every docs/*.md page and names no missing one (a page left out
+    is unreachable on the site; `make docs` fails on it too, but needs the [docs] extra)."""
+    import yaml
+
+    def pages(nav: object) -> list[str]:
+        if isinstance(nav, str):
+            return [nav]
+        if isinstance(nav, list):
+            return [p for item in nav for p in pages(item)]
+        if isinstance(nav, dict):
+            return [p for v in nav.values() for p in pages(v)]
+        return []
+
+    config = yaml.safe_load((ROOT / "mkdocs.yml").read_text(encoding="utf-8"))
+    listed = set(pages(config["nav"]))
+    generated = {"index.md", "contributing.md", "changelog.md"}  # tools/mkdocs_hooks.py
+    on_disk = {p.name for p in (ROOT / "docs").glob("*.md")}
+    assert on_disk - listed == set(), "docs pages missing from mkdocs.yml's nav"
+    assert listed - on_disk - generated == set(), "nav entries without a page"

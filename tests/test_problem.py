@@ -30,7 +30,7 @@ def barrier(g: float, omega: float, delta: float) -> float:
 
 
 def hand_rows(sc, model, x: np.ndarray, v: np.ndarray) -> tuple[list[float], list[float]]:
-    """(bound rows, obstacle rows) of g(x, v) >= 0, normalized as the README states."""
+    """(bound rows, obstacle rows) of g(x, v) >= 0, normalized as docs/problem.md states."""
     b = sc.bounds
     phi = math.radians(b.phi_max_deg)
     lims = {"d4": b.d4, "d6": b.d6, "d8": b.d8, "phi1": (-phi, phi), "phi2": (-phi, phi)}
