@@ -150,3 +150,26 @@ def test_every_docs_page_is_in_the_site_navigation() -> None:
     on_disk = {p.name for p in (ROOT / "docs").glob("*.md")}
     assert on_disk - listed == set(), "docs pages missing from mkdocs.yml's nav"
     assert listed - on_disk - generated == set(), "nav entries without a page"
+
+
+def test_the_site_rewrites_links_for_its_layout(tmp_path: Path) -> None:
+    """tools/mkdocs_hooks.py: the README's links into docs/ lose the prefix, the top-level
+    files become their pages, a link to another repository file keeps its text only, web
+    links, anchors and code stay as they are."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("mkdocs_hooks", ROOT / "tools/mkdocs_hooks.py")
+    hooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hooks)
+    docs = tmp_path / "docs"
+    (docs / "img").mkdir(parents=True)
+    (docs / "model.md").write_text("# Model\n")
+    (docs / "img" / "a.png").write_bytes(b"")
+    readme = ("[m](docs/model.md#x) ![f](docs/img/a.png) [c](CONTRIBUTING.md) "
+              "[s](scenarios/a.yaml) [w](https://example.org) [h](#here)\n"
+              "    [code](docs/model.md)\n")
+    assert hooks.rewrite_links(readme, "", docs) == (
+        "[m](model.md#x) ![f](img/a.png) [c](contributing.md) s [w](https://example.org) "
+        "[h](#here)\n    [code](docs/model.md)\n")
+    page = "[r](../README.md#api) [p](model.md) [t](../tools/x.py)\n"
+    assert hooks.rewrite_links(page, "docs", docs) == "[r](index.md#api) [p](model.md) t\n"

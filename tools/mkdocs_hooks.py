@@ -14,8 +14,6 @@ import posixpath
 import re
 from pathlib import Path
 
-from mkdocs.structure.files import File, Files
-
 ROOT = Path(__file__).resolve().parent.parent
 
 #: top-level files shown as site pages: repository path -> page
@@ -68,8 +66,10 @@ def rewrite_links(markdown: str, page_dir: str, docs: Path) -> str:
     return "".join(out)
 
 
-def on_files(files: Files, config) -> Files:  # noqa: ANN001 (MkDocsConfig)
+def on_files(files, config):  # noqa: ANN001, ANN201 (mkdocs' Files and MkDocsConfig)
     """Add the top-level files as pages, their links rewritten."""
+    from mkdocs.structure.files import File  # here: the link rewriting is tested without mkdocs
+
     docs = Path(config["docs_dir"])
     for src, page in TOP_PAGES.items():
         text = (ROOT / src).read_text(encoding="utf-8")
