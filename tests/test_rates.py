@@ -234,3 +234,16 @@ def test_smooth_preset_is_a_time_integral() -> None:
             costs[preset, dt] = pr.cost_without_barrier(X, U)
     assert costs["smooth", 0.05] == pytest.approx(costs["smooth", 0.1], rel=0.02)
     assert costs["paper", 0.05] == pytest.approx(2 * costs["paper", 0.1], rel=0.05)
+
+
+def test_valve_rate_is_the_pressure_build_up_of_the_documented_cylinder() -> None:
+    """The "valve" rate bound is A B Q / V of the 200 mm cylinder, computed here by hand."""
+    from kbplan.ocp.hydraulics import VALVE_RATE_MAX, cylinder_force_rate
+
+    area = np.pi * 0.1**2  # 200 mm bore
+    by_hand = area * 1.6e9 * (86e-3 / 60) / (area * 1.0 + 0.005)  # mid-stroke + 5 l
+    assert cylinder_force_rate() == pytest.approx(by_hand, rel=0.02)  # V rounded to 36 l
+    assert VALVE_RATE_MAX == pytest.approx((2.0e6,) * 4, abs=0.05e6)
+    # twice the flow, twice the rate; twice the volume, half of it
+    assert cylinder_force_rate(flow=2 * 86e-3 / 60) == pytest.approx(2 * cylinder_force_rate())
+    assert cylinder_force_rate(volume=0.072) == pytest.approx(cylinder_force_rate() / 2)

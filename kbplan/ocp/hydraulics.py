@@ -41,5 +41,6 @@ def cylinder_force_rate(area: float = AREA_M2, volume: float = VOLUME_M3,
     return area * bulk_modulus * flow / volume
 
 
-#: bounds.u_rate_max: "valve" (slew N m/s, extension, inner, outer cylinder N/s)
-VALVE_RATE_MAX = (2.0e6, 2.0e6, 2.0e6, 2.0e6)
+#: bounds.u_rate_max: "valve" (slew N m/s, extension, inner, outer cylinder N/s): the rate
+#: above, to 0.1 MN/s (2.0014e6 -> 2.0e6 N/s), the same figure for all four drives
+VALVE_RATE_MAX = (round(cylinder_force_rate(), -5),) * 4
