@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -63,6 +64,27 @@ def relaxed_log_barrier(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
 def barrier_curvature(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
     """b''(g): omega / g^2 above delta, omega / delta^2 below (always positive)."""
     return ca.if_else(g >= delta, omega / ca.fmax(g, delta) ** 2, omega / delta**2)
+
+
+def barrier_terms(rows: list[ca.SX], sat: list[bool], omega: ca.SX, delta: ca.SX
+                  ) -> tuple[ca.SX, ca.SX]:
+    """The sum of the barriers of the rows, and the rows with the saturated ones saturated
+    (those are what the Gauss-Newton Hessian differentiates)."""
+    total = 0
+    gs = []
+    for gj, s in zip(rows, sat, strict=True):
+        if s:
+            gj = gj / ca.sqrt(1 + gj**2)
+        total += relaxed_log_barrier(gj, omega, delta)
+        gs.append(gj)
+    return total, ca.vertcat(*gs)
+
+
+def gauss_newton_curvature(gs: ca.SX, vars_: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
+    """The barriers' Gauss-Newton Hessian sum_j b''(g_j) grad g_j grad g_j^T."""
+    Jg = ca.jacobian(gs, vars_)
+    curv = ca.vertcat(*[barrier_curvature(gs[j], omega, delta) for j in range(gs.shape[0])])
+    return Jg.T @ (curv * Jg)
 
 
 class _Params:
@@ -316,53 +338,108 @@ class Problem:
         state's size), the layout of w, each constraint's kind, structure, flags and the size
         of its numbers (an obstacle's kept parts, their points and pieces, its shape), the
         sub-samples, and the one scenario number baked into the graphs, the rate scale of
-        first-order hold. Two problems with equal keys share their built and compiled
-        functions (``kbplan.codegen.compiled_once``); every other number is an input (w)."""
-        cons = []
-        for c in self.constraints:
-            k: tuple = (type(c).__name__, c.structure(), c.planned, c.terminal, c.subsampled,
-                        c.saturate, c.params().size)
-            if isinstance(c, Obstacle):
-                k += (type(c.shape).__name__, c.shape.structure(), tuple(c.kept),
-                      tuple((c.parts[n].a, c.parts[n].b, c.pieces[n]) for n in c.kept))
-            cons.append(k)
-        slots = tuple((n, s.start, s.stop) for n, s in self.layout.slots.items())
-        rate = tuple(np.asarray(self.v_scale, dtype=float).tolist()) if self.foh else None
-        key = (self.hold, self.nx, slots, tuple(cons), SUBSAMPLES, rate)
-        return key + (("reduced",) if self.reduced else ())
+        first-order hold. Two problems with equal keys share their built functions
+        (``symbolic``); every other number is an input (w)."""
+        return _code_key(self, self.constraints, self.layout)
 
     @cached_property
     def symbolic(self) -> dict[str, ca.Function]:
+        """The stage and terminal functions with every constraint's rows in one SX graph
+        each (Ipopt's transcription; DDP evaluates the same terms as ``compiled``)."""
         # built once per problem structure in this process
         return remembered("symbolic", self.code_key, lambda: _build_symbolic(self))
 
     @cached_property
+    def base_layout(self) -> _Params:
+        """The layout of w without the obstacles' slots: a prefix of ``layout`` (the
+        obstacles are the last constraints)."""
+        base = _Params()
+        for name, s in self.layout.slots.items():
+            if name not in self._obstacle_slots:
+                assert s.start == base.n, "the obstacles' slots must end w"
+                base.add(name, s.stop - s.start)
+        return base
+
+    @property
+    def _obstacle_slots(self) -> set[str]:
+        return {f"c{i}" for i, c in enumerate(self.constraints) if isinstance(c, Obstacle)}
+
+    @cached_property
+    def base_key(self) -> tuple:
+        """``code_key`` of the problem without its obstacles: what the compiled cost and
+        bound code (``base_symbolic``) depends on. Equal for any mix of obstacles."""
+        return _code_key(self, [c for c in self.constraints if not isinstance(c, Obstacle)],
+                         self.base_layout)
+
+    @cached_property
+    def base_symbolic(self) -> dict[str, ca.Function]:
+        """``symbolic`` without the obstacles' rows, on w of ``base_layout``."""
+        return remembered("symbolic_base", self.base_key,
+                          lambda: _build_symbolic(self, self.base_layout, obstacles=False))
+
+    @cached_property
+    def library_key(self) -> tuple:
+        """Every compiled library the planner of this problem needs, by its key: the
+        dynamics, the cost and bounds, one per kind of planned obstacle (a new mix of known
+        kinds needs nothing new). The one structure key of solve, MPC and sweep."""
+        kinds = sorted({obstacle_key(self, o) for o in self.obstacles if o.planned}, key=repr)
+        return (self.dynamics_tag, len(self.step_c), self.base_key, tuple(kinds))
+
+    @cached_property
     def compiled(self) -> dict[str, ca.Function]:
+        """The stage and terminal functions (same names and signatures as ``symbolic``'s
+        stage_derivs, terminal_derivs, stage, terminal, g) assembled from compiled pieces:
+        the cost and bounds, plus one compiled function per planned obstacle's kind called
+        with its numbers from w. No obstacle is baked into code."""
         def build() -> list[ca.Function]:
-            s = self.symbolic
-            return [s["stage_derivs"], s["terminal_derivs"], s["stage"], s["terminal"]]
+            s = self.base_symbolic
+            return [s["stage_derivs"], s["terminal_derivs"], s["stage"], s["terminal"],
+                    s["g"], s["g_state"]]
 
-        return compiled_once(self.cache_tag("kbplan_cost"), self.code_key, build)
+        base = compiled_once(self.cache_tag("kbplan_cost", base=True), self.base_key, build)
+        terms = self.obstacle_terms()
+        # the pieces are remembered objects: their ids name them while the memo holds them
+        key = (self.code_key, id(base), tuple(id(fs) for fs, _ in terms))
+        return remembered("assembled", key, lambda: _assemble(self, base, terms))
 
-    def cache_tag(self, prefix: str) -> str:
-        """A readable file name for compiled code of this problem's structure (the cache is
-        keyed by the code itself; this only names it)."""
+    def obstacle_terms(self) -> list[tuple[dict[str, ca.Function], slice]]:
+        """(compiled obstacle functions, the obstacle's slice of w) of every planned
+        obstacle, in row order (see :func:`obstacle_functions`)."""
+        out = []
+        for i, c in enumerate(self.constraints):
+            if isinstance(c, Obstacle) and c.planned:
+                out.append((compiled_obstacle(self, c), self.layout.slots[f"c{i}"]))
+        return out
+
+    def shared_sym(self, w: ca.MX) -> ca.MX:
+        """The numbers every obstacle function reads (``OBSTACLE_SHARED``) from w."""
+        return ca.vertcat(*[self.layout.sym(w, n) for n, _ in OBSTACLE_SHARED])
+
+    def cache_tag(self, prefix: str, base: bool = False) -> str:
+        """A readable file name for compiled code of this problem's structure (``base``:
+        without its obstacles) (the cache is keyed by the code itself; this only names it)."""
         import hashlib
 
+        if base:
+            planned = [c.structure() for c in self.constraints
+                       if c.planned and not isinstance(c, Obstacle)]
+            digest = hashlib.sha1("_".join(planned).encode()).hexdigest()[:8]
+            return f"{prefix}_{self.hold}_{self.coordinates}_{digest}"
         digest = hashlib.sha1(self.structure.encode()).hexdigest()[:8]
         return f"{prefix}_{len(self.obstacles)}obs_{digest}"
 
     # --- numpy conveniences ---------------------------------------------------------------
     def cost_without_barrier(self, X: np.ndarray, U: np.ndarray) -> float:
         """Objective (10) without barrier terms: one definition for every backend."""
-        f = self.symbolic
+        f = self.base_symbolic  # l_nobarrier holds no obstacle
         X, Vn = self.decisions(X, U)
         t = self.stage_times()
         # every stage in one call of the mapped function, summed in stage order as before
-        stage = np.asarray(mapped(f["stage"], self.N)(X[:self.N].T, Vn[:self.N].T, self.w,
+        w = self.w[:self.base_layout.n]
+        stage = np.asarray(mapped(f["stage"], self.N)(X[:self.N].T, Vn[:self.N].T, w,
                                                        t[None, :self.N])[1]).ravel()
         s = sum(float(v) for v in stage)
-        return s + float(f["terminal"](X[self.N], self.w, t[self.N])[1])
+        return s + float(f["terminal"](X[self.N], w, t[self.N])[1])
 
     def clearance(self, P: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
         """Clearance of the payload ball at positions P (n, 3) and times t (n,; default the
@@ -450,24 +527,60 @@ def build_problem(scenario: Scenario, payload_only: bool = False) -> Problem:
 SUBSAMPLES = (0.0, 0.5)
 
 
-def _constraint_rows(prob: Problem, ctxs: list[SymContext], w: ca.SX, terminal: bool
+def _constraint_rows(prob: Problem, ctxs: list[SymContext], w: ca.SX, terminal: bool,
+                     layout: _Params, obstacles: bool = True
                      ) -> tuple[list[ca.SX], list[bool]]:
-    """The planned rows of every constraint at one stage (or the terminal one), in order, and
-    whether the barrier saturates each; ``ctxs`` the stage's node and its sub-samples."""
+    """The planned rows of every constraint (``obstacles`` False: but the obstacles) at one
+    stage (or the terminal one), in order, and whether the barrier saturates each; ``ctxs``
+    the stage's node and its sub-samples, ``w`` of ``layout``."""
     rows: list[ca.SX] = []
     sat: list[bool] = []
     for i, c in enumerate(prob.constraints):
         if not c.planned or (terminal and not c.terminal):
             continue
+        if not obstacles and isinstance(c, Obstacle):
+            continue
         for ctx in (ctxs if c.subsampled and not terminal else ctxs[:1]):
-            r = c.rows(ctx, prob.layout.sym(w, f"c{i}"))
+            r = c.rows(ctx, layout.sym(w, f"c{i}"))
             rows += r
             sat += [c.saturate] * len(r)
     return rows, sat
 
 
-def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
-    L = prob.layout
+def stage_contexts(x: ca.SX, v: ca.SX | None, u: ca.SX | None, t: ca.SX,
+                   W: Callable[[str], ca.SX], rate: ca.SX | None = None) -> list[SymContext]:
+    """The contexts of one stage's rows: the node, then each sub-sample (``SUBSAMPLES``) on
+    q(tau) = q_k + tau dt q'_k; ``x`` the full state (its first 20 entries the crane's),
+    ``W`` the named slots of w (``p``, ``dt`` and whatever the rows read)."""
+    d = _dynamics()
+    kin_payload = ca.Function("pay", [d.q, d.p], [d.kin.payload, d.kin.tip])
+    pay, tip = kin_payload(x[:10], W("p"))
+    kin_points = ca.Function("points", [d.q, d.p], list(d.kin.points.values()))
+
+    def points_at(q: ca.SX, known: dict[str, ca.SX]) -> Callable[[str], ca.SX]:
+        cache: dict[str, ca.SX] = {}
+
+        def point(name: str) -> ca.SX:
+            if name in known:
+                return known[name]
+            if not cache:
+                cache.update(zip(d.kin.points, kin_points(q, W("p")), strict=True))
+            return cache[name]
+        return point
+
+    ctxs = [SymContext(x, v, u, t, W, points_at(x[:10], {"payload": pay, "tip": tip}), rate)]
+    for tau in SUBSAMPLES[1:]:
+        q_tau = x[:10] + tau * W("dt") * x[10:20]
+        ctxs.append(SymContext(x, v, u, t + tau * W("dt"), W, points_at(q_tau, {}), rate))
+    return ctxs
+
+
+def _build_symbolic(prob: Problem, layout: _Params | None = None,
+                    obstacles: bool = True) -> dict[str, ca.Function]:
+    """The stage and terminal functions of ``prob`` on w of ``layout`` (default the
+    problem's); ``obstacles`` False: without the obstacles' rows (the base the obstacle
+    terms of ``kbplan.ocp.obstacle_terms`` are added to)."""
+    L = prob.layout if layout is None else layout
     zp = ca.SX.sym("x", prob.nx)  # the planner's state, with foh also the normalized controls
     v = ca.SX.sym("v", sym.NU)  # normalized controls (foh: rates): every backend's decision
     w = ca.SX.sym("w", L.n)
@@ -484,23 +597,6 @@ def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
     else:
         vu = v
         u = v * W("u_scale")
-    d = _dynamics()
-    kin_payload = ca.Function("pay", [d.q, d.p], [d.kin.payload, d.kin.tip])
-    pay, tip = kin_payload(x[:10], W("p"))
-    kin_points = ca.Function("points", [d.q, d.p], list(d.kin.points.values()))
-
-    def points_at(q: ca.SX, known: dict[str, ca.SX]):
-        cache: dict[str, ca.SX] = {}
-
-        def point(name: str) -> ca.SX:
-            if name in known:
-                return known[name]
-            if not cache:
-                cache.update(zip(d.kin.points, kin_points(q, W("p")), strict=True))
-            return cache[name]
-        return point
-
-    point = points_at(x[:10], {"payload": pay, "tip": tip})
 
     ex = x[:sym.NX] - W("xd")
     cost_x = ca.dot(W("Q") * ex, ex)
@@ -515,40 +611,22 @@ def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
     else:
         cost_u = ca.dot(W("R") * v, v)
 
-    ctxs = [SymContext(x, v, u, t, W, point, rate)]
-    for tau in SUBSAMPLES[1:]:
-        q_tau = x[:10] + tau * W("dt") * x[10:20]
-        ctxs.append(SymContext(x, v, u, t + tau * W("dt"), W, points_at(q_tau, {}), rate))
-    g_rows, g_sat = _constraint_rows(prob, ctxs, w, terminal=False)
+    ctxs = stage_contexts(x, v, u, t, W, rate)
+    g_rows, g_sat = _constraint_rows(prob, ctxs, w, False, L, obstacles)
     gf_rows, gf_sat = _constraint_rows(prob, [SymContext(
-        x, None, u if prob.foh else None, t, W, point)], w, terminal=True)
+        x, None, u if prob.foh else None, t, W, ctxs[0].point)], w, True, L, obstacles)
     g_all = ca.vertcat(*g_rows)
     g_state = ca.vertcat(*gf_rows)
     omega, delta = W("omega"), W("delta")
 
-    def barrier_terms(rows: list[ca.SX], sat: list[bool]) -> tuple[ca.SX, ca.SX]:
-        """The sum of the barriers of the rows, and the rows with the saturated ones
-        saturated (those are what the Gauss-Newton Hessian differentiates)."""
-        total = 0
-        gs = []
-        for gj, s in zip(rows, sat, strict=True):
-            if s:
-                gj = gj / ca.sqrt(1 + gj**2)
-            total += relaxed_log_barrier(gj, omega, delta)
-            gs.append(gj)
-        return total, ca.vertcat(*gs)
-
-    b_stage, gsat = barrier_terms(g_rows, g_sat)
-    b_term, gsat_f = barrier_terms(gf_rows, gf_sat)
+    b_stage, gsat = barrier_terms(g_rows, g_sat, omega, delta)
+    b_term, gsat_f = barrier_terms(gf_rows, gf_sat, omega, delta)
 
     def gn_derivs(base: ca.SX, bsum: ca.SX, gs: ca.SX, vars_: ca.SX):
         """Gradient and Gauss-Newton Hessian: exact for the quadratic part, b'' g_z g_z^T."""
         val = base + bsum
         grad = ca.gradient(val, vars_)
-        H = ca.hessian(base, vars_)[0]
-        Jg = ca.jacobian(gs, vars_)
-        curv = ca.vertcat(*[barrier_curvature(gs[j], omega, delta) for j in range(gs.shape[0])])
-        H = H + Jg.T @ (curv * Jg)
+        H = ca.hessian(base, vars_)[0] + gauss_newton_curvature(gs, vars_, omega, delta)
         return val, grad, H
 
     z = ca.vertcat(zp, v)
@@ -572,3 +650,117 @@ def _build_symbolic(prob: Problem) -> dict[str, ca.Function]:
         assert not f.has_free()
     return {"stage_derivs": stage_derivs, "terminal_derivs": terminal_derivs, "stage": stage,
             "terminal": terminal, "g": g, "g_state": g_x}
+
+
+def _constraint_key(c: Constraint) -> tuple:
+    """What the generated code of one constraint's rows depends on."""
+    k: tuple = (type(c).__name__, c.structure(), c.planned, c.terminal, c.subsampled,
+                c.saturate, c.params().size)
+    if isinstance(c, Obstacle):
+        k += (type(c.shape).__name__, c.shape.structure(), tuple(c.kept),
+              tuple((c.parts[n].a, c.parts[n].b, c.pieces[n]) for n in c.kept))
+    return k
+
+
+def _code_key(prob: Problem, constraints: list[Constraint], layout: _Params) -> tuple:
+    cons = tuple(_constraint_key(c) for c in constraints)
+    slots = tuple((n, s.start, s.stop) for n, s in layout.slots.items())
+    rate = tuple(np.asarray(prob.v_scale, dtype=float).tolist()) if prob.foh else None
+    key = (prob.hold, prob.nx, slots, cons, SUBSAMPLES, rate)
+    return key + (("reduced",) if prob.reduced else ())
+
+
+# --- obstacles: one compiled function per kind, the obstacle's numbers an input ------------
+#: the slots of w every obstacle's rows read, in the order of the obstacle functions' input
+OBSTACLE_SHARED = (("p", sym.NP), ("dt", 1), ("d_plan", 1), ("clr_scale", 1), ("omega", 1),
+                   ("delta", 1))
+
+
+def obstacle_key(prob: Problem, ob: Obstacle) -> tuple:
+    """What an obstacle's compiled functions depend on: its kind (shape, motion), kept parts
+    and their sampling, the planner's state (size, coordinates), the sub-samples. Not its
+    numbers (place, size, radii: inputs), nor its name or place in the list."""
+    return (_constraint_key(ob), prob.nx, prob.coordinates, SUBSAMPLES)
+
+
+def obstacle_functions(prob: Problem, ob: Obstacle) -> list[ca.Function]:
+    """The barrier terms of one obstacle at one stage, on (z, shared, prm, t): z the
+    planner's state, ``shared`` the numbers of ``OBSTACLE_SHARED``, ``prm`` the obstacle's
+    ``params()``, t the stage time:
+
+    * ``obst_derivs`` -> (l, l_z, l_zz): the sum of the barriers of its saturated rows, its
+      gradient and the Gauss-Newton Hessian of the barriers (the rows do not depend on the
+      decisions);
+    * ``obst_value`` -> (l, min of the rows) for the rollout's log;
+    * ``obst_g`` -> the unsaturated rows (Ipopt's and the reports' g)."""
+    z = ca.SX.sym("x", prob.nx)
+    L = _Params()
+    for name, size in OBSTACLE_SHARED:
+        L.add(name, size)
+    sh = ca.SX.sym("shared", L.n)
+    prm = ca.SX.sym("prm", ob.params().size)
+    t = ca.SX.sym("t")
+    W = lambda n: L.sym(sh, n)  # noqa: E731
+    x = prob.full_state_sx(z, W("p"))
+    rows: list[ca.SX] = []
+    for ctx in stage_contexts(x, None, None, t, W):
+        rows += ob.rows(ctx, prm)
+    b, gs = barrier_terms(rows, [ob.saturate] * len(rows), W("omega"), W("delta"))
+    g = ca.vertcat(*rows)
+    grad = ca.gradient(b, z)
+    H = gauss_newton_curvature(gs, z, W("omega"), W("delta"))
+    names = ["x", "shared", "prm", "t"]
+    return [ca.Function("obst_derivs", [z, sh, prm, t], [b, grad, ca.densify(H)], names,
+                        ["l", "lx", "lxx"]),
+            ca.Function("obst_value", [z, sh, prm, t], [b, ca.mmin(g)], names,
+                        ["l", "gmin"]),
+            ca.Function("obst_g", [z, sh, prm, t], [g], names, ["g"])]
+
+
+def compiled_obstacle(prob: Problem, ob: Obstacle) -> dict[str, ca.Function]:
+    """:func:`obstacle_functions` of an obstacle's kind, compiled once (any obstacle of the
+    same kind, anywhere, of any size, in any task, shares the library)."""
+    import hashlib
+
+    key = obstacle_key(prob, ob)
+    digest = hashlib.sha1(repr(key).encode()).hexdigest()[:8]
+    tag = f"kbplan_obst_{ob.shape.structure()}_{prob.hold}_{prob.coordinates}_{digest}"
+    return compiled_once(tag, key, lambda: obstacle_functions(prob, ob))
+
+
+def _assemble(prob: Problem, base: dict[str, ca.Function],
+              terms: list[tuple[dict[str, ca.Function], slice]]) -> dict[str, ca.Function]:
+    """The stage and terminal functions of ``prob`` (signatures of ``_build_symbolic``'s)
+    from the compiled base (on the prefix of w of ``base_layout``) and obstacle terms."""
+    if not terms and prob.base_layout.n == prob.layout.n:
+        return {k: base[k] for k in ("stage_derivs", "terminal_derivs", "stage", "terminal",
+                                     "g", "g_state")}
+    nb = prob.base_layout.n
+    z = ca.MX.sym("x", prob.nx)
+    v = ca.MX.sym("v", sym.NU)
+    w = ca.MX.sym("w", prob.layout.n)
+    t = ca.MX.sym("t")
+    wb = w[:nb]
+    sh = prob.shared_sym(w)
+    l, lx, lu, lxx, luu, lux = base["stage_derivs"](z, v, wb, t)
+    lv, lnb = base["stage"](z, v, wb, t)
+    g = [base["g"](z, v, wb, t)]
+    for fs, sl in terms:
+        prm = w[sl]
+        ol, olx, olxx = fs["obst_derivs"](z, sh, prm, t)
+        l, lx, lxx = l + ol, lx + olx, lxx + olxx
+        lv = lv + fs["obst_value"](z, sh, prm, t)[0]
+        g.append(fs["obst_g"](z, sh, prm, t))
+    stage_derivs = ca.Function("stage_derivs", [z, v, w, t], [l, lx, lu, lxx, luu, lux],
+                               ["x", "v", "w", "t"], ["l", "lx", "lu", "lxx", "luu", "lux"])
+    stage = ca.Function("stage", [z, v, w, t], [lv, lnb], ["x", "v", "w", "t"],
+                        ["l", "l_nobarrier"])
+    gf = ca.Function("g", [z, v, w, t], [ca.vertcat(*g)], ["x", "v", "w", "t"], ["g"])
+    out = {"stage_derivs": stage_derivs, "stage": stage, "g": gf}
+    for name, ins, outs in (("terminal_derivs", ["x", "w", "t"], ["lf", "lfx", "lfxx"]),
+                            ("terminal", ["x", "w", "t"], ["lf", "lf_nobarrier"]),
+                            ("g_state", ["x", "w", "t"], ["g"])):
+        res = base[name](z, wb, t)
+        res = list(res) if isinstance(res, (list, tuple)) else [res]
+        out[name] = ca.Function(name, [z, w, t], res, ins, outs)
+    return out

@@ -391,15 +391,15 @@ def _iteration_casadi(prob: Problem, threads: int = 1) -> ca.Function:
 def _rollout_step_library(prob: Problem) -> dict[str, ca.Function]:
     """The compiled feedback step and terminal info of ``_rollout_function`` (independent of
     N: built once per problem structure, ``code_key``, and shared by its horizon copies)."""
-    return compiled_once(prob.cache_tag(f"kbplan_roll_{prob.dynamics_tag}"),
-                         (prob.code_key, prob.dynamics_tag, len(prob.step_c)),
+    return compiled_once(prob.cache_tag(f"kbplan_roll_{prob.dynamics_tag}", base=True),
+                         (prob.base_key, prob.dynamics_tag, len(prob.step_c)),
                          lambda: _rollout_step_functions(prob))
 
 
 def _rollout_step_functions(prob: Problem) -> list[ca.Function]:
     nx, nu = prob.nx, prob.nv
     dyn = _dynamics()
-    sg = prob.symbolic
+    sg = prob.base_symbolic  # the obstacles' terms are added by _rollout_casadi
     step_sx = prob.step_functions_sx[0]
     x = ca.SX.sym("x", nx)
     xb = ca.SX.sym("xb", nx)
@@ -407,13 +407,13 @@ def _rollout_step_functions(prob: Problem) -> list[ca.Function]:
     Kk = ca.SX.sym("K", nu * nx)
     dk = ca.SX.sym("d", nu)
     alpha = ca.SX.sym("alpha")
-    ws = ca.SX.sym("w", prob.layout.n)
+    ws = ca.SX.sym("w", prob.base_layout.n)
     ts = ca.SX.sym("t")
     cs = ca.SX.sym("c", len(prob.step_c))
-    ps = prob.layout.sym(ws, "p")
+    ps = prob.base_layout.sym(ws, "p")
     phi_norm = ca.Function("phi_norm", [dyn.q, dyn.p], [ca.norm_2(dyn.phi)])
     vv = vb + ca.reshape(Kk, nu, nx) @ (x - xb) + alpha * dk
-    vscale = prob.layout.sym(ws, "u_scale") if not prob.foh else ca.DM(prob.v_scale)
+    vscale = prob.base_layout.sym(ws, "u_scale") if not prob.foh else ca.DM(prob.v_scale)
     xn = step_sx(x, vv * vscale, ps, cs)
     lk, lnb = sg["stage"](x, vv, ws, ts)
     q = prob.full_state_sx(x, ps)[:10]  # x[:10] unless in reduced coordinates
@@ -450,9 +450,20 @@ def _rollout_casadi(prob: Problem) -> ca.Function:
     cm = ca.MX.sym("c", len(prob.step_c))
     w = ca.MX.sym("w", prob.layout.n)
     times = prob.stage_times()
-    Xn, Vn, info = roll(x0, Xb, Vb, Km, dm, ca.repmat(am, 1, N), ca.repmat(w, 1, N),
+    wb = w[:prob.base_layout.n]
+    Xn, Vn, info = roll(x0, Xb, Vb, Km, dm, ca.repmat(am, 1, N), ca.repmat(wb, 1, N),
                         ca.DM(times[:N]).T, ca.repmat(cm, 1, N))
-    ti = lib["ddp_terminal_info"](Xn[:, N - 1], w, times[N])
+    terms = prob.obstacle_terms()
+    if terms:  # each obstacle's barrier and least row at the stages' states x_0..x_N-1
+        Xs = ca.horzcat(x0, Xn[:, :N - 1])
+        sh = prob.shared_sym(w)
+        rows = [info[i, :] for i in range(info.shape[0])]
+        for fs, sl in terms:
+            lo, go = fs["obst_value"].map(N)(Xs, sh, w[sl], ca.DM(times[:N]).T)
+            rows[0] = rows[0] + lo
+            rows[2] = ca.fmin(rows[2], go)
+        info = ca.vertcat(*rows)
+    ti = lib["ddp_terminal_info"](Xn[:, N - 1], wb, times[N])
     return ca.Function("ddp_rollout", [x0, Xb, Vb, Km, dm, am, w, cm], [Xn, Vn, info, ti])
 
 

@@ -166,9 +166,18 @@ def warm_case(scenario_yaml: str, backend: str) -> int:
 
 
 def structure_key(scenario_yaml: str, backend: str) -> str:
-    """What decides which compiled libraries a case needs: the scenario with every real
-    number blanked (those are runtime inputs of the compiled functions), keeping strings,
-    integers, booleans and list lengths; and the backend."""
+    """What decides which compiled libraries a case needs: the backend and the planner's
+    ``Problem.library_key`` (the dynamics, the cost and bounds, the kinds of its obstacles;
+    never their number, order or numbers), the key solve and MPC compile by. A case that does
+    not build (it will report why) is keyed by its text with every real number blanked."""
+    from kbplan.ocp.problem import build_problem
+    from kbplan.ocp.scenario import loads_scenario
+
+    try:
+        return backend + "|" + repr(build_problem(
+            loads_scenario(scenario_yaml, "sweep case")).library_key)
+    except Exception:  # noqa: BLE001 - the case itself will report it
+        pass
     import yaml
 
     def blank(v: Any) -> Any:
