@@ -425,7 +425,10 @@ def solve(
                           f"{_n_obstacles(sc)} obstacle(s)")
         problem = build_problem(sc)
         prog = _Progress(quiet)
-        run = run_backend(problem, backend, prog)
+        from kbplan import codegen
+
+        with codegen.background():  # a long compile does not hold up the plan
+            run = run_backend(problem, backend, prog)
         prog.flush()
     except KeyboardInterrupt:
         err_console.print("interrupted before the solver started; nothing written")

@@ -73,14 +73,91 @@ def compile_functions(tag: str, functions: list[ca.Function]) -> dict[str, ca.Fu
     stats["codegen_s"] += time.perf_counter() - t0
     if key in _loaded:
         return _loaded[key]
+    name = f"{tag}_{key}"
+    command = lambda src, out: [cc, *CFLAGS, src, "-o", out, "-lm"]  # noqa: E731
+    if _in_background(name, source, f"{tag}.c", command):
+        return {f.name(): f for f in functions}  # the virtual machine until gcc is done
     try:
-        lib = cached_library(f"{tag}_{key}", source, f"{tag}.c",
-                             lambda src, out: [cc, *CFLAGS, src, "-o", out, "-lm"])
+        lib = cached_library(name, source, f"{tag}.c", command)
     except CompileError as err:
         raise RuntimeError(f"gcc failed on generated code:\n{str(err)[-2000:]}") from None
     compiled = {f.name(): ca.external(f.name(), str(lib)) for f in functions}
     _loaded[key] = compiled
     return compiled
+
+
+#: a library expected to take longer than this to compile, s, is compiled in the background
+#: when background compiles are on (:func:`background`): the run evaluates its functions in
+#: CasADi's virtual machine meanwhile (slower, the same numbers) and later runs load it
+BACKGROUND_S = 10.0
+#: background compiles: None follows ``$KBPLAN_COMPILE`` (``background`` on, else off);
+#: :func:`background` sets it for a block
+_background: list[bool] = []
+
+
+def background_compiles() -> bool:
+    """Whether a long compile goes to the background now (see BACKGROUND_S)."""
+    if _background:
+        return _background[-1]
+    return os.environ.get("KBPLAN_COMPILE", "") == "background"
+
+
+@contextlib.contextmanager
+def background(on: bool = True) -> Iterator[None]:
+    """Within the block, long compiles go to the background (``on``) or are waited for;
+    ``$KBPLAN_COMPILE`` (``background`` | ``wait``) overrides both."""
+    env = os.environ.get("KBPLAN_COMPILE", "")
+    _background.append(env == "background" if env in ("background", "wait") else on)
+    try:
+        yield
+    finally:
+        _background.pop()
+
+
+def _building(lock: Path) -> bool:
+    """A background compile holds ``lock`` (its process is alive)."""
+    try:
+        pid = int(lock.read_text().strip() or 0)
+        os.kill(pid, 0)
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+def _in_background(name: str, source: str, source_name: str,
+                   command: Callable[[str, str], list[str]]) -> bool:
+    """True when library ``name`` is missing and is being compiled by a process of its own
+    (started here, or by another run already): a long compile with background compiles on.
+    The compiler writes to a temporary name, renamed into place when it is done."""
+    lib = cache_dir() / f"{name}.so"
+    if lib.exists() or not background_compiles():
+        return False
+    size = len(source.encode())
+    expected = expected_seconds(name, size)
+    lock = cache_dir() / f"{name}.building"
+    if _building(lock):
+        _report({"event": "background", "what": describe(name), "expected_s": expected,
+                 "elapsed_s": 0.0, "already": True})
+        return True
+    if expected < BACKGROUND_S:
+        return False
+    import shlex
+
+    tmp = Path(tempfile.mkdtemp(dir=cache_dir()))
+    src = tmp / source_name
+    src.write_text(source)
+    out = tmp / "lib.so"
+    q = shlex.quote
+    script = (f"{' '.join(map(q, command(str(src), str(out))))} && mv -f {q(str(out))} "
+              f"{q(str(lib))}; rm -rf {q(str(tmp))} {q(str(lock))}")
+    proc = subprocess.Popen(["sh", "-c", script], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)  # it outlives this run, and its Ctrl-C
+    lock.write_text(str(proc.pid))
+    stats["background"] = stats.get("background", 0) + 1
+    _report({"event": "background", "what": describe(name), "expected_s": expected,
+             "elapsed_s": 0.0, "already": False})
+    return True
 
 
 class CompileError(RuntimeError):
@@ -89,6 +166,7 @@ class CompileError(RuntimeError):
 
 #: what each library is, for the line printed before it compiles (by its name's prefix)
 WHAT = (("kbplan_dyn", "the crane's dynamics"), ("kbplan_cost", "the cost and constraints"),
+        ("kbplan_obst", "an obstacle kind's constraint rows"),
         ("kbplan_roll", "the rollout"), ("kbplan_ddp_backward", "the DDP backward step"),
         ("kbplan_plant", "the plant model for execution"),
         ("coal_batch", "the collision checker"))
@@ -99,7 +177,8 @@ DEFAULT_S_PER_MB = 25.0
 STARTUP_S = 0.5
 #: seconds between progress reports while the compiler runs
 TICK_S = 1.0
-#: who is told about compiles: each gets dicts with ``event`` start | tick | done, ``what``,
+#: who is told about compiles: each gets dicts with ``event`` start | tick | done (or
+#: background: the compile runs on in a process of its own), ``what``,
 #: ``expected_s`` and ``elapsed_s``; :func:`reporting` installs one for a block
 _reporters: list[Callable[[dict], None]] = []
 
@@ -149,6 +228,11 @@ def _stderr_reporter(event: dict) -> None:
         print(head + " ...", file=sys.stderr, end="" if tty else "\n", flush=True)
     elif event["event"] == "tick" and tty:
         print(f"\r{head} ... {event['elapsed_s']:.0f} s", file=sys.stderr, end="", flush=True)
+    elif event["event"] == "background":
+        state = "still compiling" if event.get("already") else "compiling"
+        print(f"kbplan: {state} {event['what']} in the background (one-time, about "
+              f"{event['expected_s']:.0f} s); this run evaluates it in CasADi's virtual "
+              "machine meanwhile (slower, the same numbers)", file=sys.stderr, flush=True)
     elif event["event"] == "done":
         line = f"kbplan: compiled {event['what']} in {event['elapsed_s']:.0f} s"
         print(f"\r{line}\033[K" if tty else line, file=sys.stderr, flush=True)

@@ -61,3 +61,36 @@ def test_the_expected_time_follows_the_last_compile_of_its_kind(fresh_cache) -> 
     codegen._record_time("kbplan_roll_x_123", 10, 99.0)  # too small to say anything of rates
     assert codegen.expected_seconds("kbplan_roll_other", big) == pytest.approx(
         codegen.STARTUP_S + 7.0)
+
+
+def test_a_long_compile_goes_to_the_background_and_later_runs_load_it(
+        fresh_cache, monkeypatch) -> None:
+    import time
+
+    monkeypatch.delenv("KBPLAN_COMPILE", raising=False)
+    monkeypatch.setattr(codegen, "BACKGROUND_S", 0.0)  # every compile counts as long
+    events: list[dict] = []
+    with codegen.reporting(events.append), codegen.background():
+        vm = codegen.compile_functions("kbplan_dyn_bg", [_fn("f_bg", 40)])["f_bg"]
+        again = codegen.compile_functions("kbplan_dyn_bg", [_fn("f_bg", 40)])["f_bg"]
+    assert [e["event"] for e in events] == ["background", "background"]
+    assert [e["already"] for e in events] == [False, True]  # one compiler, not two
+    assert not vm.is_a("External") and not again.is_a("External")
+    deadline = time.monotonic() + 120
+    while not list(fresh_cache.glob("kbplan_dyn_bg_*.so")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    while list(fresh_cache.glob("*.building")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert list(fresh_cache.glob("kbplan_dyn_bg_*.so")) and not list(fresh_cache.glob("tmp*"))
+    codegen.forget()
+    events.clear()
+    with codegen.reporting(events.append), codegen.background():
+        lib = codegen.compile_functions("kbplan_dyn_bg", [_fn("f_bg", 40)])["f_bg"]
+    assert events == [] and lib.is_a("External")
+    x = np.linspace(-1, 1, 40)
+    assert np.array_equal(np.asarray(lib(x)), np.asarray(vm(x)))  # the same numbers
+    # without background compiles (the default) the compile is waited for
+    codegen.forget()
+    with codegen.reporting(events.append):
+        codegen.compile_functions("kbplan_dyn_bg2", [_fn("f_bg2", 40)])
+    assert events[0]["event"] == "start" and events[-1]["event"] == "done"
