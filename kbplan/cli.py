@@ -417,23 +417,23 @@ def solve(
             raise KbplanError(f"--reference {reference}: no such file")
     except KbplanError as err:
         raise _fail(err) from None
+    from kbplan import codegen
     from kbplan.solvers import run_backend
 
-    try:
-        if not quiet:
-            console.print(f"[bold]{sc.name}[/]: {backend}, N = {sc.task.N}, dt = {sc.task.dt} s, "
-                          f"{_n_obstacles(sc)} obstacle(s)")
-        problem = build_problem(sc)
-        prog = _Progress(quiet)
-        from kbplan import codegen
-
-        with codegen.background():  # a long compile does not hold up the plan
+    with codegen.background():  # a long compile holds up neither plan nor execution
+        try:
+            if not quiet:
+                console.print(f"[bold]{sc.name}[/]: {backend}, N = {sc.task.N}, "
+                              f"dt = {sc.task.dt} s, {_n_obstacles(sc)} obstacle(s)")
+            problem = build_problem(sc)
+            prog = _Progress(quiet)
             run = run_backend(problem, backend, prog)
-        prog.flush()
-    except KeyboardInterrupt:
-        err_console.print("interrupted before the solver started; nothing written")
-        raise typer.Exit(code=EXIT_INTERRUPTED) from None
-    code = _finish(make_result(problem, [run]), out, plots, fmt, reference, asked, problem)
+            prog.flush()
+        except KeyboardInterrupt:
+            err_console.print("interrupted before the solver started; nothing written")
+            raise typer.Exit(code=EXIT_INTERRUPTED) from None
+        code = _finish(make_result(problem, [run]), out, plots, fmt, reference, asked,
+                       problem)
     raise typer.Exit(code=code)
 
 

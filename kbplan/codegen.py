@@ -75,7 +75,7 @@ def compile_functions(tag: str, functions: list[ca.Function]) -> dict[str, ca.Fu
         return _loaded[key]
     name = f"{tag}_{key}"
     command = lambda src, out: [cc, *CFLAGS, src, "-o", out, "-lm"]  # noqa: E731
-    if _in_background(name, source, f"{tag}.c", command):
+    if in_background(name, source, f"{tag}.c", command):
         return {f.name(): f for f in functions}  # the virtual machine until gcc is done
     try:
         lib = cached_library(name, source, f"{tag}.c", command)
@@ -89,7 +89,7 @@ def compile_functions(tag: str, functions: list[ca.Function]) -> dict[str, ca.Fu
 #: a library expected to take longer than this to compile, s, is compiled in the background
 #: when background compiles are on (:func:`background`): the run evaluates its functions in
 #: CasADi's virtual machine meanwhile (slower, the same numbers) and later runs load it
-BACKGROUND_S = 10.0
+BACKGROUND_S = 4.0
 #: background compiles: None follows ``$KBPLAN_COMPILE`` (``background`` on, else off);
 #: :func:`background` sets it for a block
 _background: list[bool] = []
@@ -114,9 +114,16 @@ def background(on: bool = True) -> Iterator[None]:
         _background.pop()
 
 
+#: a background compile's lock older than this, s, is stale (the machine restarted and
+#: another process took its pid)
+LOCK_STALE_S = 3600.0
+
+
 def _building(lock: Path) -> bool:
     """A background compile holds ``lock`` (its process is alive)."""
     try:
+        if time.time() - lock.stat().st_mtime > LOCK_STALE_S:
+            return False
         pid = int(lock.read_text().strip() or 0)
         os.kill(pid, 0)
     except (OSError, ValueError):
@@ -124,16 +131,18 @@ def _building(lock: Path) -> bool:
     return True
 
 
-def _in_background(name: str, source: str, source_name: str,
-                   command: Callable[[str, str], list[str]]) -> bool:
-    """True when library ``name`` is missing and is being compiled by a process of its own
-    (started here, or by another run already): a long compile with background compiles on.
-    The compiler writes to a temporary name, renamed into place when it is done."""
+def in_background(name: str, source: str, source_name: str,
+                  command: Callable[[str, str], list[str]],
+                  expected: float | None = None) -> bool:
+    """True when library ``name`` (see :func:`cached_library`) is missing and is being
+    compiled by a process of its own (started here, or by another run already): a long
+    compile (``expected`` seconds, default from the source's size) with background compiles
+    on. The compiler writes to a temporary name, renamed into place when it is done."""
     lib = cache_dir() / f"{name}.so"
     if lib.exists() or not background_compiles():
         return False
-    size = len(source.encode())
-    expected = expected_seconds(name, size)
+    if expected is None:
+        expected = expected_seconds(name, len(source.encode()))
     lock = cache_dir() / f"{name}.building"
     if _building(lock):
         _report({"event": "background", "what": describe(name), "expected_s": expected,
@@ -231,8 +240,8 @@ def _stderr_reporter(event: dict) -> None:
     elif event["event"] == "background":
         state = "still compiling" if event.get("already") else "compiling"
         print(f"kbplan: {state} {event['what']} in the background (one-time, about "
-              f"{event['expected_s']:.0f} s); this run evaluates it in CasADi's virtual "
-              "machine meanwhile (slower, the same numbers)", file=sys.stderr, flush=True)
+              f"{event['expected_s']:.0f} s); until then it runs uncompiled (slower, the "
+              "same numbers)", file=sys.stderr, flush=True)
     elif event["event"] == "done":
         line = f"kbplan: compiled {event['what']} in {event['elapsed_s']:.0f} s"
         print(f"\r{line}\033[K" if tty else line, file=sys.stderr, flush=True)

@@ -26,8 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from kbplan.codegen import CompileError, cached_library
+from kbplan.codegen import CompileError, cached_library, in_background
 
+#: the compile's expected time, s: coal's and Eigen's headers, not the short source, decide it
+#: (docs/compile.md), so with background compiles on it goes to the background
+#: (``kbplan.codegen.in_background``)
+EXPECTED_S = 20.0
 #: obstacle kinds passed to the C++ loop, with their parameters (4 numbers each)
 SPHERE, BOX, CYLINDER, HALFSPACE = 0, 1, 2, 3
 
@@ -149,9 +153,12 @@ def _build() -> ctypes.CDLL | None:
     libs = [f"-L{prefix / 'lib'}", "-lcoal", f"-Wl,-rpath,{prefix / 'lib'}"]
     key = hashlib.sha256("\n".join([SOURCE, cxx, *flags, *libs, coal.__version__,
                                     str(prefix)]).encode()).hexdigest()[:20]
+    name = f"coal_batch_{key}"
+    command = lambda src, out: [cxx, *flags, src, "-o", out, *libs]  # noqa: E731
+    if in_background(name, SOURCE, "coal_batch.cpp", command, EXPECTED_S):
+        return None  # the Python loop (the same distances) until the library is built
     try:
-        lib = cached_library(f"coal_batch_{key}", SOURCE, "coal_batch.cpp",
-                             lambda src, out: [cxx, *flags, src, "-o", out, *libs])
+        lib = cached_library(name, SOURCE, "coal_batch.cpp", command)
     except CompileError:
         return None
     dll = ctypes.CDLL(str(lib))
