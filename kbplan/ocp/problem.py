@@ -17,7 +17,10 @@ Inequalities g_j(x, u) >= 0, each normalized to order one:
 
 The relaxed log barrier (eqs. 16-17) of every g_j is added to the stage cost for DDP.
 Runtime numbers (targets, weights, bounds, obstacles, omega, delta) are function inputs ``w``, so
-a barrier schedule or another scenario with the same number of obstacles needs no recompile.
+a barrier schedule or another scenario needs no recompile: the cost and bounds are compiled per
+problem structure without obstacles, and each kind of obstacle once, its functions called with
+each obstacle's numbers (``Problem.compiled``, ``obstacle_functions``), so any number and mix of
+obstacles of known kinds compiles nothing.
 """
 
 from __future__ import annotations
