@@ -194,6 +194,15 @@ _reporters: list[Callable[[dict], None]] = []
 
 def describe(name: str) -> str:
     """The words for a library named ``name`` (its tag and key)."""
+    import re
+
+    m = re.match(r"kbplan_obst_(sphere|box|cylinder|halfspace)(v|p\d+)?_", name)
+    if m:  # kbplan.ocp.problem.compiled_obstacle: the shape, then the motion
+        shape = {"halfspace": "half-space"}.get(m.group(1), m.group(1))
+        motion = m.group(2) or ""
+        how = (" moving at a constant velocity" if motion == "v" else
+               f" on a path of {motion[1:]} waypoints" if motion else "")
+        return f"the constraint rows of a {shape} obstacle{how}"
     return next((w for p, w in WHAT if name.startswith(p)), name)
 
 

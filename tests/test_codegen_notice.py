@@ -94,3 +94,16 @@ def test_a_long_compile_goes_to_the_background_and_later_runs_load_it(
     with codegen.reporting(events.append):
         codegen.compile_functions("kbplan_dyn_bg2", [_fn("f_bg2", 40)])
     assert events[0]["event"] == "start" and events[-1]["event"] == "done"
+
+
+def test_an_obstacle_library_is_named_by_its_shape_and_motion() -> None:
+    from kbplan.ocp.problem import build_problem, obstacle_tag
+    from kbplan.ocp.scenario import load_scenario
+
+    p = build_problem(load_scenario("scenarios/moving_obstacle.yaml"))
+    words = {codegen.describe(obstacle_tag(p, o) + "_0") for o in p.obstacles if o.planned}
+    assert all(w.startswith("the constraint rows of a ") for w in words)
+    assert any(w.endswith("obstacle moving at a constant velocity")
+               or "on a path of" in w for w in words)
+    assert codegen.describe("kbplan_obst_spherep3_zoh_full_0_0") == (
+        "the constraint rows of a sphere obstacle on a path of 3 waypoints")

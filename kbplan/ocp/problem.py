@@ -720,15 +720,20 @@ def obstacle_functions(prob: Problem, ob: Obstacle) -> list[ca.Function]:
             ca.Function("obst_g", [z, sh, prm, t], [g], names, ["g"])]
 
 
+def obstacle_tag(prob: Problem, ob: Obstacle) -> str:
+    """The readable name of an obstacle kind's library: shape and motion, hold, coordinates
+    and a digest of ``obstacle_key`` (``kbplan.codegen.describe`` reads the first two)."""
+    import hashlib
+
+    digest = hashlib.sha1(repr(obstacle_key(prob, ob)).encode()).hexdigest()[:8]
+    return f"kbplan_obst_{ob.shape.structure()}_{prob.hold}_{prob.coordinates}_{digest}"
+
+
 def compiled_obstacle(prob: Problem, ob: Obstacle) -> dict[str, ca.Function]:
     """:func:`obstacle_functions` of an obstacle's kind, compiled once (any obstacle of the
     same kind, anywhere, of any size, in any task, shares the library)."""
-    import hashlib
-
-    key = obstacle_key(prob, ob)
-    digest = hashlib.sha1(repr(key).encode()).hexdigest()[:8]
-    tag = f"kbplan_obst_{ob.shape.structure()}_{prob.hold}_{prob.coordinates}_{digest}"
-    return compiled_once(tag, key, lambda: obstacle_functions(prob, ob))
+    return compiled_once(obstacle_tag(prob, ob), obstacle_key(prob, ob),
+                         lambda: obstacle_functions(prob, ob))
 
 
 def _assemble(prob: Problem, base: dict[str, ca.Function],
