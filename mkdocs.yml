@@ -61,6 +61,7 @@ nav:
       - The paper and our results: paper.md
       - The shipped cranes: default-crane.md
       - Speed: speed.md
+      - Compiled code: compile.md
   - API reference: api.md
   - Development:
       - Contributing: contributing.md
