@@ -7,9 +7,9 @@ DAE for comparison.
 """
 
 from kbplan.errors import KbplanError, ScenarioError, UnreachableError
-from kbplan.ocp.scenario import load_scenario
+from kbplan.ocp.scenario import load_scenario, loads_scenario, scenario_from_data
 from kbplan.planner import build_model, compare, plan
 from kbplan.version import __version__
 
 __all__ = ["KbplanError", "ScenarioError", "UnreachableError", "build_model", "compare",
-           "load_scenario", "plan", "__version__"]
+           "load_scenario", "loads_scenario", "plan", "scenario_from_data", "__version__"]

@@ -39,10 +39,43 @@ def shipped_scenario(name: str) -> Path | None:
     return p if p.is_file() else None
 
 
-def resolve_scenario(path: Path) -> Path:
+def _shipped_relative(path: Path) -> Path | None:
+    """The shipped file a repository path stands for (``scenarios/sweeps/goal_grid.yaml`` ->
+    the installed ``sweeps/goal_grid.yaml``), or None: so the commands the documentation
+    gives from a clone work from any folder with an installed kbplan."""
+    parts = path.parts
+    if path.is_absolute() or len(parts) < 2 or parts[0] != "scenarios" or ".." in parts:
+        return None
+    p = scenario_dir().joinpath(*parts[1:])
+    return p if p.is_file() else None
+
+
+def resolve_scenario(path: str | Path) -> Path:
     """A scenario argument as given: an existing file as it is; otherwise, when it names a
-    shipped scenario (``paper_static_obstacles``), that file."""
+    shipped scenario (``paper_static_obstacles``) or a shipped file by its path in the
+    repository (``scenarios/paper_static_obstacles.yaml``), that file."""
+    path = Path(path)
     if path.exists():
         return path
-    found = shipped_scenario(str(path))
+    found = shipped_scenario(str(path)) or _shipped_relative(path)
+    return found if found is not None else path
+
+
+def shipped_sweeps() -> list[Path]:
+    """Every shipped sweep file, sorted by name."""
+    return sorted((scenario_dir() / "sweeps").glob("*.yaml"))
+
+
+def resolve_sweep(path: str | Path) -> Path:
+    """A sweep argument as given: an existing file as it is; otherwise a shipped sweep by name
+    (``goal_grid``) or by its path in the repository (``scenarios/sweeps/goal_grid.yaml``)."""
+    path = Path(path)
+    if path.exists():
+        return path
+    stem = path.name[:-5] if path.name.endswith(".yaml") else path.name
+    if len(path.parts) == 1 and stem and not stem.startswith("."):
+        p = scenario_dir() / "sweeps" / f"{stem}.yaml"
+        if p.is_file():
+            return p
+    found = _shipped_relative(path)
     return found if found is not None else path

@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[1] / "kbplan"
 
 #: layer of each top-level module or subpackage of kbplan; a name not listed is an application
 #: module (planner, cli, regress, bench, ...), the top layer, which nothing below may import
-LAYERS = {"errors": 0, "formats": 0, "codegen": 0, "version": 0, "crane": 1, "ocp": 2, "solvers": 3,
+LAYERS = {"errors": 0, "formats": 0, "codegen": 0, "version": 0, "shipped": 0, "crane": 1,
+          "ocp": 2, "solvers": 3,
           "sim": 4, "io": 5}
 TOP = 9
 

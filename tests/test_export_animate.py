@@ -60,8 +60,9 @@ def test_export_round_trip_at_the_plans_samples(result_file: Path, tmp_path: Pat
 
 
 def test_export_between_samples_is_consistent(result_file: Path, tmp_path: Path) -> None:
-    """At 1 kHz: the controls are held (piecewise constant per step), velocities integrate to
-    positions, and the exported strokes stay within their bounds' neighbourhood."""
+    """At 1 kHz: the controls are held (piecewise constant per step) and the velocities
+    integrate to the positions (an Euler plan: the velocity held from each sample, so the left
+    sum is the integral)."""
     run = read_result(result_file).runs[0]
     out = tmp_path / "e.csv"
     res = runner.invoke(app, ["export", str(result_file), "--rate", "1000", "--out", str(out)])
@@ -74,8 +75,36 @@ def test_export_between_samples_is_consistent(result_file: Path, tmp_path: Path)
     assert np.allclose(_col(tab, "inner_cylinder_force"), run.u[k, 2])
     for n in ("theta1", "d6"):
         q, v = _col(tab, n), _col(tab, f"{n}_dot")
-        integ = q[0] + np.concatenate([[0], np.cumsum((v[1:] + v[:-1]) / 2 * 1e-3)])
-        assert np.max(np.abs(integ - q)) < 1e-4, n
+        integ = q[0] + np.concatenate([[0], np.cumsum(v[:-1] * 1e-3)])
+        assert np.max(np.abs(integ - q)) < 1e-6, n
+
+
+def test_export_of_an_euler_plan_keeps_the_plans_direction(result_file: Path) -> None:
+    """Where the plan's q is monotone over a step, the exported q' has its sign at every
+    sample inside the step and q stays between the step's end values (the Hermite curve
+    through Euler samples ran the slew backwards in the first step)."""
+    from kbplan.io.export import export_table
+
+    res = read_result(result_file)
+    run = res.runs[0]
+    tab = export_table(res, run, 1000.0)
+    t = _col(tab, "t")
+    dt = float(run.t[1] - run.t[0])
+    k = np.minimum((t / dt + 1e-9).astype(int), len(run.t) - 2)
+    inner = np.abs(t / dt - np.round(t / dt)) > 1e-6  # samples strictly inside a step
+    checked = 0
+    for j, n in enumerate(sym.Q_NAMES):
+        q, qd = _col(tab, n), _col(tab, f"{n}_dot")
+        step = run.x[k + 1, j] - run.x[k, j]
+        moving = inner & (np.abs(step) > 1e-9)
+        assert np.all(np.sign(qd[moving]) == np.sign(step[moving])), n
+        lo = np.minimum(run.x[k, j], run.x[k + 1, j]) - 1e-12
+        hi = np.maximum(run.x[k, j], run.x[k + 1, j]) + 1e-12
+        assert np.all((q >= lo) & (q <= hi)), n
+        checked += int(moving.sum())
+    assert checked > 1000
+    first = inner & (k == 0)  # the slew starts forwards, as the plan does
+    assert np.all(_col(tab, "theta1_dot")[first] * (run.x[1, 0] - run.x[0, 0]) >= 0)
 
 
 def test_foh_export_accelerations_are_the_derivative_of_the_velocities() -> None:

@@ -2,19 +2,25 @@
 
 Columns: time; every coordinate of q (the slew, boom and cylinder joints, the strokes d4, d6,
 d8, the sway angles) with its velocity and acceleration; the payload position; the controls
-(forces and the slew torque). Between the plan's samples t_k = k dt:
+(forces and the slew torque). Between the plan's samples t_k = k dt the curve follows the plan's
+own integrator, so the exported motion keeps the plan's direction wherever the plan is monotone:
 
-- q and q' follow the cubic Hermite curve through (q_k, q'_k) and (q_{k+1}, q'_{k+1}): exact at
-  every sample, q' its derivative;
-- with ``hold = zoh`` q'' is the plan's mean acceleration over the step, (q'_{k+1} - q'_k) / dt,
-  held over the step like the controls; with ``hold = foh`` (the controls linear between the
-  samples) q'' is the Hermite curve's second derivative, linear over the step: the derivative of
-  the exported q', whose integral over each step is q'_{k+1} - q'_k (its mean over the step is
-  the mean acceleration). (Interpolating the steps' mean accelerations linearly instead missed
-  the change of q' over a step by up to 0.13 m/s on d6 of the executable plan);
+- RK4 plans: q and q' follow the cubic Hermite curve through (q_k, q'_k) and (q_{k+1},
+  q'_{k+1}): exact at every sample, q' its derivative;
+- Euler plans (q_{k+1} = q_k + dt q'_k: the velocity is constant over a step): q is linear
+  between the samples and q' is the step's velocity (q_{k+1} - q_k) / dt, held over the step
+  (for one Euler step per interval that is the stored q'_k). A Hermite curve through Euler
+  samples is not monotone where the plan is (the stored q'_{k+1} already holds the step's
+  acceleration): at the start of a slew it ran backwards;
+- with ``hold = zoh`` (and for every Euler plan) q'' is the plan's mean acceleration over the
+  step, (q'_{k+1} - q'_k) / dt, held over the step like the controls; with ``hold = foh`` (the
+  controls linear between the samples) an RK4 plan's q'' is the Hermite curve's second
+  derivative, linear over the step: the derivative of the exported q', whose integral over
+  each step is q'_{k+1} - q'_k (its mean over the step is the mean acceleration);
 - the payload is the crane's forward kinematics at the resampled q.
 
-So at the plan's own rate (1 / dt) the export returns the stored samples exactly.
+So at the plan's own rate (1 / dt) the export returns the stored samples exactly (an Euler plan
+of several substeps per interval: q exactly, q' as the step's mean velocity).
 """
 
 from __future__ import annotations
@@ -32,6 +38,14 @@ from kbplan.errors import KbplanError, UsageError
 from kbplan.ocp.evaluate import Run
 
 FORMATS = ("csv", "json")
+#: the export's interpolation between the plan's samples, as its metadata says
+INTERPOLATION = {
+    "rk4": "q, q': cubic Hermite through the plan's samples; zoh: q'' the step's mean "
+           "acceleration and the controls held per step; foh: q'' the Hermite curve's second "
+           "derivative and the controls linear",
+    "euler": "q linear between the plan's samples, q' the step's velocity held (Euler's own "
+             "step), q'' the step's mean acceleration held; controls held (zoh) or linear (foh)",
+}
 
 
 @dataclass
@@ -59,8 +73,10 @@ def columns() -> tuple[list[str], list[str]]:
     return names, units
 
 
-def resample(run: Run, rate_hz: float, payload_fn=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """(times, {"q", "qd", "qdd", "u", "payload"}) of ``run`` at ``rate_hz``."""
+def resample(run: Run, rate_hz: float, payload_fn=None, integrator: str = "rk4"
+             ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(times, {"q", "qd", "qdd", "u", "payload"}) of ``run`` at ``rate_hz``; ``integrator``
+    the plan's ("euler": piecewise linear q, the step's velocity held; else cubic Hermite)."""
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         raise UsageError(f"--rate {rate_hz}: a rate in Hz, > 0")
     t = np.asarray(run.t, dtype=float)
@@ -81,13 +97,30 @@ def resample(run: Run, rate_hz: float, payload_fn=None) -> tuple[np.ndarray, dic
     q0, q1 = X[k, :10], X[k + 1, :10]
     v0, v1 = X[k, 10:], X[k + 1, 10:]
     tt = tau[:, None]
+    hold = getattr(run, "hold", "zoh") or "zoh"
+    if integrator == "euler":
+        vel = (X[1:, :10] - X[:-1, :10]) / dt  # (N, 10): each step's velocity, Euler's own
+        q = q0 + tt * (q1 - q0)
+        qd = vel[k]
+        if N >= 1:  # the final sample: the stored end velocity (the plan comes to rest there)
+            end = s >= N - 1e-9
+            qd[end] = X[N, 10:][None, :]
+        acc = (X[1:, 10:] - X[:-1, 10:]) / dt
+        if hold == "foh":
+            Uf = U if len(U) == N + 1 else np.vstack([U[:N], U[N - 1]])
+            u = (1 - tt) * Uf[k] + tt * Uf[k + 1]
+        else:
+            u = U[k]
+        out = {"q": q, "qd": qd, "qdd": acc[k], "u": u}
+        if payload_fn is not None:
+            out["payload"] = np.array([payload_fn(qi) for qi in q]).reshape(-1, 3)
+        return ts, out
     h00, h10 = 2 * tt**3 - 3 * tt**2 + 1, tt**3 - 2 * tt**2 + tt
     h01, h11 = -2 * tt**3 + 3 * tt**2, tt**3 - tt**2
     q = h00 * q0 + h10 * dt * v0 + h01 * q1 + h11 * dt * v1
     d00, d10 = (6 * tt**2 - 6 * tt) / dt, 3 * tt**2 - 4 * tt + 1
     d01, d11 = (-6 * tt**2 + 6 * tt) / dt, 3 * tt**2 - 2 * tt
     qd = d00 * q0 + d10 * v0 + d01 * q1 + d11 * v1
-    hold = getattr(run, "hold", "zoh") or "zoh"
     if hold == "foh":
         Uf = U if len(U) == N + 1 else np.vstack([U[:N], U[N - 1]])
         u = (1 - tt) * Uf[k] + tt * Uf[k + 1]
@@ -111,7 +144,7 @@ def export_table(result, run: Run, rate_hz: float) -> Table:
 
     sc = loads_scenario(result.scenario_yaml, f"{result.scenario_name} (scenario_yaml)")
     model = crane_model(sc)
-    ts, r = resample(run, rate_hz, model.payload_position)
+    ts, r = resample(run, rate_hz, model.payload_position, sc.task.integrator)
     parts = [ts[:, None]]
     for j in range(10):
         parts += [r["q"][:, j:j + 1], r["qd"][:, j:j + 1], r["qdd"][:, j:j + 1]]
@@ -119,9 +152,8 @@ def export_table(result, run: Run, rate_hz: float) -> Table:
     names, units = columns()
     meta = {"scenario": result.scenario_name, "run": run.name, "rate_hz": rate_hz,
             "plan_dt_s": float(run.t[1] - run.t[0]), "hold": getattr(run, "hold", "zoh"),
-            "frame": FRAME, "interpolation": "q, q': cubic Hermite through the plan's samples; "
-            "zoh: q'' the step's mean acceleration and the controls held per step; foh: q'' the "
-            "Hermite curve's second derivative and the controls linear"}
+            "frame": FRAME, "integrator": sc.task.integrator,
+            "interpolation": INTERPOLATION["euler" if sc.task.integrator == "euler" else "rk4"]}
     return Table(names, units, np.hstack(parts), meta)
 
 

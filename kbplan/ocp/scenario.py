@@ -980,8 +980,12 @@ def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scena
 
     A kbplan result file (``.h5``) stands for the scenario it was planned from (its
     ``scenario_yaml``, the crane written out in full), so a result can be rerun from itself.
+    A path that does not exist may name a shipped scenario (``paper_static_obstacles``, or its
+    path in the repository, ``scenarios/paper_static_obstacles.yaml``), as on the command line.
     """
-    path = Path(path)
+    from kbplan.shipped import resolve_scenario
+
+    path = resolve_scenario(path)
     data = _scenario_of_result(path) if path.suffix in (".h5", ".hdf5") else read_yaml(path)
     if overrides:
         if not isinstance(data, dict):
