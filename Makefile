@@ -7,7 +7,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: all install demo test test-all regress regress-update bench compare lint mutation clean
+.PHONY: all install demo test test-all regress regress-update bench compare lint mutation clean \
+	report-check
 
 all: test
 
@@ -25,6 +26,12 @@ demo: $(STAMP)
 	$(BIN)/kbplan solve scenarios/paper_no_obstacles.yaml --no-plots --quiet --force
 	$(BIN)/kbplan solve scenarios/paper_static_obstacles.yaml --force \
 		--reference results/paper_no_obstacles/ddp.h5
+
+## the demo's plan as one HTML page, opened in headless Chromium (installed by apt-get when
+## missing): fails unless the 3D scene and the tables render with no console error
+report-check: $(STAMP)
+	$(BIN)/python tools/report_check.py results/paper_static_obstacles/ddp.h5 \
+		--page results/paper_static_obstacles/report.html
 
 ## the test suite (physics, solver, CLI, bad input) and the CI regression suite
 test: $(STAMP)

@@ -137,15 +137,9 @@ class _Progress:
 
 def _kept_pairs(result: Result) -> dict[str, set[str]]:
     """Obstacle name -> the parts it is avoided by (from the stored scenario)."""
-    from kbplan.ocp.scenario import loads_scenario
+    from kbplan.io.result import kept_pairs
 
-    try:
-        from kbplan.ocp.constraints import obstacles
-
-        sc = loads_scenario(result.scenario_yaml)
-        return {o.name: set(o.kept) if o.avoided else set() for o in obstacles(sc)}
-    except Exception:  # noqa: BLE001  (an old file: nothing known as avoided)
-        return {}
+    return kept_pairs(result)
 
 
 def _part_rows(result: Result) -> list[tuple[str, list[str]]]:
@@ -159,8 +153,10 @@ def _part_rows(result: Result) -> list[tuple[str, list[str]]]:
                                 [r.clearance_parts for r in result.runs])
 
 
-def _part_cell(cp, part: str) -> str:
-    """A part's least verified clearance and its closest obstacle, '-' when not verified."""
+def _part_cell(cp, part: str, kept: dict[str, set[str]] | None = None) -> str:
+    """A part's least verified clearance and its closest obstacle, '-' when not verified;
+    ', reported' beside an obstacle the part is not kept clear of (``kept``: obstacle ->
+    parts kept clear of it)."""
     from kbplan.crane.collision import GROUND_EXEMPT
 
     if cp is None or cp.values.shape[2] == 0 or part not in cp.parts:
@@ -171,7 +167,9 @@ def _part_cell(cp, part: str) -> str:
     if not np.isfinite(mins).any():
         return "-"
     i = int(np.nanargmin(mins))
-    return f"{mins[i]:.4f} ({cp.obstacles[i]})"
+    o = cp.obstacles[i]
+    reported = kept is not None and part not in kept.get(o, set())
+    return f"{mins[i]:.4f} ({o}{', reported' if reported else ''})"
 
 
 def _part_clearance_rows(kept: dict[str, set[str]], parts: tuple[str, ...],
@@ -183,7 +181,7 @@ def _part_clearance_rows(kept: dict[str, set[str]], parts: tuple[str, ...],
         avoided = any(part in v for v in kept.values())
         label = part.replace("_", " ")  # table cells wrap at spaces
         rows.append((f"min clearance {label} [m]{'' if avoided else ' (reported)'}",
-                     [_part_cell(cp, part) for cp in cps]))
+                     [_part_cell(cp, part, kept if avoided else None) for cp in cps]))
     return rows
 
 
@@ -275,6 +273,19 @@ def _destination(out: Path, force: bool) -> tuple[Path, Path | None]:
     if out.is_dir():
         check_writable(out)  # a folder is never a result file: the error says so
     dest = out if force else free_path(out)
+    check_writable(dest)
+    return dest, (out if dest != out else None)
+
+
+def _file_destination(out: Path, force: bool) -> tuple[Path, Path | None]:
+    """``_destination`` for a file that has no figure folder (a report, a figure): a taken
+    name gets a counter, <stem>_2<suffix>, ... unless ``force``."""
+    from kbplan.io.result import check_writable
+
+    dest, n = out, 1
+    while not force and dest.exists():
+        n += 1
+        dest = out.with_name(f"{out.stem}_{n}{out.suffix}")
     check_writable(dest)
     return dest, (out if dest != out else None)
 
@@ -867,7 +878,7 @@ def animate(
     run: RunOpt = None,
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="FILE", help="FILE.gif (Pillow) or FILE.mp4 (needs ffmpeg); default: "
-        "RESULT's <stem>_<run>.gif beside it.")] = None,
+        "RESULT's <stem>.gif beside it (<stem>_<run>.gif for a run of another name).")] = None,
     fps: Annotated[float, typer.Option("--fps", metavar="N",
                                        help="Frames per second of plan time.")] = 10.0,
     force: ForceOpt = False,
@@ -881,7 +892,8 @@ def animate(
     try:
         res = read_result(result)
         r = _pick_run(res, run)
-        dest, asked = _destination(out or result.parent / f"{result.stem}_{r.name}.gif", force)
+        stem = result.stem if r.name == result.stem else f"{result.stem}_{r.name}"
+        dest, asked = _file_destination(out or result.parent / f"{stem}.gif", force)
         with Progress(console=err_console, transient=True) as bar:
             task = bar.add_task("rendering", total=None)
             path, n = render(res, r, dest, fps=fps, progress=lambda i, n: bar.update(
@@ -925,6 +937,51 @@ def export(
     note = f" ({asked} exists and is kept; --force overwrites)" if asked else ""
     console.print(f"wrote {dest}: {len(table.data)} samples at {rate:g} Hz, "
                   f"{len(table.names)} columns (hold {table.meta['hold']}){note}")
+
+
+@app.command()
+def report(
+    result: Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
+                                           show_default=False)],
+    out: Annotated[Path | None, typer.Option(
+        "--out", metavar="FILE", help="FILE.html; default: RESULT's <stem>.html beside "
+        "it.")] = None,
+    figures: Annotated[bool, typer.Option(
+        "--figures/--no-figures", help="Embed the figures of kbplan plot too.")] = True,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Overwrite an existing report. Without it a taken name gets a "
+        "counter: ddp_2.html, ...")] = False,
+) -> None:
+    """Write one self-contained HTML page of a result to hand on (no network needed to open
+    it): the scenario, the tables, an interactive 3D scene with a time slider, the executed
+    motions beside the plan, the solver history and the figures (see docs/report.md)."""
+    from kbplan.io.report import report_html, stored_simulations, write_report
+    from kbplan.io.result import read_result
+
+    try:
+        res = read_result(result)
+        if out is not None and out.suffix.lower() not in (".html", ".htm"):
+            raise UsageError(f"--out {out}: the report is an HTML file; give it a name ending "
+                             "in .html")
+        dest, asked = _file_destination(out or result.with_suffix(".html"), force)
+        sims = {r.name: stored_simulations(result, r.name) for r in res.runs}
+        tables = [summary_table(res)]
+        phi = None
+        try:
+            from kbplan.ocp.scenario import loads_scenario
+
+            sc = loads_scenario(res.scenario_yaml, str(result))
+            phi = sc.bounds.phi_max_deg
+            tables += [simulation_table(r, sims[r.name], res.obstacle_names, sc.bounds,
+                                        _kept_pairs(res)) for r in res.runs if sims[r.name]]
+        except KbplanError:  # an old file whose scenario no longer loads: no verify table
+            pass
+        write_report(report_html(res, sims, tables, source=str(result), phi_max_deg=phi,
+                                 figures=figures), dest)
+    except KbplanError as err:
+        raise _fail(err) from None
+    note = f" ({asked} exists and is kept; --force overwrites)" if asked else ""
+    console.print(f"wrote {dest}: {dest.stat().st_size / 1e6:.1f} MB, self-contained{note}")
 
 
 @app.command()

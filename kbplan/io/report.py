@@ -1,0 +1,503 @@
+"""A plan as one self-contained HTML file to hand on (``kbplan report``; see docs/report.md).
+
+The page needs no network and no kbplan to open: plotly.js is embedded whole, the figures are
+PNG data URIs. It holds the scenario (its YAML), the tables the command line prints (summary,
+planned against executed), an interactive 3D scene of the crane, cable, payload and every
+obstacle shape with a time slider and a play button, the executed motions beside the plan, the
+solver history of every run and the figures of ``kbplan plot``.
+
+The page checks itself: when plotly has drawn every chart it sets ``data-rendered`` on
+``<body>`` (the number of 3D scenes with a WebGL canvas, and the tables); every script error and
+console error is counted in ``data-errors`` and listed in ``#console-errors``. ``make
+report-check`` opens the file in headless Chromium and reads these.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.table import Table
+from rich.text import Text
+
+from kbplan.errors import KbplanError
+from kbplan.io.result import Result, Run, read_simulations
+
+#: frames of the 3D scene's slider at most (evenly spaced plan samples, the last included)
+MAX_FRAMES = 120
+#: point indices in Run.crane_points (POINT_NAMES order)
+_BASE, _PIVOT, _KNUCKLE, _EXT, _TIP, _PAYLOAD, _ICB, _ICE, _OCB, _OCE = range(10)
+#: the crane's drawn polylines: (name, chains, colour, width)
+_CRANE = (("column and booms", ([_BASE, _PIVOT], [_PIVOT, _KNUCKLE, _EXT, _TIP]), "#1f4e79", 9),
+          ("cylinders", ([_ICB, _ICE], [_OCB, _OCE]), "#5b9bd5", 5),
+          ("cable", ([_TIP, _PAYLOAD],), "#333333", 2))
+_OBSTACLE_COLOURS = ("#fc8d62", "#66c2a5", "#8da0cb", "#e78ac3", "#a6d854", "#ffd92f")
+_RUN_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf")
+
+
+@dataclass
+class StoredSimulation:
+    """An executed motion as the result file keeps it (``<run>/simulations/<name>``)."""
+
+    name: str
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    payload: np.ndarray
+    metrics: dict[str, float]
+    violations: list[str] = field(default_factory=list)
+    attrs: dict[str, Any] = field(default_factory=dict)
+    clearance_parts: Any = None
+
+    @property
+    def feasible(self) -> bool:
+        return not self.violations
+
+
+def stored_simulations(path: str | Path, run: str) -> list[StoredSimulation]:
+    """The simulations stored with run ``run`` of the result file ``path``, by name."""
+    out = []
+    for name, d in sorted(read_simulations(path, run).items()):
+        a = d["attrs"]
+        out.append(StoredSimulation(
+            name=name, t=d["t"], x=d["x"], u=d["u"], payload=d["payload"], metrics=d["metrics"],
+            violations=[str(v) for v in np.atleast_1d(a.get("violations", []))],
+            attrs={k: v for k, v in a.items() if k != "violations"},
+            clearance_parts=d.get("clearance_parts")))
+    return out
+
+
+def plotly_js() -> str:
+    """The plotly.js bundle of the installed plotly package (embedded whole in the page)."""
+    try:
+        return (resources.files("plotly") / "package_data" / "plotly.min.js").read_text("utf-8")
+    except (ModuleNotFoundError, FileNotFoundError) as err:  # pragma: no cover - broken install
+        raise KbplanError("the report embeds plotly.js from the plotly package, which is not "
+                          f"installed ({err}); pip install 'plotly>=5.20,<8'") from None
+
+
+# -- numbers to JSON ---------------------------------------------------------------------------
+def _num(a: Any) -> Any:
+    """Lists of floats for JSON, non-finite values as null (plotly leaves a gap)."""
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim == 0:
+        v = float(arr)
+        return round(v, 6) if math.isfinite(v) else None
+    return [_num(v) for v in arr]
+
+
+def _polyline(P: np.ndarray, chains) -> tuple[list, list, list]:
+    """x, y, z of chains of points, separated by gaps (None)."""
+    xs: list = []
+    ys: list = []
+    zs: list = []
+    for ch in chains:
+        for i in ch:
+            xs.append(round(float(P[i, 0]), 5))
+            ys.append(round(float(P[i, 1]), 5))
+            zs.append(round(float(P[i, 2]), 5))
+        xs.append(None)
+        ys.append(None)
+        zs.append(None)
+    return xs, ys, zs
+
+
+def frame_indices(n: int, most: int = MAX_FRAMES) -> list[int]:
+    """At most ``most`` sample indices of ``n``, evenly spread, the first and last included."""
+    if n <= most:
+        return list(range(n))
+    return sorted({int(round(v)) for v in np.linspace(0, n - 1, most)})
+
+
+# -- the 3D scene ------------------------------------------------------------------------------
+def _obstacle_traces(result: Result, t: float, extent) -> list[tuple[dict, bool]]:
+    """(surface trace, moves) per drawn surface of every obstacle at time t."""
+    from kbplan.io.plots import _obstacles
+    from kbplan.ocp.constraints.shapes import surfaces
+
+    out = []
+    for j, (name, shape, avoided) in enumerate(_obstacles(result)):
+        col = _OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)] if avoided else "#9e9e9e"
+        label = name if avoided else f"{name} (reported)"
+        for n, (X, Y, Z) in enumerate(surfaces(shape, t, extent)):
+            out.append(({"type": "surface", "x": _num(X), "y": _num(Y), "z": _num(Z),
+                         "name": label, "legendgroup": f"obstacle {j}",
+                         "showlegend": n == 0, "showscale": False, "hoverinfo": "name",
+                         "opacity": 0.45 if avoided else 0.2,
+                         "colorscale": [[0, col], [1, col]], "surfacecolor": _num(0 * X)},
+                        bool(shape.motion.moves)))
+    return out
+
+
+def _extent(result: Result, sims: list[StoredSimulation]) -> tuple[np.ndarray, np.ndarray]:
+    from kbplan.io.plots import _obstacles
+    from kbplan.ocp.constraints.shapes import bounding_points
+
+    pts = [np.asarray(r.crane_points, float).reshape(-1, 3) for r in result.runs]
+    pts += [np.asarray(s.payload, float).reshape(-1, 3) for s in sims]
+    t_end = float(result.runs[0].t[-1]) if result.runs else 0.0
+    for _n, shape, _a in _obstacles(result):
+        for tt in (0.0, t_end):
+            pts.append(bounding_points(shape, tt).reshape(-1, 3))
+    allp = np.concatenate(pts) if pts else np.zeros((0, 3))
+    allp = allp[np.all(np.isfinite(allp), axis=1)]
+    if not len(allp):
+        return np.full(3, -1.0), np.ones(3)
+    lo, hi = allp.min(0), allp.max(0)
+    pad = 0.05 * max(float((hi - lo).max()), 1.0)
+    return lo - pad, hi + pad
+
+
+def scene_figure(result: Result, run: Run, sims: list[StoredSimulation]) -> dict:
+    """The plotly figure (data, layout, frames) of ``run``'s motion in 3D: the crane (column,
+    booms, cylinders), cable and payload moving with a time slider and a play button; the
+    planned payload path, every executed one, start and goal; every obstacle (moving ones
+    move)."""
+    P = np.asarray(run.crane_points, dtype=float)
+    t = np.asarray(run.t, dtype=float)
+    lo, hi = _extent(result, sims)
+    data: list[dict] = []
+    for name, chains, col, w in _CRANE:  # traces 0-2: the crane, moved by the frames
+        x, y, z = _polyline(P[0], chains)
+        data.append({"type": "scatter3d", "mode": "lines", "x": x, "y": y, "z": z,
+                     "name": name, "line": {"color": col, "width": w}, "hoverinfo": "name"})
+    data.append({"type": "scatter3d", "mode": "markers", "name": "payload",  # trace 3
+                 "x": [float(P[0, _PAYLOAD, 0])], "y": [float(P[0, _PAYLOAD, 1])],
+                 "z": [float(P[0, _PAYLOAD, 2])],
+                 "marker": {"size": 6, "color": "#d62728"}})
+    moving: list[int] = list(range(4))
+    pay = np.asarray(run.payload, dtype=float)
+    data.append({"type": "scatter3d", "mode": "lines", "name": f"planned payload path ({run.name})",
+                 "x": _num(pay[:, 0]), "y": _num(pay[:, 1]), "z": _num(pay[:, 2]),
+                 "line": {"color": "#555555", "width": 3, "dash": "dash"}})
+    for i, s in enumerate(sims):
+        p = np.asarray(s.payload, dtype=float)[::max(1, len(s.payload) // 400)]
+        data.append({"type": "scatter3d", "mode": "lines", "name": f"executed: {s.name}",
+                     "x": _num(p[:, 0]), "y": _num(p[:, 1]), "z": _num(p[:, 2]),
+                     "line": {"color": _RUN_COLOURS[(i + 1) % len(_RUN_COLOURS)], "width": 2}})
+    lim = result.limits or {}
+    for key, sym_, col in (("start", "circle", "#2ca02c"), ("goal", "diamond", "#d62728")):
+        if key in lim:
+            q = np.asarray(lim[key], dtype=float).reshape(3)
+            data.append({"type": "scatter3d", "mode": "markers", "name": key,
+                         "x": [float(q[0])], "y": [float(q[1])], "z": [float(q[2])],
+                         "marker": {"size": 5, "symbol": sym_, "color": col}})
+    obstacle_at0 = _obstacle_traces(result, float(t[0]), (lo, hi))
+    first_obstacle = len(data)
+    for k, (tr, moves) in enumerate(obstacle_at0):
+        data.append(tr)
+        if moves:
+            moving.append(first_obstacle + k)
+    frames, steps = [], []
+    for k in frame_indices(len(t)):
+        fd: list[dict] = []
+        for _name, chains, _c, _w in _CRANE:
+            x, y, z = _polyline(P[k], chains)
+            fd.append({"x": x, "y": y, "z": z})
+        fd.append({"x": [float(P[k, _PAYLOAD, 0])], "y": [float(P[k, _PAYLOAD, 1])],
+                   "z": [float(P[k, _PAYLOAD, 2])]})
+        if len(moving) > 4:
+            at = _obstacle_traces(result, float(t[k]), (lo, hi))
+            fd += [{"x": at[i - first_obstacle][0]["x"], "y": at[i - first_obstacle][0]["y"],
+                    "z": at[i - first_obstacle][0]["z"]} for i in moving[4:]]
+        name = f"{t[k]:.2f}"
+        frames.append({"name": name, "data": fd, "traces": moving})
+        steps.append({"label": f"{t[k]:.1f}", "method": "animate",
+                      "args": [[name], {"mode": "immediate", "frame": {"duration": 0,
+                                                                      "redraw": True},
+                                        "transition": {"duration": 0}}]})
+    span = np.maximum(hi - lo, 1e-3)
+    aspect = span / span.max()
+    frame_ms = max(20, int(1000 * float(t[-1] - t[0]) / max(len(frames) - 1, 1)))
+    layout = {
+        "title": {"text": f"{result.scenario_name}: {run.name}, t = 0 to {t[-1]:.2f} s"},
+        "height": 640, "margin": {"l": 0, "r": 0, "t": 40, "b": 0},
+        "legend": {"x": 0.0, "y": 1.0, "bgcolor": "rgba(255,255,255,0.7)"},
+        "scene": {"xaxis": {"title": {"text": "x [m]"}, "range": _num([lo[0], hi[0]])},
+                  "yaxis": {"title": {"text": "y [m]"}, "range": _num([lo[1], hi[1]])},
+                  "zaxis": {"title": {"text": "z [m]"}, "range": _num([lo[2], hi[2]])},
+                  "aspectmode": "manual",
+                  "aspectratio": {"x": float(aspect[0]), "y": float(aspect[1]),
+                                  "z": float(aspect[2])},
+                  "camera": {"eye": {"x": -1.3, "y": -1.5, "z": 0.9}}},
+        "updatemenus": [{"type": "buttons", "showactive": False, "x": 0.02, "y": 0.02,
+                         "xanchor": "left", "yanchor": "bottom", "direction": "left",
+                         "buttons": [
+                             {"label": "play", "method": "animate",
+                              "args": [None, {"frame": {"duration": frame_ms, "redraw": True},
+                                              "transition": {"duration": 0},
+                                              "fromcurrent": True, "mode": "immediate"}]},
+                             {"label": "pause", "method": "animate",
+                              "args": [[None], {"frame": {"duration": 0, "redraw": False},
+                                                "mode": "immediate"}]}]}],
+        "sliders": [{"active": 0, "x": 0.15, "len": 0.83, "y": 0.02, "yanchor": "bottom",
+                     "currentvalue": {"prefix": "t [s] = "}, "steps": steps}],
+    }
+    return {"data": data, "layout": layout, "frames": frames}
+
+
+# -- 2D charts ---------------------------------------------------------------------------------
+def history_figure(result: Result) -> dict:
+    """Every run's solver history per iteration: cost (10), constraint violation, ||Phi||."""
+    data = []
+    panels = (("cost_no_barrier", "cost (10)", "y"), ("max_violation", "violation [m]", "y2"),
+              ("max_phi", "max ||Phi|| [m]", "y3"))
+    for i, r in enumerate(result.runs):
+        h = r.history or {}
+        it = np.asarray(h.get("iter", np.arange(len(next(iter(h.values()), [])))), float)
+        for key, label, yax in panels:
+            if key not in h:
+                continue
+            v = np.abs(np.asarray(h[key], dtype=float))
+            v = np.where(v > 0, v, np.nan)
+            data.append({"type": "scatter", "mode": "lines+markers", "x": _num(it),
+                         "y": _num(v), "yaxis": yax, "name": f"{r.name}: {label}",
+                         "legendgroup": r.name,
+                         "line": {"color": _RUN_COLOURS[i % len(_RUN_COLOURS)]},
+                         "marker": {"size": 4}})
+    layout = {"title": {"text": "solver history"}, "height": 620,
+              "margin": {"t": 40, "l": 70, "r": 20, "b": 50},
+              "xaxis": {"title": {"text": "iteration"}, "anchor": "y3"},
+              "yaxis": {"title": {"text": "cost (10)"}, "type": "log", "domain": [0.7, 1.0]},
+              "yaxis2": {"title": {"text": "violation [m]"}, "type": "log",
+                         "domain": [0.36, 0.64]},
+              "yaxis3": {"title": {"text": "max ||Phi|| [m]"}, "type": "log",
+                         "domain": [0.0, 0.3]}}
+    return {"data": data, "layout": layout}
+
+
+def executed_figure(run: Run, sims: list[StoredSimulation], phi_max_deg: float | None) -> dict:
+    """Planned against executed: the payload's top view, its height and the sway over time."""
+    def sway(x: np.ndarray) -> np.ndarray:
+        return np.degrees(np.abs(np.asarray(x, float)[:, 8:10]).max(axis=1))
+
+    pay = np.asarray(run.payload, float)
+    data = [{"type": "scatter", "mode": "markers", "x": _num(pay[:, 0]), "y": _num(pay[:, 1]),
+             "name": "plan", "legendgroup": "plan", "marker": {"color": "#000", "size": 4}},
+            {"type": "scatter", "mode": "markers", "x": _num(run.t), "y": _num(pay[:, 2]),
+             "xaxis": "x2", "yaxis": "y2", "showlegend": False, "legendgroup": "plan",
+             "marker": {"color": "#000", "size": 4}},
+            {"type": "scatter", "mode": "markers", "x": _num(run.t), "y": _num(sway(run.x)),
+             "xaxis": "x3", "yaxis": "y3", "showlegend": False, "legendgroup": "plan",
+             "marker": {"color": "#000", "size": 4}}]
+    for i, s in enumerate(sims):
+        c = _RUN_COLOURS[(i + 1) % len(_RUN_COLOURS)]
+        step = max(1, len(s.t) // 600)
+        p, tt = np.asarray(s.payload, float)[::step], np.asarray(s.t, float)[::step]
+        sw = sway(s.x)[::step]
+        line = {"color": c, "width": 1.5}
+        data += [{"type": "scatter", "mode": "lines", "x": _num(p[:, 0]), "y": _num(p[:, 1]),
+                  "name": s.name, "legendgroup": s.name, "line": line},
+                 {"type": "scatter", "mode": "lines", "x": _num(tt), "y": _num(p[:, 2]),
+                  "xaxis": "x2", "yaxis": "y2", "showlegend": False, "legendgroup": s.name,
+                  "line": line},
+                 {"type": "scatter", "mode": "lines", "x": _num(tt), "y": _num(sw),
+                  "xaxis": "x3", "yaxis": "y3", "showlegend": False, "legendgroup": s.name,
+                  "line": line}]
+    shapes = []
+    if phi_max_deg is not None and math.isfinite(phi_max_deg):
+        shapes.append({"type": "line", "xref": "x3 domain", "x0": 0, "x1": 1, "yref": "y3",
+                       "y0": phi_max_deg, "y1": phi_max_deg,
+                       "line": {"dash": "dash", "color": "#000", "width": 1}})
+    layout = {"title": {"text": f"{run.name}: planned against executed on the continuous crane"},
+              "height": 560, "margin": {"t": 50, "l": 60, "r": 20, "b": 50}, "shapes": shapes,
+              "xaxis": {"title": {"text": "x [m]"}, "domain": [0.0, 0.42]},
+              "yaxis": {"title": {"text": "y [m]"}, "scaleanchor": "x"},
+              "xaxis2": {"title": {"text": "t [s]"}, "domain": [0.55, 1.0], "anchor": "y2",
+                         "matches": "x3"},
+              "yaxis2": {"title": {"text": "payload z [m]"}, "domain": [0.56, 1.0],
+                         "anchor": "x2"},
+              "xaxis3": {"title": {"text": "t [s]"}, "domain": [0.55, 1.0], "anchor": "y3"},
+              "yaxis3": {"title": {"text": "max(|phi1|, |phi2|) [deg]"}, "domain": [0.0, 0.44],
+                         "anchor": "x3"}}
+    return {"data": data, "layout": layout}
+
+
+# -- HTML --------------------------------------------------------------------------------------
+def table_html(table: Table) -> str:
+    """A Rich table as an HTML table (its title the caption; Rich markup dropped)."""
+    def plain(v: Any) -> str:
+        if isinstance(v, Text):
+            return v.plain
+        return Text.from_markup(str(v)).plain
+
+    cols = table.columns
+    n = max((len(c._cells) for c in cols), default=0)
+    head = "".join(f"<th>{html.escape(plain(c.header))}</th>" for c in cols)
+    body = []
+    for i in range(n):
+        cells = []
+        for j, c in enumerate(cols):
+            v = plain(c._cells[i]) if i < len(c._cells) else ""
+            cls = ' class="bad"' if v.strip() in ("VIOLATED", "diverged") else ""
+            tag = "th" if j == 0 else "td"
+            cells.append(f"<{tag}{cls}>{html.escape(v)}</{tag}>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    title = plain(table.title) if table.title else ""
+    cap = f"<caption>{html.escape(title)}</caption>" if title else ""
+    return (f'<table class="kb">{cap}<thead><tr>{head}</tr></thead><tbody>'
+            + "".join(body) + "</tbody></table>")
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=90)
+    finally:
+        fig.clear()
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:0 auto;
+max-width:1400px;padding:0 16px 40px;color:#222}
+h1{font-size:1.4em;margin:14px 0 2px}h2{font-size:1.2em;border-bottom:1px solid #ccc;
+padding-bottom:3px;margin-top:28px}
+.verdict{font-size:1.1em;padding:6px 10px;border-radius:4px;display:inline-block}
+.ok{background:#e3f4e3;color:#145214}.no{background:#fbe3e3;color:#7a1010}
+table.kb{border-collapse:collapse;margin:10px 0;font-size:0.9em}
+table.kb caption{text-align:left;font-weight:bold;padding:4px 0}
+table.kb th,table.kb td{border:1px solid #ddd;padding:3px 8px}
+table.kb td{text-align:right;font-variant-numeric:tabular-nums}
+table.kb th{text-align:left;font-weight:normal;background:#fafafa}
+table.kb thead th{font-weight:bold;background:#eee}
+td.bad,th.bad{color:#b00000;font-weight:bold}
+pre{background:#f6f6f6;padding:8px;overflow:auto;max-height:420px;font-size:0.85em}
+.fig img{max-width:100%;border:1px solid #eee;margin:6px 0}
+.meta{color:#666;font-size:0.9em}
+.top{display:grid;grid-template-columns:minmax(0,3fr) minmax(0,2fr);gap:16px;align-items:start}
+@media (max-width:1000px){.top{grid-template-columns:1fr}}
+#console-errors{color:#b00000}
+"""
+
+# The page's self-check (see the module's docstring): errors first, then the charts.
+_CHECK_JS = """
+(function(){
+  var errs=[];
+  function note(m){errs.push(String(m));if(document.body)document.body.dataset.errors=errs.length;
+    var e=document.getElementById('console-errors');if(e){var li=document.createElement('li');
+    li.textContent=String(m);e.appendChild(li);}}
+  window.addEventListener('error',function(ev){note(ev.message||'script error');});
+  window.addEventListener('unhandledrejection',function(ev){note(ev.reason||'rejection');});
+  var ce=console.error;console.error=function(){note(Array.prototype.join.call(arguments,' '));
+    return ce.apply(console,arguments);};
+  window.kbplanCharts=function(charts){
+    document.body.dataset.errors=errs.length;
+    var jobs=charts.map(function(c){
+      var el=document.getElementById(c.id);
+      return Plotly.newPlot(el,c.fig.data,c.fig.layout,{responsive:true,displaylogo:false})
+        .then(function(gd){return c.fig.frames?Plotly.addFrames(gd,c.fig.frames):gd;});});
+    Promise.all(jobs).then(function(){
+      var scenes=0;document.querySelectorAll('.scene3d').forEach(function(d){
+        if(d.querySelector('canvas'))scenes++;});
+      document.body.dataset.rendered='scenes='+scenes+' tables='+
+        document.querySelectorAll('table.kb tbody tr').length+' charts='+charts.length;
+    }).catch(function(e){note(e);});
+  };
+})();
+"""
+
+
+def _verdict(result: Result, sims: dict[str, list[StoredSimulation]]) -> tuple[str, bool]:
+    from kbplan.sim.verify import verified
+
+    ok = bool(result.runs) and all(verified(r, sims.get(r.name, [])) for r in result.runs)
+    n = sum(len(v) for v in sims.values())
+    if ok and n:
+        return (f"executable: every plan converged, keeps every hard constraint, and every "
+                f"executed verify case ({n}) keeps them on the continuous crane"), True
+    if ok:
+        return "solved: converged, every hard constraint met (not executed on the continuous "\
+               "crane: no verify case in this file)", True
+    return "NOT executable: a plan or an executed verify case violates a hard constraint or "\
+           "did not converge (see the tables)", False
+
+
+def report_html(result: Result, sims: dict[str, list[StoredSimulation]],
+                tables: list[Table], source: str = "", phi_max_deg: float | None = None,
+                figures: bool = True) -> str:
+    """The report page of ``result`` (``sims``: run name -> its stored simulations; ``tables``:
+    those the command line prints, shown as they are)."""
+    charts: list[dict] = []
+    parts: list[str] = []
+    text, ok = _verdict(result, sims)
+    e = html.escape
+    parts.append(f"<h1>kbplan report: {e(result.scenario_name)}</h1>")
+    meta = [f"from {e(source)}" if source else "", f"planned {e(result.created)}",
+            ", ".join(f"{k.removesuffix('_version')} {e(v)}"
+                      for k, v in sorted(result.versions.items()))]
+    parts.append(f'<p class="meta">{" &middot; ".join(m for m in meta if m)}</p>')
+    parts.append(f'<p class="verdict {"ok" if ok else "no"}" id="verdict">{e(text)}</p>')
+    parts.append('<ul id="console-errors"></ul>')
+    # the first run's 3D scene beside the summary table (what a screenshot of the page shows)
+    parts.append('<div class="top"><div>')
+    for i, r in enumerate(result.runs):
+        cid = f"scene{i}"
+        parts.append(f'<div class="scene3d" id="{cid}"></div>')
+        charts.append({"id": cid, "fig": scene_figure(result, r, sims.get(r.name, []))})
+    parts.append("<p class=\"meta\">3D scene: drag to turn, scroll to zoom; the slider and "
+                 "the play button move the crane through the plan. Grey, see-through: "
+                 "obstacles only reported, not kept clear.</p></div><div>")
+    parts += [table_html(t) for t in tables[:1]]
+    parts.append("</div></div>")
+    if len(tables) > 1:
+        parts.append("<h2>Planned against executed</h2>")
+        parts += [table_html(t) for t in tables[1:]]
+    for r in result.runs:
+        for v in r.violations:
+            parts.append(f'<p class="bad">{e(r.name)}: {e(v)}</p>')
+    executed = [(r, sims[r.name]) for r in result.runs if sims.get(r.name)]
+    if executed:
+        parts.append("<h2>Executed motions beside the plan</h2>")
+        for i, (r, ss) in enumerate(executed):
+            cid = f"executed{i}"
+            parts.append(f'<div class="chart" id="{cid}"></div>')
+            charts.append({"id": cid, "fig": executed_figure(r, ss, phi_max_deg)})
+    parts.append("<h2>Solver history</h2><div class=\"chart\" id=\"history\"></div>")
+    charts.append({"id": "history", "fig": history_figure(result)})
+    if figures:
+        from kbplan.io.plots import make_figures
+
+        parts.append("<h2>Figures</h2>")
+        for name, fig in make_figures(result).items():
+            parts.append(f'<div class="fig"><img alt="{e(name)}" id="fig-{e(name)}" '
+                         f'src="{_png(fig)}"></div>')
+    parts.append("<h2>Scenario</h2>")
+    parts.append(f'<pre id="scenario">{e(result.scenario_yaml)}</pre>')
+    payload = json.dumps(charts, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    js = plotly_js().replace("</script", "<\\/script")
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>kbplan report: {e(result.scenario_name)}</title>"
+            f"<style>{_CSS}</style>\n<script>{_CHECK_JS}</script>\n"
+            f"<script>{js}</script>\n"
+            "</head><body>\n" + "\n".join(parts)
+            + "\n<script id=\"kbplan-data\" type=\"application/json\">"
+            + payload + "</script>\n"
+            "<script>kbplanCharts(JSON.parse(document.getElementById('kbplan-data')"
+            ".textContent));</script>\n</body></html>\n")
+
+
+def write_report(html_text: str, out: Path) -> Path:
+    """Write the page atomically (a temporary name beside it, then renamed)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:
+        tmp.write_text(html_text, encoding="utf-8")
+        tmp.replace(out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out
+
+
+__all__ = ["StoredSimulation", "report_html", "scene_figure", "stored_simulations",
+           "table_html", "write_report"]
