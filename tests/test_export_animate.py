@@ -168,3 +168,49 @@ def test_animate_writes_a_gif_with_the_expected_frames(result_file: Path, tmp_pa
 def test_animate_rejects_other_formats(result_file: Path, tmp_path: Path) -> None:
     res = runner.invoke(app, ["animate", str(result_file), "--out", str(tmp_path / "a.avi")])
     assert res.exit_code == 2, res.output
+
+
+def test_animate_draws_every_obstacle_shape_and_moves_the_moving_ones(
+        result_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Sphere, box, cylinder, half-space and the ground are drawn; a moving sphere is redrawn
+    where it is at every frame's time; the GIF is 1200 x 600."""
+    import copy
+
+    import yaml
+
+    import kbplan.io.animate as anim
+
+    res = read_result(result_file)
+    data = yaml.safe_load(res.scenario_yaml)
+    data["obstacles"] = {
+        "ground": {"z": 0.0},
+        "spheres": [{"name": "drone", "center": [2.0, 9.0, 5.0], "radius": 0.5,
+                     "velocity": [0.0, -0.5, 0.0]}],
+        "boxes": [{"name": "wall", "center": [0.0, 7.0, 1.0], "size": [0.4, 6.0, 2.0]}],
+        "cylinders": [{"name": "silo", "center": [-6.0, 3.0, 1.5], "radius": 0.8,
+                       "height": 3.0}],
+        "half_spaces": [{"name": "slope", "point": [0.0, 14.0, 0.0],
+                         "normal": [0.0, -1.0, 0.2]}]}
+    res2 = copy.copy(res)
+    res2.scenario_yaml = yaml.safe_dump(data, sort_keys=False)
+    res2.obstacles = dict(res.obstacles, avoid=np.ones(5, dtype=bool))
+    calls: list[tuple[str, float, np.ndarray]] = []
+    real = anim._draw_obstacle
+
+    def spy(ax, top, shape, avoided, j, t, extent):  # noqa: ANN001, ANN202
+        calls.append((type(shape).__name__, t, shape.motion.anchor_np(shape.anchor, t)))
+        return real(ax, top, shape, avoided, j, t, extent)
+
+    monkeypatch.setattr(anim, "_draw_obstacle", spy)
+    run = res2.runs[0]
+    out, n = anim.animate(res2, run, tmp_path / "all.gif", fps=2.0)
+    kinds = {k for k, _t, _c in calls}
+    assert kinds == {"Sphere", "Box", "VerticalCylinder", "HalfSpace"}
+    assert sum(k == "HalfSpace" for k, t, _c in calls if t == 0.0) == 2  # slope and ground
+    ts = frame_times(np.asarray(run.t), 2.0)
+    moved = [(t, c) for k, t, c in calls if k == "Sphere"]
+    assert {round(t, 9) for t, _c in moved} == {round(float(t), 9) for t in ts}
+    for t, c in moved:
+        np.testing.assert_allclose(c, [2.0, 9.0 - 0.5 * t, 5.0], atol=1e-12)
+    with Image.open(out) as im:
+        assert im.size == (1200, 600) and im.n_frames == n == len(ts)

@@ -154,20 +154,36 @@ def test_controls_and_violation(result):
 
 
 def test_clearance_d_safe(result):
-    """One panel per run: per part, the verified clearance from the closest obstacle."""
+    """One panel per run: per part, the verified clearance from the closest obstacle it is kept
+    clear of (solid) and, dashed and labelled "(reported)", from the closest one it is only
+    reported against (the paper keeps only the payload clear of its spheres)."""
+    from kbplan.io.result import kept_pairs
+
     fig = make_figures(result)["clearance"]
     assert len(fig.axes) == len(result.runs)
     d_safe = float(result.limits["d_safe"])
     cp = result.runs[0].clearance_parts
     ax = fig.axes[0]
-    dashed = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
-    assert [float(ln.get_ydata()[0]) for ln in dashed] == pytest.approx([d_safe])
-    curves = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-" and len(ln.get_ydata())
-              == len(cp.t)]
-    assert len(curves) == len(cp.parts)
-    for j, ln in enumerate(curves):
-        np.testing.assert_allclose(ln.get_ydata(), np.nanmin(cp.values[:, j, :], axis=1))
-        assert ln.get_label().startswith(cp.parts[j])
+    limit = [ln for ln in ax.get_lines() if ln.get_label().startswith("d_safe")]
+    assert [float(ln.get_ydata()[0]) for ln in limit] == pytest.approx([d_safe])
+    curves = {ln.get_label().split(":")[0]: ln for ln in ax.get_lines()
+              if len(ln.get_ydata()) == len(cp.t)}
+    kept = kept_pairs(result)
+    assert kept and "outer_boom (reported)" in curves
+    drawn = 0
+    for j, part in enumerate(cp.parts):
+        for reported in (False, True):
+            sel = np.array([(part in kept[o]) != reported for o in cp.obstacles])
+            key = f"{part}{' (reported)' if reported else ''}"
+            w = cp.values[:, j, sel]
+            if not sel.any() or not np.isfinite(w).any():
+                assert key not in curves
+                continue
+            ln = curves[key]
+            np.testing.assert_allclose(ln.get_ydata(), np.nanmin(w, axis=1))
+            assert ln.get_linestyle() == ("--" if reported else "-")
+            drawn += 1
+    assert drawn == len(curves)
 
 
 # -- figures a person reads: units, distinct runs, barrier stages, strokes -------------------

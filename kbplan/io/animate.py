@@ -1,7 +1,9 @@
-"""An animation of a plan (``kbplan animate``): the crane, cable, payload and obstacles moving
-in 3D beside a top view, the time in the corner. GIF through Pillow; MP4 through ffmpeg when it
-is installed. Frames are evenly spaced in time (``fps`` per second of plan, the first at t = 0
-and the last at the end); the crane points are interpolated linearly between the samples.
+"""An animation of a plan (``kbplan animate``): the crane, cable, payload and every obstacle
+(sphere, box, cylinder, half-space, the ground; a moving one where it is at each frame's time)
+in 3D beside a top view, the time in the corner; 1200 x 600 pixels. GIF through Pillow; MP4
+through ffmpeg when it is installed. Frames are evenly spaced in time (``fps`` per second of
+plan, the first at t = 0 and the last at the end); the crane points are interpolated linearly
+between the samples.
 """
 
 from __future__ import annotations
@@ -13,11 +15,12 @@ from pathlib import Path
 import numpy as np
 from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter, writers
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
 from kbplan.errors import KbplanError, UsageError
+from kbplan.io.plots import _OBSTACLE_COLOURS, _obstacles
 from kbplan.io.result import Result, Run
+from kbplan.ocp.constraints.shapes import bounding_points, surfaces
 
 FORMATS = (".gif", ".mp4")
 # point indices in Run.crane_points (POINT_NAMES order)
@@ -47,14 +50,21 @@ def _points_at(run: Run, ts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _sphere(c, r, n: int = 16):
-    u = np.linspace(0, 2 * np.pi, n)
-    v = np.linspace(0, np.pi, n // 2)
-    return (c[0] + r * np.outer(np.cos(u), np.sin(v)), c[1] + r * np.outer(np.sin(u), np.sin(v)),
-            c[2] + r * np.outer(np.ones_like(u), np.cos(v)))
+def _draw_obstacle(ax, top, shape, avoided: bool, j: int, t: float, extent) -> list:
+    """Draw one obstacle (any shape) at time t in the 3D axes and the top view; returns the
+    artists (removed and redrawn per frame when the obstacle moves). An obstacle reported, not
+    kept clear, is grey."""
+    col = _OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)] if avoided else "0.5"
+    out: list = []
+    for X, Y, Z in surfaces(shape, t, extent):
+        out.append(ax.plot_surface(X, Y, Z, color=col, alpha=0.3 if avoided else 0.15,
+                                   linewidth=0))
+        out += top.plot(X.T, Y.T, color=col, lw=0.6, alpha=0.5)
+        out += top.plot(X, Y, color=col, lw=0.6, alpha=0.5)
+    return out
 
 
-def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 80,
+def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 100,
             progress: Callable[[int, int], None] | None = None) -> tuple[Path, int]:
     """Render ``run`` to ``out`` (.gif or .mp4); returns (path, number of frames)."""
     out = Path(out)
@@ -68,14 +78,14 @@ def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 8
     ts = frame_times(np.asarray(run.t), fps)
     P = _points_at(run, ts)
     pay = np.asarray(run.payload, dtype=float)
-    centers = np.asarray(result.obstacles.get("center", np.zeros((0, 3))), float).reshape(-1, 3)
-    radii = np.asarray(result.obstacles.get("radius", np.zeros(0)), float).reshape(-1)
+    shapes = _obstacles(result)
 
-    fig = Figure(figsize=(10, 4.8), dpi=dpi)
+    fig = Figure(figsize=(12, 6), dpi=dpi)
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     top = fig.add_subplot(1, 2, 2)
-    allp = np.concatenate([P.reshape(-1, 3), pay, (centers - radii[:, None]).reshape(-1, 3),
-                           (centers + radii[:, None]).reshape(-1, 3)])
+    bound = [bounding_points(sh, tt).reshape(-1, 3) for _n, sh, _a in shapes
+             for tt in ((ts[0], ts[-1]) if sh.motion.moves else (ts[0],))]
+    allp = np.concatenate([P.reshape(-1, 3), pay, *bound])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
     lo, hi = allp.min(0), allp.max(0)
     pad = 0.05 * float((hi - lo).max() or 1.0)
@@ -86,7 +96,8 @@ def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 8
     ax.set_box_aspect(tuple(np.maximum(hi - lo, 1e-3)))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
+    ax.zaxis.set_rotate_label(False)  # upright, read from below as the other labels
+    ax.set_zlabel("z [m]", rotation=90)
     ax.view_init(elev=28, azim=-130)
     top.set_xlim(lo[0], hi[0])
     top.set_ylim(lo[1], hi[1])
@@ -95,11 +106,14 @@ def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 8
     top.set_ylabel("y [m]")
     top.set_title("top view")
     top.grid(alpha=0.3)
-    for j, (c, r) in enumerate(zip(centers, radii, strict=True)):
-        X, Y, Z = _sphere(c, r)
-        ax.plot_surface(X, Y, Z, color=f"C{(j + 1) % 10}", alpha=0.3, linewidth=0)
-        top.add_patch(Circle(
-            (c[0], c[1]), r, color=f"C{(j + 1) % 10}", alpha=0.3))
+    moving: list[tuple[int, object]] = []  # (index, shape) of the obstacles redrawn per frame
+    drawn: dict[int, list] = {}
+    for j, (name, shape, avoided) in enumerate(shapes):
+        drawn[j] = _draw_obstacle(ax, top, shape, avoided, j, float(ts[0]), (lo, hi))
+        top.plot([], [], color=_OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)] if avoided
+                 else "0.5", lw=4, alpha=0.5, label=name if avoided else f"{name} (reported)")
+        if shape.motion.moves:
+            moving.append((j, shape))
     ax.plot(pay[:, 0], pay[:, 1], pay[:, 2], color="0.6", lw=1.0, ls="--")
     top.plot(pay[:, 0], pay[:, 1], color="0.6", lw=1.0, ls="--", label="payload path")
     lines3 = [ax.plot([], [], [], color="C0", lw=w, solid_capstyle="round")[0] for w in _WIDTHS]
@@ -119,6 +133,10 @@ def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 8
         dot3.set_data_3d([p[_PAYLOAD, 0]], [p[_PAYLOAD, 1]], [p[_PAYLOAD, 2]])
         dot2.set_data([p[_PAYLOAD, 0]], [p[_PAYLOAD, 1]])
         clock.set_text(f"t = {ts[i]:5.2f} s")
+        for j, shape in moving:  # a moving obstacle where it is at this frame's time
+            for artist in drawn[j]:
+                artist.remove()
+            drawn[j] = _draw_obstacle(ax, top, shape, shapes[j][2], j, float(ts[i]), (lo, hi))
         return [*lines3, *lines2, dot3, dot2, clock]
 
     anim = FuncAnimation(fig, draw, frames=len(ts), blit=False)

@@ -29,7 +29,7 @@ from matplotlib.ticker import LogFormatterSciNotation
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
 from kbplan.crane import symbolic as sym
-from kbplan.io.result import Result, Run
+from kbplan.io.result import Result, Run, kept_pairs
 from kbplan.ocp.constraints import obstacle_shapes
 from kbplan.ocp.constraints.shapes import bounding_points, surfaces
 from kbplan.ocp.scenario import Obstacles
@@ -542,26 +542,41 @@ def _fig_strokes(result: Result) -> Figure:
 # -- 6. clearance ------------------------------------------------------------------------------
 def _fig_clearance(result: Result) -> Figure | None:
     """Per crane part, the verified clearance from the closest obstacle over time (coal, every
-    10 ms), one panel per run; the least value is marked and named."""
+    10 ms), one panel per run; the least value is marked and named. Obstacles a part is only
+    reported against (not kept clear of) get their own dashed curve, labelled "(reported)"."""
     runs = [r for r in result.runs if r.clearance_parts is not None]
     if not runs:
         return None
     d_safe = _scalar((result.limits or {}).get("d_safe"))
     fig = Figure(figsize=(9, 3.2 * len(runs) + 0.8), dpi=DPI, layout="constrained")
     axs = np.atleast_1d(fig.subplots(len(runs), 1, sharex=True, squeeze=False).ravel())
+    kept = kept_pairs(result)
     for ax, run in zip(axs, runs, strict=True):
         cp = run.clearance_parts
         for j, part in enumerate(cp.parts):
             v = cp.values[:, j, :]
             if v.shape[1] == 0:
                 continue
-            closest = np.nanmin(v, axis=1)
-            (h,) = ax.plot(cp.t, closest, lw=1.4, label=part)
-            if np.isfinite(closest).any():
+            # the obstacles the part is kept clear of (solid), and those it is only reported
+            # against (dashed, grey-ish, "(reported)"); all kept when the file does not say
+            held = np.array([not kept or part in kept.get(o, set()) for o in cp.obstacles])
+            colour = None
+            for sel, reported in ((held, False), (~held, True)):
+                if not sel.any():
+                    continue
+                w = v[:, sel]
+                if not np.isfinite(w).any():
+                    continue
+                closest = np.nanmin(w, axis=1)
+                style = {"lw": 1.0, "ls": "--", "alpha": 0.75} if reported else {"lw": 1.4}
+                (h,) = ax.plot(cp.t, closest, color=colour, **style)
+                colour = h.get_color()
                 k = int(np.nanargmin(closest))
-                o = cp.obstacles[int(np.nanargmin(v[k]))]
-                ax.plot(cp.t[k], closest[k], "o", color=h.get_color(), ms=4)
-                h.set_label(f"{part}: {closest[k]:.3g} m ({o})")
+                o = np.asarray(cp.obstacles)[sel][int(np.nanargmin(w[k]))]
+                ax.plot(cp.t[k], closest[k], "o", color=colour, ms=4,
+                        mfc="none" if reported else colour)
+                h.set_label(f"{part}{' (reported)' if reported else ''}: {closest[k]:.3g} m "
+                            f"({o})")
         ax.axhline(0.0, color="0.5", lw=0.8)
         if math.isfinite(d_safe):
             ax.axhline(d_safe, color="k", ls="--", lw=1.0, label=f"d_safe = {d_safe:g} m")

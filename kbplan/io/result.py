@@ -51,6 +51,20 @@ class Result:
         raise KeyError(name)
 
 
+def kept_pairs(result: Result) -> dict[str, set[str]]:
+    """Obstacle name -> the crane parts the plan keeps clear of it (from the stored scenario);
+    a part not listed for an obstacle is only reported against it. {} for a file whose
+    scenario no longer loads."""
+    from kbplan.ocp.constraints import obstacles
+    from kbplan.ocp.scenario import loads_scenario
+
+    try:
+        sc = loads_scenario(result.scenario_yaml)
+        return {o.name: set(o.kept) if o.avoided else set() for o in obstacles(sc)}
+    except Exception:  # noqa: BLE001  (an old file: nothing known as avoided)
+        return {}
+
+
 def versions() -> dict[str, str]:
     import casadi
     import h5py as _h5
