@@ -50,8 +50,10 @@ app = typer.Typer(
     help="Trajectory planning for hydraulic knuckle boom cranes (DDP with a relaxed log "
          "barrier; Ipopt for comparison).",
 )
-console = Console(highlight=False)
-err_console = Console(stderr=True, highlight=False)
+# soft_wrap: a line of text is never broken at the terminal's (or a pipe's 80) columns; tables
+# are laid out as wide as they need (print_table)
+console = Console(highlight=False, soft_wrap=True)
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_UNSOLVED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -326,9 +328,15 @@ def _finish(result: Result, out: Path, plots: bool, fmt: str, reference: Path | 
                       f"continuous crane, RK4 {at}): " + ", ".join(
                           f"{r.name} max {1e3 * r.metrics['model_error_max_m']:.2f} mm"
                           for r in result.runs if "model_error_max_m" in r.metrics))
+    for text in _model_error_warnings(result, problem):
+        console.print(f"[yellow]{escape(text)}[/]")
     if problem is not None:
         for r in result.runs:
             if sims.get(r.name):
+                for sm in sims[r.name]:
+                    if "diverged_at_s" in sm.metrics:
+                        console.print(f"[red]{r.name} executed {sm.name}: diverged at t = "
+                                      f"{sm.metrics['diverged_at_s']:.3f} s[/]")
                 print_table(simulation_table(r, sims[r.name], result.obstacle_names,
                                              problem.scenario.bounds, _kept_pairs(result)))
                 for sm in sims[r.name]:
@@ -359,8 +367,40 @@ def _finish(result: Result, out: Path, plots: bool, fmt: str, reference: Path | 
         console.print(f"wrote {len(files)} figures to {figures_dir(out)}")
     from kbplan.sim.verify import verified
 
-    return EXIT_OK if all(verified(r, sims.get(r.name, [])) for r in result.runs) \
-        else EXIT_UNSOLVED
+    ok = all(verified(r, sims.get(r.name, [])) for r in result.runs)
+    console.print(_verdict(ok, sum(len(v) for v in sims.values())))
+    return EXIT_OK if ok else EXIT_UNSOLVED
+
+
+def _verdict(ok: bool, cases: int) -> str:
+    """The outcome in words: executable only when the plan holds and so does every executed
+    verify case."""
+    if ok and cases:
+        return (f"[green]executable[/]: the plan keeps every hard constraint, and so does each "
+                f"of the {cases} executed verify case(s) on the continuous crane")
+    if ok:
+        return "[green]solved[/]: the plan keeps every hard constraint (no verify case executed)"
+    return ("[red]NOT executable[/]: the plan or an executed verify case breaks a hard "
+            "constraint or did not converge (see above)")
+
+
+def _model_error_warnings(result: Result, problem: object) -> list[str]:
+    """A run whose per-step model error exceeds the clearance the plan keeps from its avoided
+    obstacles (d_safe + margins.clearance_m): its executed motion may well not keep it."""
+    sc = getattr(problem, "scenario", None)
+    if sc is None or not any(o.avoided for o in getattr(problem, "obstacles", [])):
+        return []
+    keep = sc.obstacles.d_safe + sc.margins.clearance_m
+    out = []
+    for r in result.runs:
+        err = r.metrics.get("model_error_max_m")
+        if err is not None and err > keep:
+            out.append(f"{r.name}: the per-step model error {1e3 * err:.2f} mm exceeds the "
+                       f"clearance the plan keeps (d_safe {sc.obstacles.d_safe:g} m + "
+                       f"margins.clearance_m {sc.margins.clearance_m:g} m = {1e3 * keep:.0f} mm)"
+                       f": the crane may not execute it clear of the obstacles; plan with "
+                       f"task.integrator rk4 (or a smaller task.dt)")
+    return out
 
 
 ScenarioArg = Annotated[Path, typer.Argument(
@@ -372,9 +412,20 @@ SetOpt = Annotated[list[str] | None, typer.Option(
 OutOpt = Annotated[Path | None, typer.Option(
     "--out", metavar="FILE", help="Result file; default: results/NAME/BACKEND.h5 (NAME: the "
     "scenario's name).")]
-ForceOpt = Annotated[bool, typer.Option(
-    "--force", help="Overwrite an existing result file (and remove its old "
-    "figures). Without it a taken name gets a counter: ddp_2.h5, ddp_3.h5, ...")]
+def _force_opt(example: str, figures: bool = False) -> object:
+    """``--force`` of a command whose output is named like ``example`` (``ddp.h5``)."""
+    stem, _, ext = example.rpartition(".")
+    return Annotated[bool, typer.Option(
+        "--force", help="Overwrite an existing file" + (" (and remove its old figures)"
+                                                        if figures else "")
+        + f". Without it a taken name gets a counter: {stem}_2.{ext}, {stem}_3.{ext}, ...")]
+
+
+ForceOpt = _force_opt("ddp.h5", figures=True)
+CompareForceOpt = _force_opt("compare.h5", figures=True)
+MpcForceOpt = _force_opt("mpc.h5", figures=True)
+AnimateForceOpt = _force_opt("ddp.gif")
+ExportForceOpt = _force_opt("ddp_100Hz.csv")
 PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots",
                                         help="Render the figures.")]
 FmtOpt = Annotated[str, typer.Option("--format", metavar="FORMAT",
@@ -386,6 +437,10 @@ RefOpt = Annotated[Path | None, typer.Option(
     help="Another result file whose cost history joins the cost figure.")]
 
 
+RunOpt = Annotated[str | None, typer.Option(
+    "--run", metavar="NAME", help="The run (group) to use; default: the first.")]
+
+
 def _check_format(fmt: str) -> None:
     if fmt not in ("png", "pdf", "svg"):
         raise UsageError(f"--format {fmt!r}: allowed png, pdf, svg")
@@ -395,6 +450,14 @@ def _scenario_path(path: Path) -> Path:
     from kbplan.shipped import resolve_scenario
 
     return resolve_scenario(path)
+
+
+def _warn_implausible(sc) -> None:  # noqa: ANN001  (a Scenario; imported lazily)
+    """Print the warnings about values that are allowed but unlikely meant (units)."""
+    from kbplan.ocp.plausible import plausibility_warnings
+
+    for text in plausibility_warnings(sc):
+        err_console.print(f"[yellow]warning:[/] {escape(text)}")
 
 
 @app.command()
@@ -421,6 +484,7 @@ def solve(
         _check_format(fmt)
         parse_backend(backend)
         sc = load_scenario(_scenario_path(scenario), set_ or [])
+        _warn_implausible(sc)
         check_backend(sc, backend)
         out, asked = _result_destination(
             out or Path("results") / sc.name / f"{backend.replace(':', '_')}.h5", force)
@@ -456,7 +520,7 @@ def compare(
         "Sec. 4.3 comparison (paper_ipopt_comparison, shipped with kbplan).")] = None,
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="FILE", help="Result file; default: results/NAME/compare.h5.")] = None,
-    force: ForceOpt = False,
+    force: CompareForceOpt = False,
     plots: PlotsOpt = True,
     fmt: FmtOpt = "png",
     set_: SetOpt = None,
@@ -555,40 +619,55 @@ def simulation_table(run: object, sims: list, obstacle_names: list[str],
                  [fmt(s.metrics["max_phi_m"], ".3g") for s in sims]))
     rows.append(("hard constraints", "met" if run.feasible else "VIOLATED",
                  ["met" if s.feasible else "VIOLATED" for s in sims]))
-    for label, plan, vals in rows:
+    diverged = ["diverged_at_s" in s.metrics for s in sims]
+    for n, (label, plan, vals) in enumerate(rows):
+        if n < len(rows) - 1:  # a diverged motion's figures are meaningless; its verdict stays
+            vals = ["diverged" if d else v for v, d in zip(vals, diverged, strict=True)]
         t.add_row(escape(label), plan, *vals)
     return t
 
 
 @app.command()
 def simulate(
-    result: Annotated[Path, typer.Argument(help="Result file (.h5).", show_default=False)],
-    run: Annotated[str | None, typer.Option("--run", help="Run group (default: the first).")]
-    = None,
+    result: Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
+                                           show_default=False)],
+    run: RunOpt = None,
     feedback: Annotated[str, typer.Option(
-        "--feedback", help="none (open loop), gains (the plan's gains; TV-LQR for plans "
-        "without), lqr (TV-LQR gains about the plan) or track (TV-LQR with tracking "
-        "weights).")] = "gains",
-    mass_scale: Annotated[float, typer.Option("--mass-scale", help="Payload mass x F.")] = 1.0,
-    cable_scale: Annotated[float, typer.Option("--cable-scale", help="Cable length x F.")]
+        "--feedback", metavar="LAW", help="track (TV-LQR with tracking weights: the law the "
+        "verify cases use), gains (the plan's gains; TV-LQR for plans without), lqr (TV-LQR "
+        "gains about the plan) or none (open loop).")] = "track",
+    mass_scale: Annotated[float, typer.Option("--mass-scale", metavar="F",
+        help="Payload mass x F.")] = 1.0,
+    cable_scale: Annotated[float, typer.Option("--cable-scale", metavar="F",
+        help="Cable length x F.")]
     = 1.0,
-    delay: Annotated[float, typer.Option("--delay", help="Control delay, s.")] = 0.0,
+    delay: Annotated[float, typer.Option("--delay", metavar="S", help="Control delay, s.")] = 0.0,
     predict: Annotated[bool, typer.Option(
         "--predict/--no-predict", help="With a delay: feed back the state predicted one "
         "delay ahead (nominal model) and send the plan one delay early.")] = False,
-    dt: Annotated[float, typer.Option("--dt", help="RK4 step of the plant, s.")] = 1e-3,
+    dt: Annotated[float, typer.Option("--dt", metavar="S",
+        help="RK4 step of the plant, s.")] = 1e-3,
     saturate: Annotated[bool, typer.Option(
         "--saturate/--no-saturate", help="Clip the applied forces to the bounds.")] = True,
     name: Annotated[str | None, typer.Option(
-        "--name", help="Group name under simulations/ (default from the settings).")] = None,
+        "--name", metavar="NAME",
+            help="Group name under simulations/ (default from the settings).")] = None,
     out: Annotated[Path | None, typer.Option(
-        "--out", help="Write a copy of the result file with the simulation here (default: "
-        "add it to RESULT).")] = None,
+        "--out", metavar="FILE", help="Write a copy of the result file with the simulation "
+        "here (default: add it to RESULT).")] = None,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Replace a simulation group of the same name. Without it the new "
+        "one gets a counter: track_mass1.1_2, ...")] = False,
 ) -> None:
     """Execute a stored plan on the continuous crane (RK4 at --dt on the Baumgarte ODE).
 
     Exit 0 when the executed motion keeps every hard constraint, 3 when it does not."""
-    from kbplan.io.result import check_writable, read_result, write_simulations
+    from kbplan.io.result import (
+        check_writable,
+        read_result,
+        read_simulations,
+        write_simulations,
+    )
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import loads_scenario
     from kbplan.sim import SimSettings
@@ -620,16 +699,26 @@ def simulate(
     except KeyboardInterrupt:
         err_console.print("interrupted; nothing written")
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
+    if not force:  # a group of the same name is kept: this one gets a counter
+        taken = set(read_simulations(out if out is not None and out.exists() else result,
+                                     r.name))
+        base, n = sim.name, 1
+        while sim.name in taken:
+            n += 1
+            sim.name = f"{base}_{n}"
     dest = write_simulations(result, [sim], out)
+    if "diverged_at_s" in sim.metrics:  # first: the figures below are those of a blow-up
+        console.print(f"[red]{sim.name}: diverged at t = {sim.metrics['diverged_at_s']:.3f} s[/]")
     print_table(simulation_table(r, [sim], res.obstacle_names, sc.bounds, _kept_pairs(res)))
     for v in sim.violations:
         console.print(f"[yellow]{sim.name}: {escape(v)}[/]")
-    if "diverged_at_s" in sim.metrics:
-        console.print(f"[yellow]{sim.name}: the motion diverged at t = "
-                      f"{sim.metrics['diverged_at_s']:.3f} s[/]")
     console.print(f"{sim.name}: feedback {sim.gains_source}, hold {sim.hold}, "
                   f"{len(sim.t) - 1} RK4 steps of {settings.dt:g} s in {sim.wall_time_s:.2f} s")
-    console.print(f"wrote {dest}:/{r.name}/simulations/{sim.name}")
+    note = f" ({base} exists and is kept; --force replaces it)" if not force and n > 1 else ""
+    console.print(f"wrote {dest}:/{r.name}/simulations/{sim.name}{note}")
+    console.print("[green]executed[/]: the motion keeps every hard constraint" if sim.feasible
+                  else "[red]NOT executable[/] under these settings: the executed motion breaks "
+                  "a hard constraint")
     raise typer.Exit(code=EXIT_OK if sim.feasible else EXIT_UNSOLVED)
 
 
@@ -658,9 +747,10 @@ def mpc_table(m) -> Table:  # noqa: ANN001  (an MPCRun; kbplan.sim is imported l
         if key in pm or key in sm:
             rows.append((f"min clearance {part.replace('_', ' ')} [m]", pm.get(key),
                          sm.get(key), ".4f"))
+    diverged = "diverged_at_s" in sm
     for label, a, b, spec in rows:
         t.add_row(escape(label), "-" if a is None else format(a, spec),
-                  "-" if b is None else format(b, spec))
+                  "diverged" if diverged else "-" if b is None else format(b, spec))
     tm = m.timing()
     t.add_row("solve time per cycle, median / p99 / max [ms]",
               f"offline {1e3 * m.offline.solve_time_s:.1f} (whole plan)",
@@ -677,20 +767,27 @@ def mpc_table(m) -> Table:  # noqa: ANN001  (an MPCRun; kbplan.sim is imported l
 @app.command()
 def mpc(
     scenario: ScenarioArg,
-    period: Annotated[float, typer.Option("--period", help="Replanning period, s (a whole "
+    period: Annotated[float, typer.Option("--period", metavar="S",
+        help="Replanning period, s (a whole "
                                           "multiple of the scenario's dt).")] = 0.1,
     mode: Annotated[str, typer.Option(
-        "--mode", help="rti (one DDP iteration per cycle) or converge (iterate to tol within "
+        "--mode", metavar="MODE",
+            help="rti (one DDP iteration per cycle) or converge (iterate to tol within "
         "--budget).")] = "rti",
     horizon: Annotated[str, typer.Option(
-        "--horizon", help="shrink (to the scenario's end time) or recede (N nodes from "
+        "--horizon", metavar="HORIZON",
+            help="shrink (to the scenario's end time) or recede (N nodes from "
         "now).")] = "shrink",
     budget: Annotated[float | None, typer.Option(
-        "--budget", help="converge: time budget per cycle, s (default 0.8 x period).")] = None,
-    mass_scale: Annotated[float, typer.Option("--mass-scale", help="Payload mass x F.")] = 1.0,
-    cable_scale: Annotated[float, typer.Option("--cable-scale", help="Cable length x F.")]
+        "--budget", metavar="S",
+            help="converge: time budget per cycle, s (default 0.8 x period).")] = None,
+    mass_scale: Annotated[float, typer.Option("--mass-scale", metavar="F",
+        help="Payload mass x F.")] = 1.0,
+    cable_scale: Annotated[float, typer.Option("--cable-scale", metavar="F",
+        help="Cable length x F.")]
     = 1.0,
-    delay: Annotated[float, typer.Option("--delay", help="Control delay, s (the controller "
+    delay: Annotated[float, typer.Option("--delay", metavar="S",
+        help="Control delay, s (the controller "
                                          "plans from the state predicted one delay "
                                          "ahead).")] = 0.0,
     disturbance: Annotated[list[str] | None, typer.Option(
@@ -700,13 +797,16 @@ def mpc(
     noise: Annotated[str | None, typer.Option(
         "--noise", metavar="q=STD,qd=STD", help="Gaussian measurement noise on q and q' "
         "(seeded).")] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the measurement noise.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", metavar="N",
+        help="Seed of the measurement noise.")] = 0,
     sway_margin: Annotated[float, typer.Option(
-        "--sway-margin", help="The planner keeps the sway this far inside the scenario's "
+        "--sway-margin", metavar="DEG",
+            help="The planner keeps the sway this far inside the scenario's "
         "planning bound (phi_max_deg - margins.sway_deg), deg (the bound holds between the "
         "nodes too).")] = 0.5,
     clearance_margin: Annotated[float, typer.Option(
-        "--clearance-margin", help="The planner keeps this much more than d_safe, m.")] = 0.0,
+        "--clearance-margin", metavar="M",
+            help="The planner keeps this much more than d_safe, m.")] = 0.0,
     estimate_mass: Annotated[bool, typer.Option(
         "--estimate-mass/--no-estimate-mass", help="Estimate the payload mass online from the "
         "measured motion and plan with it.")] = True,
@@ -717,25 +817,31 @@ def mpc(
         "--recover/--no-recover", help="rti: a cycle whose plan leaves the planned bounds "
         "(worst row violation above 0.1) iterates on within the budget.")] = True,
     substeps: Annotated[int | None, typer.Option(
-        "--substeps", help="Integrator steps per plan interval of the controller's model "
+        "--substeps", metavar="N",
+            help="Integrator steps per plan interval of the controller's model "
         "(default the scenario's task.substeps).")] = None,
     fine_nodes: Annotated[int, typer.Option(
-        "--fine-nodes", help="Horizons of at most this many nodes (the shrinking horizon's "
+        "--fine-nodes", metavar="N",
+            help="Horizons of at most this many nodes (the shrinking horizon's "
         "last cycles) are planned on a finer model; 0: never.")] = 10,
     fine_substeps: Annotated[int | None, typer.Option(
-        "--fine-substeps", help="Integrator steps per interval of that finer model (default "
+        "--fine-substeps", metavar="N",
+            help="Integrator steps per interval of that finer model (default "
         "twice the controller's).")] = None,
     predict: Annotated[float | None, typer.Option(
-        "--predict", help="A seen moving sphere is predicted along its velocity this long, "
+        "--predict", metavar="S",
+            help="A seen moving sphere is predicted along its velocity this long, "
         "s, then held (default: over the whole horizon).")] = None,
     replan_cycles: Annotated[int, typer.Option(
-        "--replan-cycles", help="Cycles of multi-start replanning (detours, a fallback to "
+        "--replan-cycles", metavar="N",
+            help="Cycles of multi-start replanning (detours, a fallback to "
         "rest) after a sphere appears or changes its motion; 0: none.")] = 5,
     name: Annotated[str | None, typer.Option(
-        "--name", help="Group name under mpc/ (default from the settings).")] = None,
+        "--name", metavar="NAME",
+            help="Group name under mpc/ (default from the settings).")] = None,
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="FILE", help="Result file; default: results/NAME/mpc.h5.")] = None,
-    force: ForceOpt = False,
+    force: MpcForceOpt = False,
     plots: PlotsOpt = True,
     fmt: FmtOpt = "png",
     set_: SetOpt = None,
@@ -755,6 +861,7 @@ def mpc(
     try:
         _check_format(fmt)
         sc = load_scenario(_scenario_path(scenario), set_ or [])
+        _warn_implausible(sc)
         dist = [parse_disturbance(d) for d in disturbance or []]
         nq, nqd = parse_noise(noise) if noise else (0.0, 0.0)
         settings = MPCSettings(
@@ -797,6 +904,8 @@ def mpc(
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
     dest = write_mpc(out, make_result(problem, [offline]), m)
     _clear_figures(figures_dir(dest))
+    if "diverged_at_s" in m.sim.metrics:  # first: the figures below are those of a blow-up
+        console.print(f"[red]{m.name}: diverged at t = {m.sim.metrics['diverged_at_s']:.3f} s[/]")
     print_table(mpc_table(m))
     for v in m.sim.violations:
         console.print(f"[yellow]{m.name}: {escape(v)}[/]")
@@ -805,9 +914,6 @@ def mpc(
         console.print(f"[yellow]{m.name}: no safe plan to the goal in {hold + unsafe} "
                       f"cycle(s): {hold} came to rest instead, {unsafe} found no plan that "
                       "keeps every bound (the least violating was sent)[/]")
-    if "diverged_at_s" in m.sim.metrics:
-        console.print(f"[yellow]{m.name}: the motion diverged at t = "
-                      f"{m.sim.metrics['diverged_at_s']:.3f} s[/]")
     if m.overruns:  # exit 3 even when every constraint held: say so
         console.print(f"[yellow]{m.name}: {m.overruns} of {len(m.cycles)} cycle(s) overran "
                       f"the period of {settings.period:g} s (the previous plan's next control "
@@ -838,10 +944,13 @@ def plot(
         "<stem>_figures beside it.")] = None,
     fmt: FmtOpt = "png",
     reference: RefOpt = None,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Overwrite figures already in the folder. Without it a folder holding "
+        "any of them is kept and the figures go to <folder>_2, ...")] = False,
 ) -> None:
     """Render the figures of a result file."""
-    from kbplan.io.plots import plot_result
-    from kbplan.io.result import read_result
+    from kbplan.io.plots import FIGURE_NAMES, plot_result
+    from kbplan.io.result import figures_dir, read_result
 
     try:
         _check_format(fmt)
@@ -849,12 +958,16 @@ def plot(
         ref = read_result(reference) if reference else None
     except KbplanError as err:
         raise _fail(err) from None
-    from kbplan.io.result import figures_dir
-
-    folder = out or figures_dir(result)
+    asked = out or figures_dir(result)
+    folder, n = asked, 1
+    while not force and any((folder / f"{name}.{fmt}").exists() for name in FIGURE_NAMES):
+        n += 1
+        folder = asked.with_name(f"{asked.name}_{n}")
     files = plot_result(res, folder, fmt=fmt, reference=ref)
     for f in files:
         console.print(str(f))
+    if folder != asked:
+        console.print(f"{asked} holds figures and is kept (--force overwrites them)")
 
 
 def _pick_run(res: Result, name: str | None):
@@ -867,10 +980,6 @@ def _pick_run(res: Result, name: str | None):
                          + ", ".join(r.name for r in res.runs)) from None
 
 
-RunOpt = Annotated[str | None, typer.Option(
-    "--run", metavar="NAME", help="The run (group) to use; default: the first.")]
-
-
 @app.command()
 def animate(
     result: Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
@@ -881,7 +990,7 @@ def animate(
         "RESULT's <stem>.gif beside it (<stem>_<run>.gif for a run of another name).")] = None,
     fps: Annotated[float, typer.Option("--fps", metavar="N",
                                        help="Frames per second of plan time.")] = 10.0,
-    force: ForceOpt = False,
+    force: AnimateForceOpt = False,
 ) -> None:
     """Animate a plan: the crane, cable, payload and obstacles in 3D and from above."""
     from rich.progress import Progress
@@ -909,14 +1018,14 @@ def export(
     result: Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
                                            show_default=False)],
     rate: Annotated[float, typer.Option("--rate", metavar="HZ", help="Sample rate of the "
-                                        "controller, Hz.", show_default=False)],
+                                        "controller, Hz.")] = 100.0,
     run: RunOpt = None,
     fmt: Annotated[str, typer.Option("--format", metavar="FORMAT",
                                      help="csv or json.")] = "csv",
     out: Annotated[Path | None, typer.Option(
-        "--out", metavar="FILE", help="Default: RESULT's <stem>_<run>_<rate>Hz.<format> "
-        "beside it.")] = None,
-    force: ForceOpt = False,
+        "--out", metavar="FILE", help="Default: RESULT's <stem>_<rate>Hz.<format> beside it "
+        "(<stem>_<run>_<rate>Hz.<format> for a run of another name).")] = None,
+    force: ExportForceOpt = False,
 ) -> None:
     """Export a plan for a controller: every joint and stroke with velocity and acceleration,
     payload, forces; resampled at --rate as the plan holds its controls."""
@@ -928,8 +1037,9 @@ def export(
             raise UsageError(f"--format {fmt!r}: allowed {', '.join(FORMATS)}")
         res = read_result(result)
         r = _pick_run(res, run)
-        dest, asked = _destination(
-            out or result.parent / f"{result.stem}_{r.name}_{rate:g}Hz.{fmt}", force)
+        stem = result.stem if r.name == result.stem else f"{result.stem}_{r.name}"
+        dest, asked = _file_destination(out or result.parent / f"{stem}_{rate:g}Hz.{fmt}",
+                                        force)
         table = export_table(res, r, rate)
         write_table(table, dest, fmt)
     except KbplanError as err:
@@ -997,12 +1107,15 @@ def validate(
     for path in scenarios:
         try:
             sc = load_scenario(_scenario_path(path), set_ or [])
+        except UsageError as err:  # a malformed --set: the same for every file
+            raise _fail(err) from None
         except KbplanError as err:
             bad += 1
             err_console.print(f"[red]invalid[/] {escape(str(err))}", soft_wrap=True)
             continue
         console.print(f"[green]ok[/] {escape(str(path))}: {sc.name}, N = {sc.task.N}, "
                       f"{_n_obstacles(sc)} obstacle(s)", soft_wrap=True)
+        _warn_implausible(sc)
     raise typer.Exit(code=EXIT_INPUT if bad else EXIT_OK)
 
 
@@ -1073,8 +1186,10 @@ def regress(
 
 @app.command()
 def sweep(
-    sweep_file: Annotated[Path, typer.Argument(help="Sweep YAML file (see docs/sweeps.md).",
-                                               show_default=False, metavar="SWEEP")],
+    sweep_file: Annotated[Path, typer.Argument(
+        help="Sweep YAML file, or a shipped sweep's name (goal_grid); the format: "
+        "docs/sweeps.md, installed with kbplan as kbplan/docs/sweeps.md.",
+        show_default=False, metavar="SWEEP")],
     scheduler: Annotated[str | None, typer.Option(
         "--scheduler", metavar="ADDRESS", help="Address of a running Dask scheduler "
         "(tcp://host:8786); default: a local cluster on this machine.")] = None,
@@ -1087,6 +1202,9 @@ def sweep(
     resume: Annotated[bool, typer.Option(
         "--resume", help="Continue the sweep in --out (its table must exist); a rerun into "
         "the same folder skips finished cases too.")] = False,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", metavar="KEY=VALUE", help="Override a field of every case's scenario: "
+        "key.path=value (repeatable; after the sweep file's own set).")] = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Run a batch of cases (a grid or a seeded sample of one scenario) on Dask; one table row
@@ -1101,7 +1219,7 @@ def sweep(
         if workers is not None and scheduler:
             raise KbplanError("--workers applies to the local cluster; with --scheduler the "
                               "cluster's workers are used")
-        sw = load_sweep(sweep_file)
+        sw = load_sweep(sweep_file, set_ or [])
         out = out or Path("results") / "sweeps" / sw.name
         if not quiet:
             console.print(f"[bold]{escape(sw.name)}[/]: {len(sw.cases)} case(s) x "

@@ -25,3 +25,8 @@ class UnreachableError(KbplanError):
 class UsageError(KbplanError):
     """The command was called wrongly (an unknown backend, figure format or option value):
     exit code 2, as for Typer's own usage errors."""
+
+
+class OverrideSyntaxError(ScenarioError, UsageError):
+    """A ``--set`` that is not ``key.path=value`` (no '=', not a field path, a value that is
+    not YAML): a usage error, exit code 2."""

@@ -11,6 +11,7 @@ import json
 import math
 import time
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import yaml
@@ -20,7 +21,7 @@ from rich.table import Table
 
 from kbplan.errors import KbplanError
 from kbplan.io.tables import print_table
-from kbplan.shipped import default_suite
+from kbplan.shipped import default_suite, scenario_dir
 
 
 @dataclass(frozen=True)
@@ -200,8 +201,24 @@ def default_baselines(suite: Path) -> Path:
         return local
     real = suite.resolve()
     if real.parent.name == "suites" and real.parent.parent.name == "scenarios":
-        return real.parent.parent.parent / "results" / "baselines"
+        repo = real.parent.parent.parent / "results" / "baselines"
+        if repo.is_dir():
+            return repo
+    shipped = shipped_baselines()
+    if shipped.is_dir() and suite.resolve().is_relative_to(scenario_dir().resolve()):
+        return shipped  # the installed suite: the baselines installed with it
     return local
+
+
+def shipped_baselines() -> Path:
+    """The baselines installed with kbplan (the repository's results/baselines)."""
+    return Path(str(resources.files("kbplan") / "baselines"))
+
+
+def _installed(folder: Path) -> bool:
+    """Whether ``folder`` is inside an installed package (site-packages), not a clone."""
+    parts = folder.resolve().parts
+    return "site-packages" in parts or "dist-packages" in parts
 
 
 def run_regression(suite: Path | None = None, include_slow: bool = False, update: bool = False,
@@ -219,7 +236,20 @@ def run_regression(suite: Path | None = None, include_slow: bool = False, update
         raise KbplanError(f"{suite}: no regression case to run (" + (
             f"{len(cases)} case(s), all marked slow: add --all)" if cases
             else "the suite lists no cases)"))
+    given = baselines is not None
     baselines = Path(baselines) if baselines is not None else default_baselines(suite)
+    if update and not given and _installed(baselines):
+        raise KbplanError(f"{baselines}: these are the baselines installed with kbplan; write "
+                          "your own elsewhere: kbplan regress --update --baselines FOLDER")
+    missing = [c.id for c in todo if not (baselines / f"{c.id}.json").exists()]
+    if missing and not update:  # said before any case runs (they take minutes)
+        hint = ("give the folder that holds them (--baselines FOLDER), or write new ones "
+                "there with --update --baselines FOLDER")
+        if not baselines.is_dir():
+            raise KbplanError(f"no baselines: {baselines} does not exist; {hint}")
+        if len(missing) == len(todo):
+            raise KbplanError(f"{baselines}: no baseline for any of the {len(todo)} case(s) "
+                              f"({', '.join(missing)}); {hint}")
     console.print(f"suite {suite}, baselines {baselines}")
     all_ok = True
     t0 = time.perf_counter()
@@ -234,7 +264,9 @@ def run_regression(suite: Path | None = None, include_slow: bool = False, update
             continue
         if not path.exists():
             all_ok = False
-            console.print(f"[red]{case.id}: no baseline[/] {path} (run kbplan regress --update)")
+            console.print(f"[red]{case.id}: no baseline[/] {path} (write it with kbplan regress "
+                          "--update" + (" --baselines FOLDER" if _installed(baselines) else "")
+                          + ")")
             continue
         try:
             base = json.loads(path.read_text())

@@ -225,22 +225,23 @@ def test_max_iter_gives_exit_3_and_status(tmp_path: Path) -> None:
         assert yaml.safe_load(f.attrs["scenario_yaml"])["solver"]["ddp"]["max_iter"] == 2
 
 
-@pytest.mark.parametrize(("item", "expected"), [
-    ("solver.ddp.max_itr=2", ["solver.ddp.max_itr", "unknown key"]),
-    ("task.dt=abc", ["task.dt", "'abc'"]),
-    ("task.dt=-1", ["task.dt", "-1"]),
-    ("barrier.schedule=sometimes", ["barrier.schedule", "'sometimes'"]),
-    ("obstacles.spheres.0.radius=1", ["obstacles.spheres", "not a mapping"]),
-    ("name.first=x", ["name", "not a mapping"]),
-    ("task.horizon", ["task.horizon", "key.path=value"]),
-    ("=3", ["'=3'", "key.path=value"]),
-    ("task.dt=[0.1", ["task.dt", "'[0.1'"]),
+@pytest.mark.parametrize(("item", "expected", "code"), [
+    ("solver.ddp.max_itr=2", ["solver.ddp.max_itr", "unknown key"], 1),
+    ("task.dt=abc", ["task.dt", "'abc'"], 1),
+    ("task.dt=-1", ["task.dt", "-1"], 1),
+    ("barrier.schedule=sometimes", ["barrier.schedule", "'sometimes'"], 1),
+    ("obstacles.spheres.0.radius=1", ["obstacles.spheres", "not a mapping"], 1),
+    ("name.first=x", ["name", "not a mapping"], 1),
+    # not key.path=value at all: a usage error (exit 2), as Typer's own
+    ("task.horizon", ["task.horizon", "key.path=value"], 2),
+    ("=3", ["'=3'", "key.path=value"], 2),
+    ("task.dt=[0.1", ["task.dt", "'[0.1'"], 2),
 ])
-def test_bad_set(tmp_path: Path, item: str, expected: list[str]) -> None:
+def test_bad_set(tmp_path: Path, item: str, expected: list[str], code: int) -> None:
     out = tmp_path / "r.h5"
     result = invoke("solve", SCENARIO, "--no-plots", "--out", out, "--set", item)
     no_traceback(result)
-    assert result.exit_code == 1, result.output
+    assert result.exit_code == code, result.output
     for s in expected:
         assert s in result.output, (s, result.output)
     assert not out.exists()

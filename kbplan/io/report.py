@@ -126,12 +126,15 @@ def _obstacle_traces(result: Result, t: float, extent) -> list[tuple[dict, bool]
     out = []
     for j, (name, shape, avoided) in enumerate(_obstacles(result)):
         col = _OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)] if avoided else "#9e9e9e"
+        opacity = 0.45 if avoided else 0.2
+        if name == "ground":  # a plane under everything: earth-coloured, faint
+            col, opacity = "#b5a27f", 0.25 if avoided else 0.12
         label = name if avoided else f"{name} (reported)"
         for n, (X, Y, Z) in enumerate(surfaces(shape, t, extent)):
             out.append(({"type": "surface", "x": _num(X), "y": _num(Y), "z": _num(Z),
                          "name": label, "legendgroup": f"obstacle {j}",
                          "showlegend": n == 0, "showscale": False, "hoverinfo": "name",
-                         "opacity": 0.45 if avoided else 0.2,
+                         "opacity": opacity,
                          "colorscale": [[0, col], [1, col]], "surfacecolor": _num(0 * X)},
                         bool(shape.motion.moves)))
     return out

@@ -33,7 +33,7 @@ from kbplan.crane.params import (
     preset_data,
     preset_names,
 )
-from kbplan.errors import KbplanError, ScenarioError, UnreachableError
+from kbplan.errors import KbplanError, OverrideSyntaxError, ScenarioError, UnreachableError
 
 if TYPE_CHECKING:
     from kbplan.crane.model import CraneModel
@@ -658,20 +658,21 @@ def apply_overrides(data: dict, sets: list[str], source: str = "--set") -> dict:
     """
     data = copy.deepcopy(data)
     problems = []
+    syntax = []  # malformed --set: usage errors (exit 2)
     for item in sets:
         key, sep, raw = item.partition("=")
         parts = parse_field_path(key) if sep else None
         if not sep or not key.strip():
-            problems.append(f"--set {item!r}: expected key.path=value")
+            syntax.append(f"--set {item!r}: expected key.path=value")
             continue
         if parts is None:
-            problems.append(f"--set {key}: not a field path (names joined by '.', list "
-                            "entries as name[0])")
+            syntax.append(f"--set {key}: not a field path (names joined by '.', list "
+                          "entries as name[0])")
             continue
         try:
             value = yaml.safe_load(raw)
         except yaml.YAMLError:
-            problems.append(f"--set {key}: cannot parse the value {raw!r} as YAML")
+            syntax.append(f"--set {key}: cannot parse the value {raw!r} as YAML")
             continue
         node: Any = data
         for i, part in enumerate(parts):
@@ -702,6 +703,8 @@ def apply_overrides(data: dict, sets: list[str], source: str = "--set") -> dict:
                 nxt = {}
                 node[part] = nxt
             node = nxt
+    if syntax:
+        raise OverrideSyntaxError(source, syntax + problems)
     if problems:
         raise ScenarioError(source, problems)
     return data
@@ -715,6 +718,18 @@ def _deep_merge(base: dict, over: dict) -> dict:
         else:
             out[k] = v
     return out
+
+
+def _in_mapping(data: dict, key: str) -> bool:
+    """Whether the field path ``key`` (``column.mass``, ``column.pivot[1]``) is set in
+    ``data``."""
+    node: Any = data
+    for name in key.split("."):
+        name = name.split("[", 1)[0]
+        if not isinstance(node, dict) or name not in node:
+            return False
+        node = node[name]
+    return True
 
 
 def _resolve_crane(ref: CraneRef, base_dir: Path, problems: list[str]) -> CraneParams | None:
@@ -739,12 +754,15 @@ def _resolve_crane(ref: CraneRef, base_dir: Path, problems: list[str]) -> CraneP
         if not isinstance(data, dict):
             problems.append(f"crane.path ({p}): the file must hold a mapping")
             return None
-        where = "crane.overrides."
+        where = f"crane file {p}: "  # a key the overrides do not set is the file's own
     data = _deep_merge(data, ref.overrides)
     try:
         crane = CraneParams.model_validate(data)
     except ValidationError as err:
-        problems.extend(_pydantic_problems(err, prefix=where, root=CraneParams))
+        for line in _pydantic_problems(err, prefix="\0", root=CraneParams):
+            key = line[1:].split(":", 1)[0].split(" ")[0]
+            given = _in_mapping(ref.overrides, key)
+            problems.append(("crane.overrides." if given else where) + line[1:])
         return None
     problems.extend(crane_geometry_problems(crane))
     return crane

@@ -199,14 +199,18 @@ def _expand(spec: SweepFile, raw: dict, base: Scenario, source: str) -> list[dic
     return [{k: float(v[i]) for k, v in draws.items()} for i in range(s.count)]
 
 
-def load_sweep(path: str | Path) -> Sweep:
+def load_sweep(path: str | Path, sets: list[str] | None = None) -> Sweep:
     """Read a sweep file, expand its cases and validate every one with the scenario loader.
 
     Raises ScenarioError listing every problem (the sweep file's fields, then each invalid
     case with its varied values and the loader's field path and value), unless the file says
     ``invalid: record``: then invalid cases are kept, with their message, as ``Sweep.invalid``.
+    ``sets`` (``key.path=value``, the command line's ``--set``) apply to every case after the
+    file's own ``set``.
     """
-    path = Path(path)
+    from kbplan.shipped import resolve_sweep
+
+    path = resolve_sweep(path)  # a shipped sweep by name, or by its path in the repository
     data = read_yaml(path)
     source = str(path)
     if not isinstance(data, dict):
@@ -223,6 +227,7 @@ def load_sweep(path: str | Path) -> Sweep:
         except KbplanError as err:
             problems.append(f"backends: {err}")
     varied = list(spec.grid or {}) or list(spec.sample.fields if spec.sample else {})
+    spec.set = [*spec.set, *(sets or [])]  # the command line's --set after the file's own
     for key in [*varied, *(s.partition("=")[0] for s in spec.set)]:
         if parse_field_path(key) is None:
             problems.append(f"{key!r}: not a field path (names joined by '.', list entries as "

@@ -20,6 +20,12 @@ from kbplan.ocp.constraints.shapes import CA, NP, SAMPLE_SPACING, HalfSpace, Sha
 REPORT_PIECES = 64  # pieces of a capsule for the planner-side numpy clearance of sampled shapes
 
 
+def obstacle_label(name: str) -> str:
+    """An obstacle as texts name it: 'obstacle NAME', or the name alone when it says so
+    ('obstacle 1', not 'obstacle obstacle 1')."""
+    return name if name.lower().startswith("obstacle") else f"obstacle {name}"
+
+
 class Obstacle(Constraint):
     """A shape kept clear of the parts ``kept`` (``planned`` False: every part only reported).
 
@@ -90,9 +96,9 @@ class Obstacle(Constraint):
         if self.is_ground:
             where = "below the ground" if min_clearance < 0 else "too close to the ground"
             return [f"{part} {where}: clearance {min_clearance:.4f} m < d_safe "
-                    f"{self.d_safe} m (obstacle {self.name})"]
+                    f"{self.d_safe} m ({obstacle_label(self.name)})"]
         inside = " (inside it)" if min_clearance < 0 else ""
-        return [f"obstacle {self.name}: {part} clearance {min_clearance:.4f} m < d_safe "
+        return [f"{obstacle_label(self.name)}: {part} clearance {min_clearance:.4f} m < d_safe "
                 f"{self.d_safe} m{inside}"]
 
     def violations(self, traj: Trajectory, tol: float) -> list[str]:
