@@ -191,3 +191,18 @@ def test_text_is_not_wrapped_mid_sentence_in_a_pipe() -> None:
                               "crane.overrides.payload.mass=3"])
     line = next(ln for ln in res.output.splitlines() if "masses are in kg" in ln)
     assert line.startswith("warning:") and len(line) > 80
+
+
+def test_the_side_view_spreads_a_motion_from_x_to_y() -> None:
+    """An x-z side view drew a slew from +x to +y as a line; the view along start -> goal puts
+    start and goal their horizontal distance apart."""
+    from types import SimpleNamespace
+
+    from kbplan.io.plots import side_direction
+
+    start, goal = np.array([9.0, 0.0, 3.0]), np.array([0.0, 9.0, 3.0])
+    e = side_direction(SimpleNamespace(limits={"start": start, "goal": goal}))
+    assert np.hypot(*e) == pytest.approx(1.0)
+    assert (goal[:2] - start[:2]) @ e == pytest.approx(9.0 * np.sqrt(2))
+    same = side_direction(SimpleNamespace(limits={"start": start, "goal": start + [0, 0, 1]}))
+    assert np.allclose(same, [1.0, 0.0])

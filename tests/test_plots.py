@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from kbplan import load_scenario, plan
-from kbplan.io.plots import FIGURE_NAMES, make_figures, plot_result
+from kbplan.io.plots import FIGURE_NAMES, make_figures, plot_result, side_direction
 from kbplan.io.result import Result
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper_static_obstacles.yaml"
@@ -64,16 +64,21 @@ def test_path3d_axes(result):
     ax, top, side = fig.axes
     assert ax.name == "3d"
     assert (top.get_title(), top.get_xlabel(), top.get_ylabel()) == ("top view", "x [m]", "y [m]")
-    assert (side.get_title(), side.get_xlabel(), side.get_ylabel()) == ("side view", "x [m]",
-                                                                         "z [m]")
-    # the payload path in the views: (x, y) from above, (x, z) from the side
+    # the side view looks across the motion: its axis runs from the start to the goal (here
+    # -x: the paper slews from 60 to 120 deg)
+    e = side_direction(result)
+    assert np.allclose(e, [-1.0, 0.0], atol=1e-6)
+    assert (side.get_title(), side.get_ylabel()) == ("side view", "z [m]")
+    assert side.get_xlabel().startswith("along start → goal")
+    # the payload path in the views: (x, y) from above, (along e, z) from the side
     run0 = result.runs[0]
-    def drawn(vax, cols):
-        want = run0.payload[:, cols]
+    def drawn(vax, want):
         return any(ln.get_xydata().shape == want.shape and np.allclose(ln.get_xydata(), want)
                    for ln in vax.get_lines())
 
-    assert drawn(top, [0, 1]) and drawn(side, [0, 2])
+    p = run0.payload
+    assert drawn(top, p[:, [0, 1]])
+    assert drawn(side, np.column_stack([p[:, 0] * e[0] + p[:, 1] * e[1], p[:, 2]]))
     assert (ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()) == ("x [m]", "y [m]", "z [m]")
     assert result.scenario_name in ax.get_title()
     labels = [t.get_text() for t in ax.get_legend().get_texts()]

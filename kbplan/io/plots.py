@@ -172,11 +172,34 @@ def _draw_crane(ax, P: np.ndarray, colour, alpha: float) -> None:
     ax.scatter(*P[_PAYLOAD], color=colour, s=22, alpha=alpha, depthshade=False)
 
 
-def _views(fig: Figure) -> list:
-    """The top view (x, y) and the side view (x, z) beside the 3D axis."""
+def side_direction(result: Result) -> np.ndarray:
+    """The horizontal unit vector of the side view's axis: from the payload's start to its
+    goal, so the motion spreads across the view whatever its bearing (an x-z view collapsed a
+    motion from +x to +y into a line); the x axis when start and goal are one above the other."""
+    lim = result.limits or {}
+    if "start" in lim and "goal" in lim:
+        d = (np.asarray(lim["goal"], float).reshape(3) - np.asarray(lim["start"], float)
+             .reshape(3))[:2]
+        n = float(np.hypot(*d))
+        if n > 1e-6:
+            return np.array([d[0] / n, d[1] / n])
+    return np.array([1.0, 0.0])
+
+
+def _projections(e: np.ndarray) -> list:
+    """(top view, side view) maps of points (..., 3) to their 2D coordinates."""
+    return [lambda A: (A[..., 0], A[..., 1]),
+            lambda A: (A[..., 0] * e[0] + A[..., 1] * e[1], A[..., 2])]
+
+
+def _views(fig: Figure, e: np.ndarray) -> list:
+    """The top view (x, y) and the side view (along start -> goal, ``e``; z) beside the 3D
+    axis."""
     top = fig.add_axes((0.70, 0.53, 0.28, 0.40))
     side = fig.add_axes((0.70, 0.07, 0.28, 0.36))
-    for vax, (a, b), title in ((top, ("x", "y"), "top view"), (side, ("x", "z"), "side view")):
+    along = "x" if np.allclose(e, [1, 0]) else f"along start → goal ({e[0]:+.2f} x {e[1]:+.2f} y)"
+    for vax, (a, b), title in ((top, ("x", "y"), "top view"), (side, (along, "z"),
+                                                                "side view")):
         vax.set_aspect("equal", adjustable="datalim")
         vax.set_xlabel(f"{a} [m]")
         vax.set_ylabel(f"{b} [m]")
@@ -185,10 +208,10 @@ def _views(fig: Figure) -> list:
     return [top, side]
 
 
-def _draw_crane_2d(ax, P: np.ndarray, colour, i0: int, i1: int) -> None:
+def _draw_crane_2d(ax, P: np.ndarray, colour, proj) -> None:
     for idx, lw in (([_BASE, _PIVOT], 2.0), ([_PIVOT, _KNUCKLE, _EXT, _TIP], 2.0),
                     ([_ICB, _ICE], 1.0), ([_OCB, _OCE], 1.0), ([_TIP, _PAYLOAD], 0.6)):
-        ax.plot(P[idx, i0], P[idx, i1], color=colour, lw=lw)
+        ax.plot(*proj(P[idx]), color=colour, lw=lw)
 
 
 def _fig_path3d(result: Result) -> Figure:
@@ -243,7 +266,9 @@ def _fig_path3d(result: Result) -> Figure:
     allp = np.concatenate(scene) if scene else np.zeros((0, 3))
     allp = allp[np.all(np.isfinite(allp), axis=1)]
     extent = (allp.min(0), allp.max(0)) if len(allp) else (np.full(3, -1.0), np.ones(3))
-    views = _views(fig)
+    e = side_direction(result)
+    views = _views(fig, e)
+    projs = _projections(e)
     for j, (_name, shape, avoided) in enumerate(shapes):
         col = _OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)]
         inst = times if shape.motion.moves else [0.0]
@@ -255,30 +280,31 @@ def _fig_path3d(result: Result) -> Figure:
                                     shade=True)
                 else:
                     ax.plot_wireframe(X, Y, Z, color="0.45", linewidth=0.5, alpha=0.6 * fade)
-                for vax, (i0, i1) in zip(views, ((0, 1), (0, 2)), strict=True):
-                    G = (X, Y, Z)
-                    vax.plot(G[i0].T, G[i1].T, color=col if avoided else "0.45",
+                for vax, proj in zip(views, projs, strict=True):
+                    H, V = proj(np.stack([X, Y, Z], axis=-1))
+                    vax.plot(H.T, V.T, color=col if avoided else "0.45",
                              lw=0.6, alpha=0.5 * fade)
-                    vax.plot(G[i0], G[i1], color=col if avoided else "0.45", lw=0.6,
+                    vax.plot(H, V, color=col if avoided else "0.45", lw=0.6,
                              alpha=0.5 * fade)
     for i, run in enumerate(runs):
         p = np.asarray(run.payload, dtype=float)
-        for vax, (i0, i1) in zip(views, ((0, 1), (0, 2)), strict=True):
-            vax.plot(p[:, i0], p[:, i1], **_path_style(i, len(runs), len(p)))
+        for vax, proj in zip(views, projs, strict=True):
+            vax.plot(*proj(p), **_path_style(i, len(runs), len(p)))
     if runs:
         cp = np.asarray(runs[0].crane_points, dtype=float)
         for k, col in zip(idx, cols, strict=True):
-            for vax, (i0, i1) in zip(views, ((0, 1), (0, 2)), strict=True):
-                _draw_crane_2d(vax, cp[k], col, i0, i1)
+            for vax, proj in zip(views, projs, strict=True):
+                _draw_crane_2d(vax, cp[k], col, proj)
     if len(allp):
-        lo, hi = allp.min(0), allp.max(0)
-        pad = 0.04 * max(float((hi - lo).max()), 1e-3)
-        for vax, (i0, i1) in zip(views, ((0, 1), (0, 2)), strict=True):
+        for vax, proj in zip(views, projs, strict=True):
+            H, V = proj(allp)
+            lo2, hi2 = np.array([H.min(), V.min()]), np.array([H.max(), V.max()])
+            pad = 0.04 * max(float((hi2 - lo2).max()), 1e-3)
             # both limits fixed: equal scales by shrinking the box (with "datalim" matplotlib
             # would drop one limit and warn)
             vax.set_aspect("equal", adjustable="box")
-            vax.set_xlim(lo[i0] - pad, hi[i0] + pad)
-            vax.set_ylim(lo[i1] - pad, hi[i1] + pad)
+            vax.set_xlim(lo2[0] - pad, hi2[0] + pad)
+            vax.set_ylim(lo2[1] - pad, hi2[1] + pad)
 
     if len(allp):
         lo, hi = allp.min(0), allp.max(0)
