@@ -123,9 +123,19 @@ def test_regress_fails_on_a_changed_metric(fresh, tmp_path: Path) -> None:
 
 
 def test_regress_fails_without_a_baseline(fresh, tmp_path: Path) -> None:
+    """No baseline for any case: said before a case runs (they take minutes), exit 1. One
+    missing among others: the cases run, the missing one is reported, exit 3."""
     result = _regress(fresh[0], tmp_path)
+    assert result.exit_code == 1, result.output
+    assert "no baseline for any" in result.output and "case(s) in" not in result.output
+    suite, base = fresh
+    two = tmp_path / "two.yaml"
+    two.write_text(yaml.safe_dump({"cases": [
+        {"scenario": str(FREE), "backend": "ddp"},
+        {"scenario": str(FREE), "backend": "ddp", "name": "other"}]}))
+    result = _regress(two, base)
     assert result.exit_code == 3, result.output
-    assert "no baseline" in result.output
+    assert "other: no baseline" in result.output and "2 case(s) in" in result.output
 
 
 # -- tolerances: a real change is flagged, float noise is not ---------------------------------
