@@ -129,11 +129,13 @@ def main() -> int:
     kbplan = [sys.executable, "-m", "kbplan"]
     binary = chromium()
     if not a.result.is_file():
-        if a.result != DEMO:
+        if a.result.resolve() != DEMO.resolve():
             sys.exit(f"report-check: {a.result}: no such file")
         print(f"report-check: {DEMO} is missing; planning it (as make demo does)", flush=True)
         subprocess.run([*kbplan, "solve", "paper_static_obstacles", "--no-plots", "--quiet",
                         "--out", str(DEMO)], check=False)
+        if not DEMO.is_file():
+            sys.exit(f"report-check: planning {DEMO} failed")
     with tempfile.TemporaryDirectory(prefix="kbplan-report-") as tmp:
         page = a.page or Path(tmp) / "report.html"
         subprocess.run([*kbplan, "report", str(a.result), "--out", str(page), "--force"],
