@@ -55,6 +55,8 @@ nav:
       - Executing plans: execution.md
       - Replanning in the loop: mpc.md
       - Batch sweeps: sweeps.md
+      - Sharing a plan: report.md
+      - Command line conventions: cli.md
   - Background:
       - The crane model: model.md
       - The planning problem: problem.md

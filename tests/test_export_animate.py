@@ -60,8 +60,9 @@ def test_export_round_trip_at_the_plans_samples(result_file: Path, tmp_path: Pat
 
 
 def test_export_between_samples_is_consistent(result_file: Path, tmp_path: Path) -> None:
-    """At 1 kHz: the controls are held (piecewise constant per step), velocities integrate to
-    positions, and the exported strokes stay within their bounds' neighbourhood."""
+    """At 1 kHz: the controls are held (piecewise constant per step) and the velocities
+    integrate to the positions (an Euler plan: the velocity held from each sample, so the left
+    sum is the integral)."""
     run = read_result(result_file).runs[0]
     out = tmp_path / "e.csv"
     res = runner.invoke(app, ["export", str(result_file), "--rate", "1000", "--out", str(out)])
@@ -74,8 +75,36 @@ def test_export_between_samples_is_consistent(result_file: Path, tmp_path: Path)
     assert np.allclose(_col(tab, "inner_cylinder_force"), run.u[k, 2])
     for n in ("theta1", "d6"):
         q, v = _col(tab, n), _col(tab, f"{n}_dot")
-        integ = q[0] + np.concatenate([[0], np.cumsum((v[1:] + v[:-1]) / 2 * 1e-3)])
-        assert np.max(np.abs(integ - q)) < 1e-4, n
+        integ = q[0] + np.concatenate([[0], np.cumsum(v[:-1] * 1e-3)])
+        assert np.max(np.abs(integ - q)) < 1e-6, n
+
+
+def test_export_of_an_euler_plan_keeps_the_plans_direction(result_file: Path) -> None:
+    """Where the plan's q is monotone over a step, the exported q' has its sign at every
+    sample inside the step and q stays between the step's end values (the Hermite curve
+    through Euler samples ran the slew backwards in the first step)."""
+    from kbplan.io.export import export_table
+
+    res = read_result(result_file)
+    run = res.runs[0]
+    tab = export_table(res, run, 1000.0)
+    t = _col(tab, "t")
+    dt = float(run.t[1] - run.t[0])
+    k = np.minimum((t / dt + 1e-9).astype(int), len(run.t) - 2)
+    inner = np.abs(t / dt - np.round(t / dt)) > 1e-6  # samples strictly inside a step
+    checked = 0
+    for j, n in enumerate(sym.Q_NAMES):
+        q, qd = _col(tab, n), _col(tab, f"{n}_dot")
+        step = run.x[k + 1, j] - run.x[k, j]
+        moving = inner & (np.abs(step) > 1e-9)
+        assert np.all(np.sign(qd[moving]) == np.sign(step[moving])), n
+        lo = np.minimum(run.x[k, j], run.x[k + 1, j]) - 1e-12
+        hi = np.maximum(run.x[k, j], run.x[k + 1, j]) + 1e-12
+        assert np.all((q >= lo) & (q <= hi)), n
+        checked += int(moving.sum())
+    assert checked > 1000
+    first = inner & (k == 0)  # the slew starts forwards, as the plan does
+    assert np.all(_col(tab, "theta1_dot")[first] * (run.x[1, 0] - run.x[0, 0]) >= 0)
 
 
 def test_foh_export_accelerations_are_the_derivative_of_the_velocities() -> None:
@@ -139,3 +168,49 @@ def test_animate_writes_a_gif_with_the_expected_frames(result_file: Path, tmp_pa
 def test_animate_rejects_other_formats(result_file: Path, tmp_path: Path) -> None:
     res = runner.invoke(app, ["animate", str(result_file), "--out", str(tmp_path / "a.avi")])
     assert res.exit_code == 2, res.output
+
+
+def test_animate_draws_every_obstacle_shape_and_moves_the_moving_ones(
+        result_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Sphere, box, cylinder, half-space and the ground are drawn; a moving sphere is redrawn
+    where it is at every frame's time; the GIF is 1200 x 600."""
+    import copy
+
+    import yaml
+
+    import kbplan.io.animate as anim
+
+    res = read_result(result_file)
+    data = yaml.safe_load(res.scenario_yaml)
+    data["obstacles"] = {
+        "ground": {"z": 0.0},
+        "spheres": [{"name": "drone", "center": [2.0, 9.0, 5.0], "radius": 0.5,
+                     "velocity": [0.0, -0.5, 0.0]}],
+        "boxes": [{"name": "wall", "center": [0.0, 7.0, 1.0], "size": [0.4, 6.0, 2.0]}],
+        "cylinders": [{"name": "silo", "center": [-6.0, 3.0, 1.5], "radius": 0.8,
+                       "height": 3.0}],
+        "half_spaces": [{"name": "slope", "point": [0.0, 14.0, 0.0],
+                         "normal": [0.0, -1.0, 0.2]}]}
+    res2 = copy.copy(res)
+    res2.scenario_yaml = yaml.safe_dump(data, sort_keys=False)
+    res2.obstacles = dict(res.obstacles, avoid=np.ones(5, dtype=bool))
+    calls: list[tuple[str, float, np.ndarray]] = []
+    real = anim._draw_obstacle
+
+    def spy(ax, top, shape, avoided, j, t, extent):  # noqa: ANN001, ANN202
+        calls.append((type(shape).__name__, t, shape.motion.anchor_np(shape.anchor, t)))
+        return real(ax, top, shape, avoided, j, t, extent)
+
+    monkeypatch.setattr(anim, "_draw_obstacle", spy)
+    run = res2.runs[0]
+    out, n = anim.animate(res2, run, tmp_path / "all.gif", fps=2.0)
+    kinds = {k for k, _t, _c in calls}
+    assert kinds == {"Sphere", "Box", "VerticalCylinder", "HalfSpace"}
+    assert sum(k == "HalfSpace" for k, t, _c in calls if t == 0.0) == 2  # slope and ground
+    ts = frame_times(np.asarray(run.t), 2.0)
+    moved = [(t, c) for k, t, c in calls if k == "Sphere"]
+    assert {round(t, 9) for t, _c in moved} == {round(float(t), 9) for t in ts}
+    for t, c in moved:
+        np.testing.assert_allclose(c, [2.0, 9.0 - 0.5 * t, 5.0], atol=1e-12)
+    with Image.open(out) as im:
+        assert im.size == (1200, 600) and im.n_frames == n == len(ts)
