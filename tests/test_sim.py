@@ -269,10 +269,78 @@ def test_a_diverging_execution_ends_in_nan_after_the_first_bad_state(rng) -> Non
     run = a_plan(pr, rng)
     run.u = pr.u_hold + (run.u - pr.u_hold) * 1e4  # far beyond what the crane survives
     sim = simulate(run, pr, SimSettings(feedback="none", saturate=False, dt=0.01,
-                                        mass_scale=0.2))
+                                        mass_scale=0.2, stop=False))
     finite = np.all(np.isfinite(sim.x), axis=1)
     first = int(np.argmin(finite))
     assert 0 < first < len(sim.t) - 1 and first % 10  # inside an interval (10 steps)
     assert not finite[first:].any()
     assert np.isfinite(sim.u[first - 1]).all() and np.isnan(sim.u[first:]).all()
     assert sim.metrics["diverged_at_s"] == pytest.approx(sim.t[first])
+
+
+def holding_plan(offset: float = 0.0):
+    """A foh problem with the valve's rate bound (6 t, reduced coordinates, 3 s) and a plan
+    that holds the crane still at its start, slewed by ``offset`` rad: executed from the
+    start, the tracker first has to take the crane ``offset`` round."""
+    data = {"name": "hold_test",
+            "crane": {"preset": "default", "overrides": {"payload": {"mass": 6000.0}}},
+            "task": {"start": {"payload": [4.7321, 8.1962, 3.0]},
+                     "goal": {"payload": [4.7321, 8.1962, 3.0]}, "horizon": 3.0, "dt": 0.1,
+                     "integrator": "rk4", "hold": "foh", "coordinates": "reduced"},
+            "bounds": {"u_rate_max": "valve"}}
+    pr = build_problem(scenario_from_data(data, "<test>"))
+    X = np.tile(pr.x0, (pr.N + 1, 1))
+    X[:, 0] += offset
+    run = make_run(pr, "hold", "rollout", X, np.tile(pr.u_hold, (pr.N + 1, 1)),
+                   status="converged", message="", iterations=0, solve_time_s=0.0,
+                   setup_time_s=0.0, history={})
+    run.name = "hold"
+    return pr, run
+
+
+def test_a_high_gain_tracker_diverges_against_the_rate_limit_the_shipped_one_holds(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The mechanism of the diverging executions: a high-gain proportional tracking law
+    (position weight 1e6, the earlier law) asks for force rates past the valve's 2 MN/s on a
+    19 cm slew error, the clipped rates pump the sway and the motion runs away until a
+    stroke leaves its range, where the execution stops, named; the shipped law (low
+    proportional gains and integral action) takes the crane round within the bounds."""
+    import kbplan.sim.lqr as lqr
+
+    pr, run = holding_plan(0.02)
+    held = simulate(run, pr, SimSettings(feedback="track"))
+    assert not held.stopped and held.metrics["saturated_fraction"] == 0.0
+    assert held.metrics["max_sway_deg"] < 10.0
+    assert held.metrics["deviation_max_m"] < 0.25  # the 19 cm it started off, not more
+    monkeypatch.setattr(lqr, "TRACK_Q_POS", 1e6)
+    monkeypatch.setattr(lqr, "TRACK_Q_I", 0.0)
+    sim = simulate(run, pr, SimSettings(feedback="track"))
+    assert sim.metrics["saturated_fraction"] > 0.01
+    assert sim.stopped.startswith("stopped: stroke d") and sim.violations[0] == sim.stopped
+    t_stop = sim.metrics["stopped_at_s"]
+    assert 0.0 < t_stop < 3.0 and f"at t = {t_stop:.3f} s" in sim.stopped
+    i = int(np.argmin(np.all(np.isfinite(sim.x), axis=1)))  # the first sample not simulated
+    assert sim.t[i - 1] == pytest.approx(t_stop)
+    assert np.isnan(sim.x[i:]).all() and np.isnan(sim.u[i - 1:]).all()
+    name = sim.stopped.split()[2]
+    lo, hi = getattr(pr.scenario.bounds, name)
+    z = sim.x[:i, {"d4": 3, "d6": 5, "d8": 7}[name]]
+    assert not (lo <= z[-1] <= hi) and np.all((z[:-1] >= lo - 1e-6) & (z[:-1] <= hi + 1e-6))
+    assert np.isnan(sim.metrics["terminal_error_m"])  # no end to judge, no absurd figure
+    assert sim.attrs()["stopped"] == sim.stopped
+    free = simulate(run, pr, SimSettings(feedback="track", stop=False))
+    assert free.metrics["max_sway_deg"] > 90.0  # unstopped it runs away
+
+
+def test_the_integral_action_removes_the_offset_of_another_payload_mass(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Holding still at payload mass x1.1: the holding forces differ by 10 %; a proportional
+    law keeps an offset, the shipped law's integral takes it out by the end."""
+    import kbplan.sim.lqr as lqr
+
+    pr, run = holding_plan()
+    with_i = simulate(run, pr, SimSettings(feedback="track", mass_scale=1.1))
+    monkeypatch.setattr(lqr, "TRACK_Q_I", 0.0)
+    without = simulate(run, pr, SimSettings(feedback="track", mass_scale=1.1))
+    assert without.metrics["terminal_error_m"] > 0.02
+    assert with_i.metrics["terminal_error_m"] < without.metrics["terminal_error_m"] / 3

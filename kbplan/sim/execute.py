@@ -35,11 +35,11 @@ from kbplan.crane.model import _basic_functions, _dynamics
 from kbplan.crane.params import PARAM_INDEX
 from kbplan.errors import KbplanError
 from kbplan.ocp.constraints import RateBound, Trajectory, rate_limits
-from kbplan.ocp.evaluate import Run, hard_violations, verify_run
+from kbplan.ocp.evaluate import FEAS_TOL, Run, hard_violations, verify_run
 from kbplan.ocp.problem import BOUNDED_STATES, Problem
 from kbplan.ocp.scenario import plant_steps
 from kbplan.ocp.verify import PartClearance
-from kbplan.sim.lqr import tvlqr_gains
+from kbplan.sim.lqr import ACTUATED, tracking_law, tvlqr_gains
 
 FEEDBACK = ("none", "gains", "lqr", "track")
 HOLDS = ("zoh", "foh")
@@ -57,6 +57,7 @@ class SimSettings:
     delay_s: float = 0.0  # control delay, s (a whole multiple of dt)
     dt: float = 1e-3  # RK4 step of the plant, s (divides the plan's dt)
     saturate: bool = True  # clip the applied controls to the bounds (and foh rates)
+    stop: bool = True  # stop at the first stroke past its range (a cylinder's end stop)
     predict: bool = False  # with a delay: feed back the state predicted one delay ahead
     goal_tolerance: float | None = None  # m; the terminal error allowed (default the task's)
     name: str = ""  # group name; default from the settings
@@ -105,6 +106,7 @@ class Simulation:
     violations: list[str] = field(default_factory=list)
     wall_time_s: float = 0.0
     clearance_parts: PartClearance | None = None  # verified (coal, 10 ms) clearance of every part
+    stopped: str = ""  # why and when the execution stopped before the end ("" ran to the end)
 
     @property
     def feasible(self) -> bool:
@@ -116,6 +118,8 @@ class Simulation:
                                 if k != "name" and v is not None}
         a.update(run=self.run_name, hold=self.hold, gains_source=self.gains_source,
                  wall_time_s=self.wall_time_s)
+        if self.stopped:
+            a["stopped"] = self.stopped
         return a
 
 
@@ -198,6 +202,27 @@ def _points(name: str, Q: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.asarray(mapped(_basic_functions()[name], len(Q))(Q.T, p)).T
 
 
+def first_stroke_out(problem: Problem, X: np.ndarray) -> tuple[int, str] | None:
+    """The first sample of X (m, 20) where a stroke (d4, d6, d8) leaves its range
+    ``bounds`` (beyond ``FEAS_TOL``, as the judge counts it) and which one: (index, name), or
+    None. The plant has no end stops: past its stroke a cylinder's motion is not the crane's."""
+    b = problem.scenario.bounds
+    first = None
+    for name in ("d4", "d6", "d8"):
+        lo, hi = getattr(b, name)
+        z = X[:, BOUNDED_STATES[name]]
+        out = np.flatnonzero((z < lo - FEAS_TOL) | (z > hi + FEAS_TOL))
+        if len(out) and (first is None or out[0] < first[0]):
+            first = (int(out[0]), name)
+    return first
+
+
+def _stop_text(problem: Problem, name: str, value: float, t: float) -> str:
+    lo, hi = getattr(problem.scenario.bounds, name)
+    return (f"stopped: stroke {name} left [{lo:g}, {hi:g}] m at t = {t:.3f} s ({name} = "
+            f"{value:.5f} m; the plant has no end stops, the motion after it is not simulated)")
+
+
 def _reference(run: Run, hold: str, N: int) -> np.ndarray:
     """Feedforward samples: (N, 4) for zoh, (N + 1, 4) for foh (the last held if missing)."""
     U = np.asarray(run.u, dtype=float)
@@ -225,12 +250,12 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     if len(Xp) != N + 1 or len(Uref) < N:
         raise KbplanError(f"run {run.name}: {len(Xp)} states and {len(run.u)} controls do not "
                           f"match the scenario's N = {N}")
-    K = None
+    K = KI = None
     gains_source = "none"
     if s.feedback == "gains" and run.gains is not None:
         K, gains_source = np.asarray(run.gains, dtype=float), "ddp"
     elif s.feedback == "track":
-        K, gains_source = tvlqr_gains(problem, Xp, Uref, track=True), "track"
+        (K, KI), gains_source = tracking_law(problem, Xp, Uref), "track"
     elif s.feedback in ("gains", "lqr"):
         K, gains_source = tvlqr_gains(problem, Xp, Uref if hold == "foh" else Uref[:N]), "tvlqr"
 
@@ -252,6 +277,7 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     shift = 0 if s.predict else nd  # plant index where interval k's command starts, - k n
     decide = [max(k * n - nd, 0) if s.predict else k * n for k in range(N)]
     u_cmd = Uref[0].copy()  # rate mode: the controller's force command, continuous
+    xi = np.zeros(len(ACTUATED))  # the integral of the actuated coordinates' error
     clipped = 0
     nominal = problem.model.p
 
@@ -264,13 +290,19 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
         return plant_run(X[i], cmd_a[i:k * n], cmd_b[i:k * n], nominal, c)[-1]
 
     def commit(k: int, xk: np.ndarray) -> None:
-        nonlocal u_cmd
+        nonlocal u_cmd, xi
         frac = np.arange(n + 1)[:, None] / n
         if rate_mode:
             zk = np.concatenate([xk, u_cmd]) - np.concatenate([Xp[k], Uref[k]])
             rate = (Uref[k + 1] - Uref[k]) / dt_plan + K[k] @ zk
+            if KI is not None:
+                rate = rate + KI[k] @ xi
+            free = np.ones(sym.NU, dtype=bool)
             if rmax is not None:
-                rate = np.clip(rate, -np.asarray(rmax), np.asarray(rmax))
+                clip = np.clip(rate, -np.asarray(rmax), np.asarray(rmax))
+                free, rate = clip == rate, clip
+            if KI is not None and free.all():  # no windup: held while a rate is clipped
+                xi = xi + dt_plan * zk[list(ACTUATED)]
             seg = u_cmd[None] + frac * dt_plan * rate[None]
             u_cmd = seg[-1].copy()
             if s.saturate:
@@ -290,6 +322,7 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     ub = u_before
     k_next = 0
     i = 0
+    stopped = ""
     while i < M:
         while k_next < N and decide[k_next] == i:
             commit(k_next, measured(k_next, i) if s.predict else X[i])
@@ -304,11 +337,22 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
         Xs = plant_run(X[i], ua, ub_, p, c)
         bad = ~np.all(np.isfinite(Xs), axis=1)
         m = int(np.argmax(bad)) + 1 if bad.any() else j - i  # the steps that count
+        out = first_stroke_out(problem, Xs[:m]) if s.stop else None
+        if out is not None:  # the first step past an end stop: the last one simulated
+            m = out[0] + 1
+            bad = np.zeros(m, dtype=bool)
+            bad[-1] = True
+            stopped = _stop_text(problem, out[1], float(Xs[out[0], BOUNDED_STATES[out[1]]]),
+                                 (i + m) * s.dt)
         if s.saturate:
             clipped += int(hit[:m].sum())
         Uapp[i:i + m] = ua[:m]
         X[i + 1:i + m + 1] = Xs[:m]
         ub = ub_[m - 1]
+        if stopped:  # X[i + m] is the state past the end stop; nothing after it is simulated
+            X[i + m + 1:] = np.nan
+            Uapp[i + m:] = np.nan
+            break
         if bad.any():  # diverged at step i + m - 1: nothing after it is a state
             X[i + m:] = np.nan
             Uapp[i + m:] = np.nan
@@ -317,7 +361,8 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     Uapp[M] = ub if np.all(np.isfinite(Uapp[M - 1])) else np.nan
 
     t = np.arange(M + 1) * s.dt
-    sim = _judge(problem, run, X, Uapp, t, p, n, goal_tolerance=s.goal_tolerance)
+    sim = _judge(problem, run, X, Uapp, t, p, n, goal_tolerance=s.goal_tolerance,
+                 stopped=stopped)
     sim.name = s.name or s.default_name()
     sim.run_name = run.name
     sim.settings = s
@@ -330,7 +375,8 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
 
 def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarray,
            p: np.ndarray, n: int, clearance: np.ndarray | None = None,
-           task_end: bool | None = None, goal_tolerance: float | None = None) -> Simulation:
+           task_end: bool | None = None, goal_tolerance: float | None = None,
+           stopped: str = "") -> Simulation:
     """Metrics and violated hard constraints of an executed motion, as ``make_run`` defines
     them (``hard_violations``: the same rules as the plan's, the goal tolerance and the final
     sway included), on the fine grid; every part's clearance verified by coal on the motion
@@ -339,7 +385,10 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
     (M+1, n_obs): the payload's clearances when the obstacles are not where ``problem`` has
     them (the MPC's moving spheres): then the obstacles are judged on it alone, not verified,
     and (``task_end`` None) neither the goal tolerance nor the final sway, as that caller
-    judged before; ``task_end`` None otherwise means True."""
+    judged before; ``task_end`` None otherwise means True. A motion that stopped or diverged
+    (``stopped``: why; or not finite from some sample on) is judged on the samples before it,
+    with ``stopped`` (or that it diverged, and when) as its first violation, and the task's end
+    not judged: it never got there."""
     finite = np.all(np.isfinite(X), axis=1)
     Q = np.where(finite[:, None], X[:, :10], 0.0)
     payload = _points("payload", Q, p)
@@ -353,8 +402,19 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
         clearance = problem.clearance(payload, t)
         m = len(t) if finite.all() else int(np.argmin(finite))
         parts = verify_run(problem, t[:m], X[:m], p) if m else None
-    viol = hard_violations(problem, X, U, clearance, t, parts, task_end=task_end,
-                           payload_end=payload[-1], goal_tolerance=goal_tolerance)
+    if finite.all():
+        viol = hard_violations(problem, X, U, clearance, t, parts, task_end=task_end,
+                               payload_end=payload[-1], goal_tolerance=goal_tolerance)
+    else:  # the finite part (the controls up to the last finite state)
+        m = int(np.argmin(finite))
+        viol = [stopped or f"the motion diverged (not finite) at t = {t[m]:.3f} s"]
+        if m:
+            Uf = U[:m].copy()
+            for r in range(1, m):  # the last sample's controls: held (none applied after it)
+                if not np.all(np.isfinite(Uf[r])):
+                    Uf[r] = Uf[r - 1]
+            viol += hard_violations(problem, X[:m], Uf, clearance[:m], t[:m], parts,
+                                    task_end=False)
     sway_idx = [BOUNDED_STATES["phi1"], BOUNDED_STATES["phi2"]]
     goal = np.asarray(problem.model.payload_position(problem.xg[:10]))
     dev = np.linalg.norm(payload[::n] - run.payload, axis=1)
@@ -367,7 +427,9 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
         "deviation_max_m": float(np.nanmax(dev)),
         "deviation_final_m": float(dev[-1]),
     }
-    if not finite.all():
+    if stopped:
+        metrics["stopped_at_s"] = float(t[np.argmin(finite) - 1])
+    elif not finite.all():
         metrics["diverged_at_s"] = float(t[np.argmin(finite)])
     for i in range(clearance.shape[1]):
         metrics[f"min_clearance_{i + 1}_m"] = float(np.nanmin(clearance[:, i]))
@@ -379,4 +441,5 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
     sim = Simulation("", "", SimSettings(), "zoh", "none", t, X, U, payload, clearance,
                      metrics, viol)
     sim.clearance_parts = parts
+    sim.stopped = stopped
     return sim

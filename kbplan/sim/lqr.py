@@ -52,8 +52,13 @@ def linearize(problem: Problem, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarra
 
 #: weights of the tracking law (``feedback: track``): per unit of the planner's normalized
 #: coordinates (rad, m; rad/s, m/s; forces / u_scale), rates / rate_scale; chosen, see README
-TRACK_Q_POS, TRACK_Q_VEL, TRACK_Q_U, TRACK_R = 1e6, 1e3, 1.0, 1.0
+TRACK_Q_POS, TRACK_Q_VEL, TRACK_Q_U, TRACK_R = 1e4, 1e3, 1.0, 1.0
 TRACK_TERMINAL = 10.0
+#: the tracking law's integral action (first-order hold): the weight of the time integral of
+#: the actuated coordinates' error (theta1, theta2, theta3, d4; rad s, m s); 0: none
+TRACK_Q_I = 1e6
+#: the actuated coordinates: the first four of q, in full and in reduced coordinates alike
+ACTUATED = (0, 1, 2, 3)
 
 
 def tracking_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -92,3 +97,36 @@ def tvlqr_gains(problem: Problem, X: np.ndarray, U: np.ndarray,
     if track:
         Q, Qf, R = tracking_weights(problem)
     return problem.physical_gains(riccati_gains(A, B, Q, Qf, R))
+
+
+def tracking_law(problem: Problem, X: np.ndarray, U: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The tracking law's gains about the plan (X, U): (K, KI). K as ``tvlqr_gains(...,
+    track=True)``; with first-order hold and ``TRACK_Q_I`` > 0 the law also feeds back the
+    integral xi of the actuated coordinates' error (``ACTUATED``), r = r_k + K (x, u) + KI xi
+    (KI (N, 4, 4), N/s per rad s or m s), designed by the same Riccati recursion on the
+    planner's model augmented with xi_(k+1) = xi_k + dt e_k. The integral removes the offset a
+    payload mass other than the planned one leaves under a proportional law (the holding
+    forces differ by the mass error), so the position gains need not be high: high gains
+    against a rate-limited valve make the loop oscillate once the rates saturate."""
+    if not problem.foh or TRACK_Q_I <= 0:
+        return tvlqr_gains(problem, X, U, track=True), None
+    Z, V = problem.decisions(X, U)
+    f, p, c = problem.step_jac_function, problem.model.p, problem.step_c
+    AB = [f(Z[k], V[k] * problem.v_scale, p, c)[1:] for k in range(len(V))]
+    A = np.array([np.asarray(a) for a, _ in AB])
+    B = np.array([np.asarray(b) * problem.v_scale[None, :] for _, b in AB])
+    N, nx, nu = B.shape
+    ni = len(ACTUATED)
+    Aa = np.zeros((N, nx + ni, nx + ni))
+    Aa[:, :nx, :nx] = A
+    Aa[:, nx:, nx:] = np.eye(ni)
+    Aa[:, nx + np.arange(ni), list(ACTUATED)] = problem.dt
+    Ba = np.concatenate([B, np.zeros((N, ni, nu))], axis=1)
+    Q, Qf, R = tracking_weights(problem)
+    Q = np.concatenate([Q, np.full(ni, TRACK_Q_I)])
+    Qf = np.concatenate([Qf, np.full(ni, TRACK_TERMINAL * TRACK_Q_I)])
+    Ka = riccati_gains(Aa, Ba, Q, Qf, R)
+    K = problem.physical_gains(Ka[:, :, :nx])
+    KI = Ka[:, :, nx:] * problem.v_scale[None, :, None]
+    return K, KI
