@@ -293,14 +293,15 @@ def _clear_figures(folder: Path) -> None:
 
 
 def _finish(result: Result, out: Path, plots: bool, fmt: str, reference: Path | None,
-            asked: Path | None = None, problem: object = None) -> int:
+            asked: Path | None = None, problem: object = None,
+            executed: dict[str, list] | None = None) -> int:
     from kbplan.io.result import figures_dir, read_result, write_result, write_simulations
 
     sims: dict[str, list] = {}
     if problem is not None:  # execution on the continuous crane: model error, verify cases
         from kbplan.planner import execute
 
-        sims = execute(result, problem)  # type: ignore[arg-type]
+        sims = execute(result, problem, executed)  # type: ignore[arg-type]
     write_result(result, out)
     if any(sims.values()):
         write_simulations(out, [s for v in sims.values() for s in v])
@@ -425,12 +426,26 @@ def solve(
                           f"{_n_obstacles(sc)} obstacle(s)")
         problem = build_problem(sc)
         prog = _Progress(quiet)
-        run = run_backend(problem, backend, prog)
+        executed = None
+        if sc.robust.method == "tighten" and sc.verify:
+            from kbplan.sim.robust import plan_robust
+
+            run, planned, sims, rounds = plan_robust(
+                problem, lambda p: run_backend(p, backend, prog), sc.robust.rounds)
+            executed = {run.name: sims}
+            run.metrics["robust_rounds"] = float(len(rounds) - 1)
+            run.metrics.update({f"robust_{k}": v for k, v in rounds[-1].margins.items()})
+            for i, rd in enumerate(rounds):
+                console.print(f"robust (tighten): {escape(rd.describe(i))} "
+                              f"({rd.time_s:.2f} s)")
+        else:
+            run = run_backend(problem, backend, prog)
         prog.flush()
     except KeyboardInterrupt:
         err_console.print("interrupted before the solver started; nothing written")
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
-    code = _finish(make_result(problem, [run]), out, plots, fmt, reference, asked, problem)
+    code = _finish(make_result(problem, [run]), out, plots, fmt, reference, asked, problem,
+                   executed)
     raise typer.Exit(code=code)
 
 

@@ -53,16 +53,18 @@ def compare(scenario: Scenario, backends: list[str],
     return make_result(problem, runs)
 
 
-def execute(result: Result, problem: Problem) -> dict[str, list[Simulation]]:
+def execute(result: Result, problem: Problem,
+            executed: dict[str, list[Simulation]] | None = None) -> dict[str, list[Simulation]]:
     """Execute every run of ``result`` on the continuous crane, as ``kbplan solve`` does after
     planning: the per-step model error (``metric_model_error_max_m``, added to the run) and
-    the scenario's verify cases. Returns run name -> its simulations (for
-    :func:`kbplan.io.result.write_simulations`)."""
+    the scenario's verify cases (``executed``: those already run, by run name). Returns run
+    name -> its simulations (for :func:`kbplan.io.result.write_simulations`)."""
     from kbplan.sim.verify import model_error, run_verify
 
     sims: dict[str, list[Simulation]] = {}
     for r in result.runs:
         if np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.u)):
             r.metrics["model_error_max_m"] = float(model_error(problem, r).max())
-        sims[r.name] = run_verify(r, problem)
+        done = (executed or {}).get(r.name)
+        sims[r.name] = done if done is not None else run_verify(r, problem)
     return sims

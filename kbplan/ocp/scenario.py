@@ -261,6 +261,8 @@ class Margins(_Strict):
     every report judges against the untightened bounds."""
 
     clearance_m: NonNeg = Field(0.0, description="added to d_safe for planning, m")
+    stroke_m: Number(ge=0, le=0.5) = Field(
+        0.0, description="kept inside both ends of d4, d6 and d8 for planning, m")
     sway_deg: Number(ge=0, lt=60) = Field(
         0.0, description="subtracted from phi_max_deg for planning")
     force_fraction: Number(ge=0, lt=1) = Field(
@@ -363,6 +365,15 @@ class VerifyCase(_Strict):
         "task.goal_tolerance), e.g. for a stability case under a delay")
 
 
+class Robust(_Strict):
+    """How the plan is made to keep its verify cases (kbplan.sim.robust, docs/robust.md)."""
+
+    method: Literal["fixed", "tighten"] = Field(
+        "fixed", description="fixed: the margins as given; tighten: replan with the margins "
+        "of what failed widened, up to `rounds` times")
+    rounds: Count(ge=0, le=10) = Field(3, description="tighten: at most this many replans")
+
+
 class Scenario(_Strict):
     # starts with a letter or digit: the name becomes a folder (results/<name>/), never ".."
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,79}$")]
@@ -376,6 +387,7 @@ class Scenario(_Strict):
     baumgarte: Baumgarte = Field(default_factory=Baumgarte)
     barrier: Barrier = Field(default_factory=Barrier)
     solver: Solver = Field(default_factory=Solver)
+    robust: Robust = Field(default_factory=Robust)
     verify: list[VerifyCase] = Field(
         default_factory=list, description="execution cases on the continuous crane; 'solved' "
         "then needs the plan and every case to keep every hard constraint")

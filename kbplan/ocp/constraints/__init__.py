@@ -113,9 +113,9 @@ def rate_limits(sc: Any) -> tuple[float, ...] | None:
 def build_constraints(sc: Any) -> list[Constraint]:
     """Every constraint of a scenario, in row order."""
     b = sc.bounds
-    out: list[Constraint] = [StateBound(n, BOUNDED_STATES[n], *getattr(b, n))
-                             for n in ("d4", "d6", "d8")]
     mg = sc.margins
+    out: list[Constraint] = [StateBound(n, BOUNDED_STATES[n], *getattr(b, n),
+                                        margin=mg.stroke_m) for n in ("d4", "d6", "d8")]
     foh = sc.task.hold == "foh"
     out.append(SwayBound((BOUNDED_STATES["phi1"], BOUNDED_STATES["phi2"]), b.phi_max_deg,
                          mg.sway_deg))

@@ -14,15 +14,20 @@ from kbplan.ocp.constraints.base import Constraint, SymContext, Trajectory
 
 
 class StateBound(Constraint):
-    """lo <= x[index] <= hi for every stage and the terminal state (a stroke, m)."""
+    """lo <= x[index] <= hi for every stage and the terminal state (a stroke, m). The
+    planner keeps ``margin`` (m) inside both ends; reports judge against lo, hi."""
 
     terminal = True
 
-    def __init__(self, name: str, index: int, lo: float, hi: float, unit: str = "m") -> None:
+    def __init__(self, name: str, index: int, lo: float, hi: float, unit: str = "m",
+                 margin: float = 0.0) -> None:
         self.name, self.index, self.lo, self.hi, self.unit = name, index, lo, hi, unit
+        self.margin = margin
 
     def params(self) -> np.ndarray:
-        return np.array([self.lo, self.hi], dtype=float)
+        if not self.margin:
+            return np.array([self.lo, self.hi], dtype=float)
+        return np.array([self.lo + self.margin, self.hi - self.margin], dtype=float)
 
     def rows(self, ctx: SymContext, prm: ca.SX) -> list[ca.SX]:
         lo, hi = prm[0], prm[1]

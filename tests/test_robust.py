@@ -1,0 +1,128 @@
+"""The plan -> verify -> tighten -> replan loop (kbplan.sim.robust) on a small problem.
+
+The "planner" here is a callable that returns a hold-still plan made on the problem it is
+given (``make_run``, every figure derived as for a solver's plan): the loop's bookkeeping,
+what it widens, how far, how often and which plan it keeps, is checked without a solve.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kbplan.ocp.evaluate import make_run
+from kbplan.ocp.problem import build_problem
+from kbplan.ocp.scenario import scenario_from_data
+from kbplan.sim.robust import CAPS, STEPS, causes, plan_robust
+
+
+def problem(verify: list[dict], robust: dict | None = None, slew: float = 0.0):
+    """The hold-still task, its goal slewed by ``slew`` rad from the start."""
+    r, a = math.hypot(4.7321, 8.1962), math.atan2(8.1962, 4.7321) + slew
+    data = {"name": "robust_test",
+            "crane": {"preset": "default", "overrides": {"payload": {"mass": 6000.0}}},
+            "task": {"start": {"payload": [4.7321, 8.1962, 3.0]},
+                     "goal": {"payload": [r * math.cos(a), r * math.sin(a), 3.0]},
+                     "horizon": 3.0, "dt": 0.1,
+                     "integrator": "rk4", "hold": "foh", "coordinates": "reduced"},
+            "bounds": {"u_rate_max": "valve"},
+            "margins": {"force_fraction": 0.1, "rate_fraction": 0.25},
+            "verify": verify}
+    if robust is not None:
+        data["robust"] = robust
+    return build_problem(scenario_from_data(data, "<test>"))
+
+
+def holding():
+    """A planner that holds the crane still at the goal state, on any problem (executed
+    from the start, the tracker takes the crane there); it records the margins of every
+    problem it is asked to plan."""
+    seen = []
+
+    def solve(p):
+        seen.append(p.scenario.margins.model_dump())
+        X = np.tile(p.xg, (p.N + 1, 1))
+        run = make_run(p, "ddp", "hold", X, np.tile(p.u_hold, (p.N + 1, 1)),
+                       status="converged", message="", iterations=0, solve_time_s=0.0,
+                       setup_time_s=0.0, history={})
+        run.name = "ddp"
+        return run
+
+    return solve, seen
+
+
+def test_a_plan_that_keeps_its_cases_is_planned_once() -> None:
+    pb = problem([{"name": "mass1.1", "feedback": "track", "mass_scale": 1.1}])
+    solve, seen = holding()
+    run, planned, sims, rounds = plan_robust(pb, solve, 3)
+    assert len(seen) == 1 and len(rounds) == 1 and rounds[0].failed == []
+    assert all(s.feasible for s in sims) and planned is pb
+    assert "every verify case kept" in rounds[0].describe(0)
+
+
+def test_a_failing_case_widens_its_margins_a_bounded_number_of_times() -> None:
+    """A plan 0.02 rad (19 cm) round from the start: executed, it ends cm off the goal in
+    every round, so the force headroom grows a step per round, never past its cap, and the
+    loop ends after `rounds` replans with every round reported."""
+    pb = problem([{"name": "nominal", "feedback": "track"}], slew=0.02)
+    solve, seen = holding()
+    run, planned, sims, rounds = plan_robust(pb, solve, 3)
+    assert len(seen) == 4 and len(rounds) == 4  # the first plan and three replans
+    for key, start in (("force_fraction", 0.1), ("rate_fraction", 0.25)):
+        assert [m[key] for m in seen] == pytest.approx(
+            [min(CAPS[key], start + i * STEPS[key]) for i in range(4)])
+    assert all(r.failed == ["nominal"] for r in rounds)
+    assert "force_fraction" in rounds[0].widened and "failed nominal" in rounds[0].describe(0)
+    assert not sims[0].feasible  # judged against the scenario's own bounds and goal
+    assert pb.scenario.margins.force_fraction == 0.1  # the user's scenario is not changed
+    solve, seen = holding()
+    plan_robust(pb, solve, 0)
+    assert len(seen) == 1  # rounds: 0 plans once
+
+
+def test_causes_name_the_margins_of_what_failed() -> None:
+    class S:
+        def __init__(self, v: list[str], sat: float = 0.0) -> None:
+            self.violations, self.metrics, self.feasible = v, {"saturated_fraction": sat}, not v
+
+    assert causes([S(["sway 11.2 deg exceeds 10.0 deg"])]) == {"sway_deg"}
+    assert causes([S(["obstacle o: cable clearance 0.06 m < d_safe 0.1 m"])]) == {"clearance_m"}
+    assert causes([S(["outer_cylinder_force rate 2.3e+06 exceeds u_rate_max 2e+06"])]) == \
+        {"rate_fraction", "force_fraction"}
+    assert causes([S(["stopped: stroke d6 left [0, 2] m at t = 1.2 s"])]) == \
+        {"rate_fraction", "force_fraction", "stroke_m"}
+    assert causes([S(["goal missed: terminal payload error 0.03 m > 0.02 m"])]) == \
+        {"force_fraction", "rate_fraction"}
+    assert causes([S(["d6 leaves [0.0, 2.0] m: range 1.295 .. 2.002"])]) == {"stroke_m"}
+    assert causes([S([])]) == set()
+
+
+def test_the_scenario_names_the_method() -> None:
+    pb = problem([], {"method": "tighten", "rounds": 2})
+    assert pb.scenario.robust.method == "tighten" and pb.scenario.robust.rounds == 2
+    from kbplan.errors import KbplanError
+
+    with pytest.raises(KbplanError, match="robust"):
+        problem([], {"method": "multi"})
+
+
+def test_the_stroke_margin_is_planned_inside_the_range_and_judged_on_it() -> None:
+    """``margins.stroke_m`` moves the planner's stroke bounds inside by that much (numbers
+    of w: the same code) while the judge keeps the range itself."""
+    from kbplan.ocp.constraints import StateBound
+    from kbplan.ocp.constraints.base import Trajectory
+
+    plain, tight = problem([]), problem([])
+    data_tight = tight.scenario.model_dump(mode="json")
+    data_tight["margins"]["stroke_m"] = 0.02
+    tight = build_problem(scenario_from_data(data_tight, "<test>"))
+    assert tight.code_key == plain.code_key
+    d6 = next(c for c in tight.constraints if isinstance(c, StateBound) and c.name == "d6")
+    assert d6.params() == pytest.approx([0.02, 1.98])
+    X = np.zeros((2, 20))
+    X[:, 5] = [1.99, 2.0]  # inside the range, outside the planned one
+    assert d6.violations(Trajectory(np.arange(2.0), X, np.zeros((2, 4)),
+                                    np.zeros((2, 0, 3)), ()), 1e-6) == []
+    assert not np.array_equal(tight.w, plain.w)
