@@ -427,16 +427,21 @@ def solve(
         problem = build_problem(sc)
         prog = _Progress(quiet)
         executed = None
-        if sc.robust.method == "tighten" and sc.verify:
-            from kbplan.sim.robust import plan_robust
+        if sc.robust.method != "fixed" and sc.verify:
+            from kbplan.sim.robust import STEPS, plan_headroom, plan_robust
 
-            run, planned, sims, rounds = plan_robust(
-                problem, lambda p: run_backend(p, backend, prog), sc.robust.rounds)
+            def solve_(p):  # noqa: ANN001, ANN202
+                return run_backend(p, backend, prog)
+
+            run, planned, sims, rounds = (
+                plan_robust(problem, solve_, sc.robust.rounds)
+                if sc.robust.method == "tighten" else plan_headroom(problem, solve_))
             executed = {run.name: sims}
             run.metrics["robust_rounds"] = float(len(rounds) - 1)
-            run.metrics.update({f"robust_{k}": v for k, v in rounds[-1].margins.items()})
+            run.metrics.update({f"robust_{k}": float(getattr(planned.scenario.margins, k))
+                                for k in STEPS})  # the kept plan's margins
             for i, rd in enumerate(rounds):
-                console.print(f"robust (tighten): {escape(rd.describe(i))} "
+                console.print(f"robust ({sc.robust.method}): {escape(rd.describe(i))} "
                               f"({rd.time_s:.2f} s)")
         else:
             run = run_backend(problem, backend, prog)

@@ -72,11 +72,13 @@ def main() -> int:
     ap.add_argument("--tasks", type=int, default=24)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--first", type=int, default=0)
+    ap.add_argument("--methods", default="old,fixed,tighten",
+                    help="of old, fixed, tighten, headroom")
     args = ap.parse_args()
     import kbplan.sim.lqr as lqr
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import scenario_from_data
-    from kbplan.sim.robust import plan_robust
+    from kbplan.sim.robust import plan_headroom, plan_robust
     from kbplan.sim.verify import run_verify, verified
     from kbplan.solvers import run_backend
 
@@ -99,21 +101,28 @@ def main() -> int:
             row["verify_s"] = time.perf_counter() - t1
             row["fixed"] = verified(run, sims)
             row["fixed_cases"] = summary(sims)
-            base = lqr.TRACK_Q_POS, lqr.TRACK_Q_I
-            lqr.TRACK_Q_POS, lqr.TRACK_Q_I = 1e6, 0.0
-            try:
-                old = run_verify(run, pb)
-            finally:
-                lqr.TRACK_Q_POS, lqr.TRACK_Q_I = base
-            row["old"] = verified(run, old)
-            row["old_cases"] = summary(old)
-            t2 = time.perf_counter()
-            rr, _, rs, rounds = plan_robust(pb, lambda p: run_backend(p, "ddp"), 3)
-            row["tighten_s"] = time.perf_counter() - t2
-            row["tighten"] = verified(rr, rs)
-            row["tighten_rounds"] = len(rounds) - 1
-            row["tighten_report"] = [r.describe(k) for k, r in enumerate(rounds)]
-            row["tighten_cases"] = summary(rs)
+            methods = args.methods.split(",")
+            if "old" in methods:
+                base = lqr.TRACK_Q_POS, lqr.TRACK_Q_I
+                lqr.TRACK_Q_POS, lqr.TRACK_Q_I = 1e6, 0.0
+                try:
+                    old = run_verify(run, pb)
+                finally:
+                    lqr.TRACK_Q_POS, lqr.TRACK_Q_I = base
+                row["old"] = verified(run, old)
+                row["old_cases"] = summary(old)
+            for m in ("tighten", "headroom"):
+                if m not in methods:
+                    continue
+                t2 = time.perf_counter()
+                rr, _, rs, rounds = (plan_robust(pb, lambda p: run_backend(p, "ddp"), 3)
+                                     if m == "tighten"
+                                     else plan_headroom(pb, lambda p: run_backend(p, "ddp")))
+                row[f"{m}_s"] = time.perf_counter() - t2
+                row[m] = verified(rr, rs)
+                row[f"{m}_rounds"] = len(rounds) - 1
+                row[f"{m}_report"] = [r.describe(k) for k, r in enumerate(rounds)]
+                row[f"{m}_cases"] = summary(rs)
         except Exception as err:  # a task the tool cannot build or solve: reported, not fatal
             row["error"] = f"{type(err).__name__}: {err}"
         print(json.dumps(row), flush=True)

@@ -368,9 +368,10 @@ class VerifyCase(_Strict):
 class Robust(_Strict):
     """How the plan is made to keep its verify cases (kbplan.sim.robust, docs/robust.md)."""
 
-    method: Literal["fixed", "tighten"] = Field(
+    method: Literal["fixed", "tighten", "headroom"] = Field(
         "fixed", description="fixed: the margins as given; tighten: replan with the margins "
-        "of what failed widened, up to `rounds` times")
+        "of what failed widened, up to `rounds` times; headroom: replan once with the force "
+        "and rate margins the feedback used in the verify cases")
     rounds: Count(ge=0, le=10) = Field(3, description="tighten: at most this many replans")
 
 

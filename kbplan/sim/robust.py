@@ -17,8 +17,8 @@ the margins of what failed widened, at most R times:
 Each margin grows by a fixed step up to a cap (``STEPS``, ``CAPS``): the margins are numbers
 of the planner's parameter vector, so a replan compiles nothing. The loop keeps the plan that
 fails the fewest cases; it stops when every case holds, when the plan itself fails its
-constraints (other than by a stroke or the sway, which the margins mend: that is reported as the
-plan's own failure), when
+constraints (other than by a stroke, the sway or the goal, which the margins mend: that is reported
+as the plan's own failure), when
 nothing can be widened further, or after R rounds. Every round is reported
 (``RobustRound``), and the executed cases are judged against the scenario's bounds, never the
 tightened ones.
@@ -30,6 +30,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from kbplan.ocp.constraints import rate_limits
 from kbplan.ocp.evaluate import Run
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.scenario import Scenario
@@ -93,8 +96,9 @@ def causes(sims: list[Simulation]) -> set[str]:
 
 
 #: a plan's own violations the margins can mend (the relaxed barrier lets a plan ride a
-#: bound by a few mm: planning further inside it keeps it)
-MENDABLE = ("d4 leaves", "d6 leaves", "d8 leaves", "sway ")
+#: bound by a few mm: planning further inside it keeps it; such a plan often misses the
+#: goal by mm too, and a gentler one does not)
+MENDABLE = ("d4 leaves", "d6 leaves", "d8 leaves", "sway ", "goal missed")
 
 
 def _margins(sc: Scenario) -> dict[str, float]:
@@ -150,3 +154,70 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
         return run, pb, sims, report
     _, run, pb, sims = best
     return run, pb, sims, report
+
+
+#: ``headroom``: the margins are the feedback's measured need times this
+HEADROOM_FACTOR = 1.25
+
+
+def feedback_need(run: Run, problem: Problem, sims: list[Simulation]) -> dict[str, float]:
+    """What the feedback added to the plan in the executed cases ``sims``: the largest
+    |u - u_plan| as a fraction of each force's bound and the largest |du/dt - du_plan/dt| as
+    a fraction of its rate bound (``force_fraction``, ``rate_fraction``), over the cases and
+    the actuators, on the fine grid up to where a case stopped."""
+    b = problem.scenario.bounds
+    scale = np.maximum(np.abs(b.u_min), np.abs(b.u_max))
+    rmax = rate_limits(problem.scenario)
+    tn = np.arange(len(run.u)) * problem.dt
+    need = {"force_fraction": 0.0, "rate_fraction": 0.0}
+    for s in sims:
+        ok = np.all(np.isfinite(s.u), axis=1)
+        t, U = s.t[ok], s.u[ok]
+        if len(t) < 2:
+            continue
+        ff = np.column_stack([np.interp(t, tn, run.u[:, j]) for j in range(U.shape[1])])
+        need["force_fraction"] = max(need["force_fraction"],
+                                     float(np.max(np.abs(U - ff) / scale)))
+        if rmax is not None:
+            dt = np.diff(t)[:, None]
+            dr = np.diff(U, axis=0) / dt - np.diff(ff, axis=0) / dt
+            need["rate_fraction"] = max(need["rate_fraction"],
+                                        float(np.max(np.abs(dr) / np.asarray(rmax))))
+    return need
+
+
+def plan_headroom(problem: Problem, solve: Callable[[Problem], Run]
+                  ) -> tuple[Run, Problem, list[Simulation], list[RobustRound]]:
+    """``headroom``: plan, execute the verify cases, and replan once with the force and
+    rate margins sized from what the feedback used (``feedback_need`` x
+    ``HEADROOM_FACTOR``, never below the scenario's, at most ``CAPS``); the plan that fails
+    fewer cases is kept."""
+    t0 = time.perf_counter()
+    run = solve(problem)
+    sims = run_verify(run, problem)
+    first = RobustRound(_margins(problem.scenario), [s.name for s in sims if not s.feasible],
+                        plan_ok=run.ok)
+    report = [first]
+    if not run.ok or verified(run, sims):
+        first.time_s = time.perf_counter() - t0
+        return run, problem, sims, report
+    need = feedback_need(run, problem, sims)
+    sc = problem.scenario.model_copy(deep=True)
+    for k, v in need.items():
+        w = min(CAPS[k], max(float(getattr(sc.margins, k)), HEADROOM_FACTOR * v))
+        if w > getattr(sc.margins, k) + 1e-12:
+            setattr(sc.margins, k, w)
+            first.widened.append(k)
+    first.time_s = time.perf_counter() - t0
+    if not first.widened:
+        return run, problem, sims, report
+    t0 = time.perf_counter()
+    pb = build_problem(sc)
+    run2 = solve(pb)
+    sims2 = run_verify(run2, problem)
+    failed2 = [s.name for s in sims2 if not s.feasible]
+    report.append(RobustRound(_margins(sc), failed2, plan_ok=run2.ok,
+                              time_s=time.perf_counter() - t0))
+    if run2.ok and len(failed2) < len(first.failed):
+        return run2, pb, sims2, report
+    return run, problem, sims, report
