@@ -63,10 +63,12 @@ def test_a_plan_that_keeps_its_cases_is_planned_once() -> None:
 
 
 def test_a_failing_case_widens_its_margins_a_bounded_number_of_times() -> None:
-    """A plan 0.02 rad (19 cm) round from the start: executed, it ends cm off the goal in
-    every round, so the force headroom grows a step per round, never past its cap, and the
-    loop ends after `rounds` replans with every round reported."""
-    pb = problem([{"name": "nominal", "feedback": "track"}], slew=0.02)
+    """A plan 0.02 rad (19 cm) round from the start, a case that allows 1 mm at the end:
+    executed, it misses in every round, so the force and rate headroom grow a step per
+    round, never past their caps, and the loop ends after `rounds` replans with every round
+    reported."""
+    pb = problem([{"name": "nominal", "feedback": "track", "goal_tolerance": 0.001}],
+                 slew=0.02)
     solve, seen = holding()
     run, planned, sims, rounds = plan_robust(pb, solve, 3)
     assert len(seen) == 4 and len(rounds) == 4  # the first plan and three replans
@@ -126,3 +128,26 @@ def test_the_stroke_margin_is_planned_inside_the_range_and_judged_on_it() -> Non
     assert d6.violations(Trajectory(np.arange(2.0), X, np.zeros((2, 4)),
                                     np.zeros((2, 0, 3)), ()), 1e-6) == []
     assert not np.array_equal(tight.w, plain.w)
+
+
+def test_headroom_sizes_the_margins_from_what_the_feedback_used() -> None:
+    """An open-loop replay adds nothing to the plan; the tracker taking the crane 19 cm round
+    adds forces and rates, and ``headroom`` replans once with margins of 1.25 x that use."""
+    from kbplan.sim import SimSettings, simulate
+    from kbplan.sim.robust import HEADROOM_FACTOR, feedback_need, plan_headroom
+
+    pb = problem([{"name": "nominal", "feedback": "track", "goal_tolerance": 0.001}],
+                 slew=0.02)
+    solve, seen = holding()
+    run = solve(pb)
+    replay = simulate(run, pb, SimSettings(feedback="none"))
+    assert feedback_need(run, pb, [replay]) == {"force_fraction": 0.0, "rate_fraction": 0.0}
+    tracked = simulate(run, pb, SimSettings(feedback="track"))
+    need = feedback_need(run, pb, [tracked])
+    assert 0.0 < need["force_fraction"] < 1.0 and 0.0 < need["rate_fraction"] <= 1.0 + 1e-9
+    seen.clear()
+    _, _, _, rounds = plan_headroom(pb, solve)
+    assert len(seen) == 2 and len(rounds) == 2  # planned, then replanned once
+    for k, start in (("force_fraction", 0.1), ("rate_fraction", 0.25)):
+        want = min(CAPS[k], max(start, HEADROOM_FACTOR * need[k]))
+        assert seen[1][k] == pytest.approx(want)

@@ -314,6 +314,7 @@ def test_a_high_gain_tracker_diverges_against_the_rate_limit_the_shipped_one_hol
     assert held.metrics["deviation_max_m"] < 0.25  # the 19 cm it started off, not more
     monkeypatch.setattr(lqr, "TRACK_Q_POS", 1e6)
     monkeypatch.setattr(lqr, "TRACK_Q_I", 0.0)
+    monkeypatch.setattr(lqr, "TRACK_TERMINAL", 10.0)
     sim = simulate(run, pr, SimSettings(feedback="track"))
     assert sim.metrics["saturated_fraction"] > 0.01
     assert sim.stopped.startswith("stopped: stroke d") and sim.violations[0] == sim.stopped

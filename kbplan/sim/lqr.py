@@ -52,8 +52,8 @@ def linearize(problem: Problem, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarra
 
 #: weights of the tracking law (``feedback: track``): per unit of the planner's normalized
 #: coordinates (rad, m; rad/s, m/s; forces / u_scale), rates / rate_scale; chosen, see README
-TRACK_Q_POS, TRACK_Q_VEL, TRACK_Q_U, TRACK_R = 1e4, 1e3, 1.0, 1.0
-TRACK_TERMINAL = 10.0
+TRACK_Q_POS, TRACK_Q_VEL, TRACK_Q_U, TRACK_R = 3e4, 1e3, 1.0, 1.0
+TRACK_TERMINAL = 30.0
 #: the tracking law's integral action (first-order hold): the weight of the time integral of
 #: the actuated coordinates' error (theta1, theta2, theta3, d4; rad s, m s); 0: none
 TRACK_Q_I = 1e6
