@@ -71,6 +71,10 @@ solver:
   # 0.090 s against 0.102-0.116 s per solve, alternated (README, speed). MPC cycles and
   # sweep workers use one
   ipopt: {formulation: baumgarte, tol: 1.0e-6}
+# a plan whose verify cases fail is replanned with the margins of what failed widened, at
+# most 3 times (docs/robust.md: on 17 varied tasks copied from this file 11 kept every case
+# this way, 7 with the margins above alone)
+robust: {method: tighten, rounds: 3}
 verify:                        # tracking TV-LQR on the rates (kbplan/sim/lqr.py), 1 ms RK4
   - {name: mass0.9, feedback: track, mass_scale: 0.9}
   - {name: nominal, feedback: track}
@@ -78,7 +82,7 @@ verify:                        # tracking TV-LQR on the rates (kbplan/sim/lqr.py
   # a 0.1 s control delay: the law feeds back the state predicted one delay ahead (without
   # the prediction every closed loop diverges, README)
   - {name: delay0.1_predict, feedback: track, delay_s: 0.1, predict: true}
-  # with the delay and 10 % more payload the loop is stable and keeps every constraint but
-  # ends 3.1 cm off (measured): a stability case, allowed 5 cm
+  # with the delay and 10 % more payload: a stability case, allowed 5 cm (the tracking law
+  # of docs/robust.md ends it 2.0 cm off here, the earlier one 3.7 cm, measured)
   - {name: delay0.1_predict_mass1.1, feedback: track, delay_s: 0.1, predict: true,
      mass_scale: 1.1, goal_tolerance: 0.05}

@@ -26,8 +26,10 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def make_task(rng: np.random.Generator, i: int) -> dict:
+def make_task(rng: np.random.Generator, i: int, stroke_m: float | None = None) -> dict:
     base = yaml.safe_load((ROOT / "scenarios" / "static_obstacles_executable.yaml").read_text())
+    if stroke_m is not None:
+        base["margins"]["stroke_m"] = stroke_m
     while True:
         slew = math.radians(rng.uniform(30, 170)) * rng.choice([-1, 1])
         a0 = rng.uniform(-math.pi + 0.05, math.pi - 0.05)
@@ -72,6 +74,8 @@ def main() -> int:
     ap.add_argument("--tasks", type=int, default=24)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--first", type=int, default=0)
+    ap.add_argument("--stroke-m", type=float, default=None,
+                    help="margins.stroke_m of every task (default: the scenario's)")
     ap.add_argument("--methods", default="old,fixed,tighten",
                     help="of old, fixed, tighten, headroom")
     args = ap.parse_args()
@@ -83,7 +87,7 @@ def main() -> int:
     from kbplan.solvers import run_backend
 
     rng = np.random.default_rng(args.seed)
-    tasks = [make_task(rng, i) for i in range(args.tasks)]
+    tasks = [make_task(rng, i, args.stroke_m) for i in range(args.tasks)]
     for i, data in enumerate(tasks[args.first:], start=args.first):
         row: dict = {"task": i, "mass": data["crane"]["overrides"]["payload"]["mass"],
                      "start": data["task"]["start"]["payload"],
@@ -91,14 +95,16 @@ def main() -> int:
                      "spheres": len(data["obstacles"]["spheres"])}
         try:
             pb = build_problem(scenario_from_data(data, f"<task {i}>"))
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             run = run_backend(pb, "ddp")
             row["solve_s"] = time.perf_counter() - t0
+            row["solve_cpu_s"] = time.process_time() - c0
             row["plan_ok"] = run.ok
             row["plan_violations"] = run.violations[:2]
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             sims = run_verify(run, pb)
             row["verify_s"] = time.perf_counter() - t1
+            row["verify_cpu_s"] = time.process_time() - c1
             row["fixed"] = verified(run, sims)
             row["fixed_cases"] = summary(sims)
             methods = args.methods.split(",")
@@ -114,11 +120,12 @@ def main() -> int:
             for m in ("tighten", "headroom"):
                 if m not in methods:
                     continue
-                t2 = time.perf_counter()
+                t2, c2 = time.perf_counter(), time.process_time()
                 rr, _, rs, rounds = (plan_robust(pb, lambda p: run_backend(p, "ddp"), 3)
                                      if m == "tighten"
                                      else plan_headroom(pb, lambda p: run_backend(p, "ddp")))
                 row[f"{m}_s"] = time.perf_counter() - t2
+                row[f"{m}_cpu_s"] = time.process_time() - c2
                 row[m] = verified(rr, rs)
                 row[f"{m}_rounds"] = len(rounds) - 1
                 row[f"{m}_report"] = [r.describe(k) for k, r in enumerate(rounds)]
