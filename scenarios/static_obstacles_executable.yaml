@@ -72,8 +72,8 @@ solver:
   # sweep workers use one
   ipopt: {formulation: baumgarte, tol: 1.0e-6}
 # a plan whose verify cases fail is replanned with the margins of what failed widened, at
-# most 3 times (docs/robust.md: on 17 varied tasks copied from this file 11 kept every case
-# this way, 7 with the margins above alone)
+# most 3 times (docs/robust.md: of 22 varied tasks copied from this file 13 kept every case
+# this way, 8 with the margins above alone)
 robust: {method: tighten, rounds: 3}
 verify:                        # tracking TV-LQR on the rates (kbplan/sim/lqr.py), 1 ms RK4
   - {name: mass0.9, feedback: track, mass_scale: 0.9}

@@ -51,7 +51,8 @@ def linearize(problem: Problem, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarra
 
 
 #: weights of the tracking law (``feedback: track``): per unit of the planner's normalized
-#: coordinates (rad, m; rad/s, m/s; forces / u_scale), rates / rate_scale; chosen, see README
+#: coordinates (rad, m; rad/s, m/s; forces / u_scale), rates / rate_scale; measured in
+#: docs/robust.md (higher position weights diverge against the valve's rate bound)
 TRACK_Q_POS, TRACK_Q_VEL, TRACK_Q_U, TRACK_R = 3e4, 1e3, 1.0, 1.0
 TRACK_TERMINAL = 30.0
 #: the tracking law's integral action (first-order hold): the weight of the time integral of
