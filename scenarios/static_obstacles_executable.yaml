@@ -69,6 +69,9 @@ solver:
   # threads: the stages' derivatives on both cores (the same numbers on any count; figures
   # in docs/speed.md). MPC cycles and sweep workers use one
   ipopt: {formulation: baumgarte, tol: 1.0e-6}
+# a plan whose verify cases fail is replanned with the margins of what failed widened, at
+# most 3 times (docs/robust.md)
+robust: {method: tighten, rounds: 3}
 verify:                        # tracking TV-LQR on the rates (kbplan/sim/lqr.py), 1 ms RK4
   - {name: mass0.9, feedback: track, mass_scale: 0.9}
   - {name: nominal, feedback: track}
@@ -76,7 +79,6 @@ verify:                        # tracking TV-LQR on the rates (kbplan/sim/lqr.py
   # a 0.1 s control delay: the law feeds back the state predicted one delay ahead (without
   # the prediction the closed loop diverges)
   - {name: delay0.1_predict, feedback: track, delay_s: 0.1, predict: true}
-  # with the delay and 10 % more payload the loop is stable and keeps every constraint but
-  # ends a few cm off: a stability case, allowed 5 cm
+  # with the delay and 10 % more payload: a stability case, allowed 5 cm
   - {name: delay0.1_predict_mass1.1, feedback: track, delay_s: 0.1, predict: true,
      mass_scale: 1.1, goal_tolerance: 0.05}
