@@ -53,6 +53,7 @@ nav:
       - Scenario format: scenario.md
       - Result file: result-file.md
       - Executing plans: execution.md
+      - Robust plans: robust.md
       - Replanning in the loop: mpc.md
       - Batch sweeps: sweeps.md
       - Sharing a plan: report.md
