@@ -194,7 +194,7 @@ def test_cli_simulate_writes_the_group(tmp_path: Path, monkeypatch: pytest.Monke
     out = tmp_path / "r.h5"
     r = runner.invoke(app, ["solve", str(sc), "--no-plots", "-q", "--out", str(out)])
     assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["simulate", str(out), "--mass-scale", "1.1"])
+    r = runner.invoke(app, ["simulate", str(out), "--mass-scale", "1.1", "--feedback", "gains"])
     assert r.exit_code in (0, 3), r.output
     assert "Traceback" not in r.output
     with h5py.File(out, "r") as f:
