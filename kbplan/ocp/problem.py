@@ -64,6 +64,17 @@ def relaxed_log_barrier(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
     return ca.if_else(g >= delta, -omega * ca.log(ca.fmax(g, delta)), quad)
 
 
+def barrier_slope(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
+    """b'(g): -omega / g above delta, omega (g - 2 delta) / delta^2 below (always negative
+    below 2 delta): minus the dual estimate of the row."""
+    return ca.if_else(g >= delta, -omega / ca.fmax(g, delta), omega * (g - 2 * delta) / delta**2)
+
+
+#: the goal rows of ``task.goal_constraint``: the payload's position error (3), the sway
+#: angles (2) and the rates of the independent coordinates (6), m, rad, rad/s and m/s
+GOAL_ROWS = 3 + 2 + len(sym.Q_INDEPENDENT)
+
+
 def barrier_curvature(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
     """b''(g): omega / g^2 above delta, omega / delta^2 below (always positive)."""
     return ca.if_else(g >= delta, omega / ca.fmax(g, delta) ** 2, omega / delta**2)
@@ -486,6 +497,9 @@ def build_problem(scenario: Scenario, payload_only: bool = False) -> Problem:
         for name, size in (("R_rate", sym.NU), ("v_ref", sym.NU), ("cost_dt", 1),
                            ("Qf_u", 1), ("u_goal", sym.NU)):
             L.add(name, size)
+    if scenario.task.goal_constraint:  # the augmented Lagrangian of the goal rows
+        L.add("goal_lam", GOAL_ROWS)
+        L.add("goal_rho", 1)
     for i, c in enumerate(constraints):
         L.add(f"c{i}", c.params().size)
     w = np.zeros(L.n)
@@ -625,6 +639,24 @@ def _build_symbolic(prob: Problem, layout: _Params | None = None,
     b_stage, gsat = barrier_terms(g_rows, g_sat, omega, delta)
     b_term, gsat_f = barrier_terms(gf_rows, gf_sat, omega, delta)
 
+    def duals(rows: list[ca.SX], sat: list[bool]) -> ca.SX:
+        """The barrier's dual estimate of each (unsaturated) row: -b'(s(g)) s'(g)."""
+        lam = []
+        for gj, s in zip(rows, sat, strict=True):
+            gs_j = gj / ca.sqrt(1 + gj**2) if s else gj
+            ds = (1 + gj**2) ** -1.5 if s else 1
+            lam.append(-barrier_slope(gs_j, omega, delta) * ds)
+        return ca.vertcat(*lam)
+
+    # the goal rows: payload at the goal, sway and independent rates zero (the crane at rest)
+    xd = W("xd")
+    dyn = _dynamics()
+    pay_d = ca.Function("pay", [dyn.q, dyn.p], [dyn.kin.payload])(xd[:10], W("p"))
+    pay = ctxs[0].point("payload")
+    vel = [sym.NQ + i for i in sym.Q_INDEPENDENT]
+    goal_c = ca.vertcat(pay - pay_d, x[8:10] - xd[8:10], x[vel] - xd[vel])
+    assert goal_c.shape[0] == GOAL_ROWS
+
     def gn_derivs(base: ca.SX, bsum: ca.SX, gs: ca.SX, vars_: ca.SX):
         """Gradient and Gauss-Newton Hessian: exact for the quadratic part, b'' g_z g_z^T."""
         val = base + bsum
@@ -641,6 +673,11 @@ def _build_symbolic(prob: Problem, layout: _Params | None = None,
                                  lH[nx:, :nx])],
         ["x", "v", "w", "t"], ["l", "lx", "lu", "lxx", "luu", "lux"])
     fval, fgrad, fH = gn_derivs(cost_f, b_term, gsat_f, zp)
+    if "goal_lam" in L.slots:  # lam^T c + rho / 2 |c|^2, Gauss-Newton Hessian rho J^T J
+        lam, rho = W("goal_lam"), W("goal_rho")
+        al = ca.dot(lam, goal_c) + rho / 2 * ca.dot(goal_c, goal_c)
+        Jc = ca.jacobian(goal_c, zp)
+        fval, fgrad, fH = fval + al, fgrad + ca.gradient(al, zp), fH + rho * (Jc.T @ Jc)
     terminal_derivs = ca.Function("terminal_derivs", [zp, w, t], [fval, fgrad, ca.densify(fH)],
                                   ["x", "w", "t"], ["lf", "lfx", "lfxx"])
     stage = ca.Function("stage", [zp, v, w, t], [lval, cost_x + cost_u], ["x", "v", "w", "t"],
@@ -649,10 +686,17 @@ def _build_symbolic(prob: Problem, layout: _Params | None = None,
                            ["lf", "lf_nobarrier"])
     g = ca.Function("g", [zp, v, w, t], [g_all], ["x", "v", "w", "t"], ["g"])
     g_x = ca.Function("g_state", [zp, w, t], [g_state], ["x", "w", "t"], ["g"])
-    for f in (stage_derivs, terminal_derivs, stage, terminal, g, g_x):
+    # for the KKT residual (kbplan.ocp.kkt): every row with its dual estimate
+    g_lam = ca.Function("g_lam", [zp, v, w, t], [g_all, duals(g_rows, g_sat)],
+                        ["x", "v", "w", "t"], ["g", "lam"])
+    g_state_lam = ca.Function("g_state_lam", [zp, w, t], [g_state, duals(gf_rows, gf_sat)],
+                              ["x", "w", "t"], ["g", "lam"])
+    goal = ca.Function("goal", [zp, w], [goal_c], ["x", "w"], ["c"])
+    for f in (stage_derivs, terminal_derivs, stage, terminal, g, g_x, g_lam, g_state_lam, goal):
         assert not f.has_free()
     return {"stage_derivs": stage_derivs, "terminal_derivs": terminal_derivs, "stage": stage,
-            "terminal": terminal, "g": g, "g_state": g_x}
+            "terminal": terminal, "g": g, "g_state": g_x, "g_lam": g_lam,
+            "g_state_lam": g_state_lam, "goal": goal}
 
 
 def _constraint_key(c: Constraint) -> tuple:

@@ -115,6 +115,10 @@ class Task(_Strict):
                                 "solved plan")
     final_sway_deg: Pos = Field(1.0, description="deg: the largest sway at the end of a solved "
                                 "plan")
+    goal_constraint: bool = Field(
+        False, description="the goal as a constraint: the payload at the goal and the crane at "
+        "rest (sway angles and independent rates zero) at the end, by an augmented Lagrangian "
+        "(DDP) or as equalities (Ipopt), whatever the weights")
 
     @property
     def N(self) -> int:
@@ -278,9 +282,20 @@ class Baumgarte(_Strict):
 class Barrier(_Strict):
     omega: Pos = 0.1
     delta: Number(gt=0, lt=1) = 0.01
-    schedule: Literal["fixed", "shrink"] = "fixed"
+    schedule: Literal["fixed", "paper", "shrink", "interior"] = Field(
+        "fixed", description="fixed (also named paper): the paper's omega and delta throughout; "
+        "shrink: both x shrink_factor per stage down to omega_min; interior: an interior-point "
+        "schedule whose plan meets the KKT conditions of the hard-constrained problem: "
+        "omega <- max(omega_final, min(shrink_factor omega, omega^1.5)) per stage (Ipopt's "
+        "monotone rule), delta in proportion, so the relaxed barrier tends to the exact one")
     shrink_factor: Number(gt=0, lt=1) = 0.2
     omega_min: Pos = Field(1e-3, description="the shrink schedule stops above this omega")
+    omega_final: Pos = Field(
+        1e-7, description="interior: the barrier parameter of the last stage (the "
+        "complementarity the plan ends with)")
+    center_tol: Pos = Field(
+        1.0, description="interior: a stage before the last ends when the expected decrease "
+        "is below center_tol x omega (the plan near the central path)")
     clearance_scale: Pos = Field(
         1.0, description="m; clearance is saturated as s(y) = y/sqrt(1+y^2)")
 
@@ -332,6 +347,17 @@ class DDPSettings(_Strict):
     extrapolate: Number(gt=1) = Field(
         1.3, description="> 1: how much a step's decrease must beat the expected one before "
         "a longer step is tried (with max_alpha > 1)")
+    goal_rho: Pos = Field(
+        100.0, description="task.goal_constraint: the augmented Lagrangian's first penalty "
+        "on the goal rows (m, rad, rad/s, m/s)")
+    goal_rho_factor: Number(gt=1) = Field(
+        10.0, description="... times this after a stage that cut the rows' largest magnitude "
+        "by less than goal_decrease")
+    goal_decrease: Fraction = Field(0.25, description="see goal_rho_factor")
+    goal_rho_max: Pos = Field(1e8, description="the largest penalty")
+    goal_tol: Pos = Field(
+        1e-4, description="task.goal_constraint: the solve ends when every goal row is below "
+        "this in magnitude (m, rad, rad/s, m/s)")
 
 
 class IpoptSettings(_Strict):

@@ -20,7 +20,7 @@ from kbplan.ocp.scenario import Scenario
 
 #: backend name -> (module, allowed variants)
 BACKENDS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "ddp": ("kbplan.solvers.ddp", ("fixed", "shrink")),
+    "ddp": ("kbplan.solvers.ddp", ("fixed", "paper", "shrink", "interior")),
     "ipopt": ("kbplan.solvers.ipopt", ("dae", "dae_index1", "baumgarte")),
 }
 

@@ -302,13 +302,48 @@ def extrapolate(alpha: float, actual: float, dv1: float, dv2: float,
 
 def last_stage(omega: float, b: Barrier) -> bool:
     """True when no further barrier stage follows one at ``omega``: always for the fixed
-    schedule; for ``shrink`` when the next omega would fall below ``omega_min``."""
+    (paper) schedule; for ``shrink`` when the next omega would fall below ``omega_min``; for
+    ``interior`` once omega has reached ``omega_final``."""
+    if b.schedule == "interior":
+        return omega <= b.omega_final * (1 + 1e-9)
     return b.schedule != "shrink" or omega * b.shrink_factor < b.omega_min * (1 - 1e-9)
 
 
+def centered(expected: float, omega: float, b: Barrier) -> bool:
+    """An interior stage (before the last) is done when the plan is near the central path of
+    its omega: the Newton decrement of the barrier problem scaled by 1 / omega, -dv1 / omega
+    (``expected`` = dv1 = sum d^T Q_u), is below ``center_tol``. Stopping on a cost change
+    instead leaves the plan far from the path, and the next, smaller omega then crawls
+    (ill-conditioned)."""
+    return -expected <= b.center_tol * omega
+
+
+#: the interior schedule's superlinear exponent: omega <- min(k omega, omega^1.5) (Ipopt's
+#: monotone Fiacco-McCormick rule, kappa_mu = k = ``shrink_factor``, theta_mu = 1.5)
+THETA_MU = 1.5
+
+
 def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float]:
-    """(omega, delta) of the next stage of the shrink schedule (delta at least 1e-6)."""
+    """(omega, delta) of the next stage. ``shrink``: both times ``shrink_factor`` (delta at
+    least 1e-6). ``interior``: omega <- max(omega_final, min(k omega, omega^1.5)), delta in
+    proportion (so the relaxed region, where a row's dual estimate would exceed
+    2 omega / delta, shrinks with omega: the barrier tends to the exact log barrier)."""
+    if b.schedule == "interior":
+        nxt = max(b.omega_final, min(omega * b.shrink_factor, omega**THETA_MU))
+        return nxt, max(delta * nxt / omega, 1e-300)
     return omega * b.shrink_factor, max(delta * b.shrink_factor, 1e-6)
+
+
+def goal_update(lam: np.ndarray, rho: float, c: np.ndarray, prev: float,
+                s: DDPSettings) -> tuple[np.ndarray, float]:
+    """The augmented Lagrangian's update after a stage whose goal rows are ``c`` (the last
+    stage's were ``prev`` in the max norm): lam <- lam + rho c (the first-order multiplier
+    update), and rho times ``goal_rho_factor`` (at most ``goal_rho_max``) when |c| fell by
+    less than ``goal_decrease`` times ``prev``."""
+    lam = lam + rho * c
+    if float(np.max(np.abs(c))) > s.goal_decrease * prev:
+        rho = min(rho * s.goal_rho_factor, s.goal_rho_max)
+    return lam, rho
 
 
 # --- compiled pieces ---------------------------------------------------------------------
@@ -476,6 +511,8 @@ class _State:
     mu: float = 0.0
     it: int = 0
     trials: int = 0
+    goal_prev: float = math.inf  # the goal rows' largest magnitude at the last stage's end
+    stages: int = 0  # barrier stages and goal updates completed
 
 
 #: at most this many threads for a solve's stage derivatives in this process, whatever
@@ -582,6 +619,8 @@ class DDPSolver:
         if V0 is None:
             V0 = prob.start_controls()
         w = prob.with_barrier(self.barrier.omega, self.barrier.delta)
+        if self.goal_rows:
+            w[prob.layout.slots["goal_rho"]] = s.goal_rho
         hist: dict[str, list[float]] = {k: [] for k in HISTORY_KEYS}
         st = _State(self.open_loop(prob.z0, V0, w), w)
         if not np.isfinite(st.cur.cost):
@@ -644,6 +683,8 @@ class DDPSolver:
             log(alpha)
         last = last_stage(self._omega(st.w), self.barrier)
         done = stage_converged(dv1, cost, rel, s, last)
+        if self.barrier.schedule == "interior" and not last:
+            done = centered(dv1, self._omega(st.w), self.barrier)
         if done:
             lower = undamp(mu_used, s)
             if lower is not None:
@@ -656,12 +697,48 @@ class DDPSolver:
             return None
         if not done:
             return None
-        if last:
-            return "converged", "converged: cost change and expected decrease below tol"
-        st.w = self.prob.with_barrier(*shrink_barrier(self._omega(st.w), self._delta(st.w),
-                                                      self.barrier))
+        st.stages += 1
+        goal_met = self._goal_step(st)
+        if last and goal_met:
+            msg = "converged: cost change and expected decrease below tol"
+            if self.goal_rows:
+                msg += f", goal rows below solver.ddp.goal_tol = {s.goal_tol:g}"
+            return "converged", msg
+        if not last:
+            omega, delta = shrink_barrier(self._omega(st.w), self._delta(st.w), self.barrier)
+            st.w = st.w.copy()
+            st.w[self.prob.layout.slots["omega"]] = omega
+            st.w[self.prob.layout.slots["delta"]] = delta
         st.cur = self.open_loop(self.prob.z0, st.cur.V, st.w)
         return None
+
+    @property
+    def goal_rows(self) -> bool:
+        """Does the problem carry the goal as constraint rows (``task.goal_constraint``)?"""
+        return "goal_lam" in self.prob.layout.slots
+
+    def goal_residual(self, X: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """The goal rows c(x_N) of a trajectory (empty without ``task.goal_constraint``)."""
+        if not self.goal_rows:
+            return np.zeros(0)
+        return np.asarray(self.prob.symbolic["goal"](X[-1], w)).ravel()
+
+    def _goal_step(self, st: _State) -> bool:
+        """At a stage's end: True when the goal rows are met (or absent); else the augmented
+        Lagrangian's multiplier (and penalty) update of ``goal_update`` in ``st.w``."""
+        if not self.goal_rows:
+            return True
+        s, L = self.settings, self.prob.layout.slots
+        c = self.goal_residual(st.cur.X, st.w)
+        size = float(np.max(np.abs(c)))
+        if size <= s.goal_tol:
+            return True
+        lam, rho = goal_update(st.w[L["goal_lam"]], float(st.w[L["goal_rho"]][0]), c,
+                               st.goal_prev, s)
+        st.goal_prev = size
+        st.w = st.w.copy()
+        st.w[L["goal_lam"]], st.w[L["goal_rho"]] = lam, rho
+        return False
 
     def lengthen(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
                  w: np.ndarray, alpha: float, trial: Iterate) -> tuple[float, Iterate, int]:
