@@ -238,6 +238,12 @@ def summary_table(result: Result) -> Table:
         ("terminal error [m]", [f"{r.metrics['terminal_error_m']:.4f}" for r in result.runs]),
         ("hard constraints", ["met" if r.feasible else "VIOLATED" for r in result.runs]),
     ]
+    if any("kkt_stationarity" in r.metrics for r in result.runs):  # kbplan.ocp.kkt
+        def kkt(key: str) -> list[str]:
+            return [f"{r.metrics[key]:.2e}" if key in r.metrics else "-" for r in result.runs]
+        rows += [("KKT stationarity (rel.)", kkt("kkt_stationarity_rel")),
+                 ("KKT complementarity", kkt("kkt_complementarity")),
+                 ("KKT primal infeasibility", kkt("kkt_primal"))]
     for label, vals in rows:
         t.add_row(escape(label), *vals)
     return t

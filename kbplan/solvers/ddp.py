@@ -43,6 +43,7 @@ from kbplan.codegen import compiled_once, remembered
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import _dynamics
 from kbplan.ocp.evaluate import Run, make_run
+from kbplan.ocp.kkt import kkt_residual
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.scenario import Barrier, DDPSettings
 
@@ -92,6 +93,7 @@ class DDPResult:
     iterations: int
     solve_time_s: float
     history: dict[str, list[float]] = field(default_factory=dict)
+    w: np.ndarray | None = None  # the runtime parameters of the last stage (barrier, goal rows)
 
 
 @dataclass
@@ -657,7 +659,7 @@ class DDPSolver:
         except (NotPositiveDefinite, KeyboardInterrupt):
             pass
         return DDPResult(st.cur.X, st.cur.V, gains, status, message, st.it,
-                         time.perf_counter() - t0, hist)
+                         time.perf_counter() - t0, hist, st.w)
 
     def _iterate(self, st: _State, log: Callable[[float], None]) -> tuple[str, str] | None:
         """One backward pass and line search, updating ``st``; (status, message) at the end."""
@@ -683,7 +685,7 @@ class DDPSolver:
             log(alpha)
         last = last_stage(self._omega(st.w), self.barrier)
         done = stage_converged(dv1, cost, rel, s, last)
-        if self.barrier.schedule == "interior" and not last:
+        if self.barrier.schedule == "interior":
             done = centered(dv1, self._omega(st.w), self.barrier)
         if done:
             lower = undamp(mu_used, s)
@@ -833,6 +835,8 @@ def _run_of(problem: Problem, res: DDPResult, setup: float, barrier: Barrier) ->
                    solve_time_s=res.solve_time_s, setup_time_s=setup, history=res.history,
                    gains=gains)
     run.metrics["barrier_schedule_shrink"] = float(barrier.schedule == "shrink")
+    if res.w is not None and np.all(np.isfinite(res.X)) and np.all(np.isfinite(res.V)):
+        run.metrics.update(kkt_residual(problem, res.X, res.V, res.w).metrics())
     return run
 
 

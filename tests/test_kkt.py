@@ -1,0 +1,133 @@
+"""The interior-point DDP and the KKT residual of its plans (kbplan.ocp.kkt).
+
+On a small version of the paper's Sec. 4.3 problem (N = 20, a sphere just above the slew, so
+the clearance row is active): the residual's stationarity vector is checked against finite
+differences of the barrier-augmented cost of the rollout (which it equals by the adjoint
+method, whatever the plan), the interior plan's residual is small, and its objective agrees
+with Ipopt's on the same discrete model with hard constraints.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kbplan.ocp.kkt import kkt_residual
+from kbplan.ocp.problem import Problem, build_problem
+from kbplan.ocp.scenario import load_scenario
+from kbplan.solvers import ddp as dd
+from kbplan.solvers import ipopt as ib
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper_ipopt_comparison.yaml"
+RADIUS = 9.4641  # the paper's payload radius about the slewing axis, m
+GOAL_DEG = 75.0  # a 15 deg slew from the paper's start at 60 deg
+SPHERE = "[{name: obstacle, center: [3.81, 9.20, 3.3], radius: 0.5}]"
+
+
+def small_overrides(*extra: str) -> list[str]:
+    a = math.radians(GOAL_DEG)
+    return ["task.horizon=2.0", "task.goal_tolerance=1.0",
+            f"task.goal.payload=[{RADIUS * math.cos(a):.4f}, {RADIUS * math.sin(a):.4f}, 3.0]",
+            f"obstacles.spheres={SPHERE}", *extra]
+
+
+@pytest.fixture(scope="module")
+def problem() -> Problem:
+    prob = build_problem(load_scenario(SCENARIO, overrides=small_overrides()))
+    assert prob.N == 20 and prob.obstacles
+    return prob
+
+
+@pytest.fixture(scope="module")
+def interior(problem: Problem) -> dd.DDPResult:
+    b = problem.scenario.barrier.model_copy(update={"schedule": "interior"})
+    return dd.DDPSolver(problem, barrier=b).solve()
+
+
+def barrier_cost(solver: dd.DDPSolver, V: np.ndarray, w: np.ndarray) -> float:
+    """The barrier-augmented cost of the rollout of V (the solver's own compiled rollout)."""
+    return solver.open_loop(solver.prob.z0, V, w).cost
+
+
+@pytest.mark.parametrize("omega", [0.1, 1e-3])
+def test_stationarity_is_the_gradient_of_the_barrier_cost(problem, omega):
+    """dL/dv_k with the barrier's multipliers and the costate recursion equals the gradient
+    of the barrier problem's cost of the rollout: checked by central differences along
+    random directions (and per component at a few stages), away from any solution."""
+    solver = dd.DDPSolver(problem)
+    w = problem.with_barrier(omega, 0.01 * omega / 0.1)
+    rng = np.random.default_rng(3)
+    V = problem.start_controls() + 0.02 * rng.standard_normal((problem.N, 4))
+    res = kkt_residual(problem, solver.open_loop(problem.z0, V, w).X, V, w)
+    assert np.abs(res.grad).max() > 1e-3  # not a solution: a gradient to check
+    h = 1e-6
+    for _ in range(3):
+        D = rng.standard_normal(V.shape)
+        fd = (barrier_cost(solver, V + h * D, w) - barrier_cost(solver, V - h * D, w)) / (2 * h)
+        an = float(np.sum(res.grad * D))
+        assert abs(fd - an) <= 1e-4 * max(1.0, np.abs(res.grad).sum()), (fd, an)
+    for k, j in ((0, 0), (problem.N // 2, 2), (problem.N - 1, 3)):
+        E = np.zeros_like(V)
+        E[k, j] = 1.0
+        fd = (barrier_cost(solver, V + h * E, w) - barrier_cost(solver, V - h * E, w)) / (2 * h)
+        assert abs(fd - res.grad[k, j]) <= 1e-4 * max(1.0, abs(fd)), (k, j, fd, res.grad[k, j])
+
+
+def test_complementarity_and_primal_are_those_of_the_rows(problem, interior):
+    """Complementarity is max |lam g| with lam the barrier's dual estimate: omega for a row
+    in the log region (g >= delta); the residual's row violation is the rows' own."""
+    w = interior.w
+    res = kkt_residual(problem, interior.X, interior.V, w)
+    g, lam = (np.asarray(a) for a in problem.symbolic["g_lam"](
+        interior.X[0], interior.V[0], w, 0.0))
+    omega = float(w[problem.layout.slots["omega"]][0])
+    delta = float(w[problem.layout.slots["delta"]][0])
+    unsat = np.asarray(g).ravel() >= delta
+    assert res.complementarity >= 0 and res.dual == 0.0
+    assert res.complementarity <= 1.01 * omega
+    assert res.row_violation == 0.0 and res.defect < 1e-9
+    assert np.all(np.asarray(lam).ravel()[unsat] * np.asarray(g).ravel()[unsat]
+                  <= omega * (1 + 1e-9))
+
+
+def test_interior_plan_meets_kkt_and_ipopts_objective(problem, interior):
+    """The interior schedule ends at omega_final with a small KKT residual, every hard row
+    kept, and the objective of Ipopt on the same discrete model with hard constraints
+    within 1e-4 (the barrier's duality gap, rows x omega_final, is far below)."""
+    b = problem.scenario.barrier.model_copy(update={"schedule": "interior"})
+    assert interior.status == "converged"
+    assert float(interior.w[problem.layout.slots["omega"]][0]) == pytest.approx(b.omega_final)
+    run = dd._run_of(problem, interior, 0.0, b)
+    assert run.feasible, run.violations
+    assert run.metrics["kkt_stationarity_rel"] < 1e-2
+    assert run.metrics["kkt_complementarity"] <= 1.01 * b.omega_final
+    assert run.metrics["kkt_primal"] <= 1e-9
+    ip = ib.solve(problem, "baumgarte")
+    assert ip.status == "converged"
+    assert abs(run.cost - ip.cost) <= 1e-4 * ip.cost, (run.cost, ip.cost)
+    # the fixed (paper) barrier stops well above it: the barrier's own optimum
+    fixed = dd._run_of(problem, dd.DDPSolver(problem, barrier=b.model_copy(
+        update={"schedule": "paper"})).solve(), 0.0, b)
+    assert fixed.cost > ip.cost * 1.005
+
+
+def test_interior_rules():
+    """The monotone rule: omega shrinks by k or to the power 1.5, whichever is smaller, never
+    below omega_final, delta in proportion; the last stage is the one at omega_final; a
+    stage is centered when the expected decrease is below center_tol x omega."""
+    from kbplan.ocp.scenario import Barrier
+
+    b = Barrier(schedule="interior", omega=0.1, delta=0.01, shrink_factor=0.2,
+                omega_final=1e-7, center_tol=1.0)
+    om, de = dd.shrink_barrier(0.1, 0.01, b)
+    assert om == pytest.approx(0.02) and de == pytest.approx(0.002)
+    om, de = dd.shrink_barrier(1e-3, 1e-4, b)
+    assert om == pytest.approx(1e-3**1.5) and de == pytest.approx(1e-4 * 1e-3**0.5)
+    assert dd.shrink_barrier(2e-7, 2e-8, b)[0] == pytest.approx(1e-7)
+    assert not dd.last_stage(2e-7, b) and dd.last_stage(1e-7, b)
+    assert dd.centered(-0.9e-3, 1e-3, b) and not dd.centered(-1.1e-3, 1e-3, b)
+    paper = b.model_copy(update={"schedule": "paper"})
+    assert dd.last_stage(0.1, paper)
