@@ -115,19 +115,20 @@ def test_interior_plan_meets_kkt_and_ipopts_objective(problem, interior):
 
 
 def test_interior_rules():
-    """The monotone rule: omega shrinks by k or to the power 1.5, whichever is smaller, never
-    below omega_final, delta in proportion; the last stage is the one at omega_final; a
-    stage is centered when the expected decrease is below center_tol x omega."""
+    """The monotone rule: omega times k, never below omega_final, delta in proportion; the
+    last stage is the one at omega_final; a stage is centered when the expected decrease is
+    below center_tol x omega (center_tol_final x omega for the last)."""
     from kbplan.ocp.scenario import Barrier
 
     b = Barrier(schedule="interior", omega=0.1, delta=0.01, shrink_factor=0.2,
-                omega_final=1e-7, center_tol=1.0)
+                omega_final=1e-7, center_tol=10.0, center_tol_final=0.01)
     om, de = dd.shrink_barrier(0.1, 0.01, b)
     assert om == pytest.approx(0.02) and de == pytest.approx(0.002)
-    om, de = dd.shrink_barrier(1e-3, 1e-4, b)
-    assert om == pytest.approx(1e-3**1.5) and de == pytest.approx(1e-4 * 1e-3**0.5)
-    assert dd.shrink_barrier(2e-7, 2e-8, b)[0] == pytest.approx(1e-7)
+    assert dd.shrink_barrier(3e-7, 3e-8, b) == pytest.approx((1e-7, 1e-8))
     assert not dd.last_stage(2e-7, b) and dd.last_stage(1e-7, b)
-    assert dd.centered(-0.9e-3, 1e-3, b) and not dd.centered(-1.1e-3, 1e-3, b)
+    assert dd.centered(-0.9e-2, 1e-3, b) and not dd.centered(-1.1e-2, 1e-3, b)
+    assert dd.centered(-0.9e-9, 1e-7, b, last=True)
+    assert not dd.centered(-1.1e-9, 1e-7, b, last=True)
     paper = b.model_copy(update={"schedule": "paper"})
-    assert dd.last_stage(0.1, paper)
+    assert dd.last_stage(0.1, paper) and dd.last_stage(0.1, b.model_copy(
+        update={"schedule": "fixed"}))

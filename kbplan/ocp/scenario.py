@@ -286,16 +286,20 @@ class Barrier(_Strict):
         "fixed", description="fixed (also named paper): the paper's omega and delta throughout; "
         "shrink: both x shrink_factor per stage down to omega_min; interior: an interior-point "
         "schedule whose plan meets the KKT conditions of the hard-constrained problem: "
-        "omega <- max(omega_final, min(shrink_factor omega, omega^1.5)) per stage (Ipopt's "
-        "monotone rule), delta in proportion, so the relaxed barrier tends to the exact one")
+        "omega <- max(omega_final, shrink_factor omega) per stage (the monotone rule), delta "
+        "in proportion, so the relaxed barrier tends to the exact one; stages end near the "
+        "central path (center_tol)")
     shrink_factor: Number(gt=0, lt=1) = 0.2
     omega_min: Pos = Field(1e-3, description="the shrink schedule stops above this omega")
     omega_final: Pos = Field(
         1e-7, description="interior: the barrier parameter of the last stage (the "
         "complementarity the plan ends with)")
     center_tol: Pos = Field(
-        1.0, description="interior: a stage before the last ends when the expected decrease "
+        10.0, description="interior: a stage before the last ends when the expected decrease "
         "is below center_tol x omega (the plan near the central path)")
+    center_tol_final: Pos = Field(
+        0.01, description="interior: the last stage (omega_final) ends when the expected "
+        "decrease is below center_tol_final x omega_final")
     clearance_scale: Pos = Field(
         1.0, description="m; clearance is saturated as s(y) = y/sqrt(1+y^2)")
 

@@ -311,27 +311,24 @@ def last_stage(omega: float, b: Barrier) -> bool:
     return b.schedule != "shrink" or omega * b.shrink_factor < b.omega_min * (1 - 1e-9)
 
 
-def centered(expected: float, omega: float, b: Barrier) -> bool:
-    """An interior stage (before the last) is done when the plan is near the central path of
-    its omega: the Newton decrement of the barrier problem scaled by 1 / omega, -dv1 / omega
-    (``expected`` = dv1 = sum d^T Q_u), is below ``center_tol``. Stopping on a cost change
-    instead leaves the plan far from the path, and the next, smaller omega then crawls
-    (ill-conditioned)."""
-    return -expected <= b.center_tol * omega
-
-
-#: the interior schedule's superlinear exponent: omega <- min(k omega, omega^1.5) (Ipopt's
-#: monotone Fiacco-McCormick rule, kappa_mu = k = ``shrink_factor``, theta_mu = 1.5)
-THETA_MU = 1.5
+def centered(expected: float, omega: float, b: Barrier, last: bool = False) -> bool:
+    """An interior stage is done when the plan is near the central path of its omega: the
+    Newton decrement of the barrier problem scaled by 1 / omega, -dv1 / omega (``expected``
+    = dv1 = sum d^T Q_u), is below ``center_tol`` (``center_tol_final`` for the ``last``
+    stage, whose plan is the result). Stopping on a cost change instead leaves the plan far from the
+    path, and the next, smaller omega then crawls (ill-conditioned)."""
+    return -expected <= (b.center_tol_final if last else b.center_tol) * omega
 
 
 def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float]:
     """(omega, delta) of the next stage. ``shrink``: both times ``shrink_factor`` (delta at
-    least 1e-6). ``interior``: omega <- max(omega_final, min(k omega, omega^1.5)), delta in
-    proportion (so the relaxed region, where a row's dual estimate would exceed
-    2 omega / delta, shrinks with omega: the barrier tends to the exact log barrier)."""
+    least 1e-6). ``interior``: the monotone rule omega <- max(omega_final, k omega) with
+    k = ``shrink_factor``, delta in proportion (so the relaxed region, where a row's dual
+    estimate would exceed 2 omega / delta, shrinks with omega: the barrier tends to the exact
+    log barrier). Ipopt's superlinear min(k omega, omega^1.5) took 116 iterations on the
+    executable scenario against 69 (a primal barrier recentres slowly after a large cut)."""
     if b.schedule == "interior":
-        nxt = max(b.omega_final, min(omega * b.shrink_factor, omega**THETA_MU))
+        nxt = max(b.omega_final, omega * b.shrink_factor)
         return nxt, max(delta * nxt / omega, 1e-300)
     return omega * b.shrink_factor, max(delta * b.shrink_factor, 1e-6)
 
@@ -686,7 +683,7 @@ class DDPSolver:
         last = last_stage(self._omega(st.w), self.barrier)
         done = stage_converged(dv1, cost, rel, s, last)
         if self.barrier.schedule == "interior":
-            done = centered(dv1, self._omega(st.w), self.barrier)
+            done = centered(dv1, self._omega(st.w), self.barrier, last)
         if done:
             lower = undamp(mu_used, s)
             if lower is not None:
