@@ -132,3 +132,47 @@ def test_interior_rules():
     paper = b.model_copy(update={"schedule": "paper"})
     assert dd.last_stage(0.1, paper) and dd.last_stage(0.1, b.model_copy(
         update={"schedule": "fixed"}))
+
+
+def test_goal_update_rule():
+    """The augmented Lagrangian's update: lam + rho c always; rho times goal_rho_factor (at
+    most goal_rho_max) only when |c| fell by less than goal_decrease."""
+    from kbplan.ocp.scenario import DDPSettings
+
+    s = DDPSettings(goal_rho=10.0, goal_rho_factor=10.0, goal_decrease=0.25, goal_rho_max=500.0)
+    lam, rho = dd.goal_update(np.array([1.0, -1.0]), 10.0, np.array([0.1, 0.2]), 1.0, s)
+    assert np.allclose(lam, [2.0, 1.0]) and rho == 10.0  # 0.2 <= 0.25 x 1.0: kept
+    lam, rho = dd.goal_update(lam, 10.0, np.array([0.1, 0.3]), 1.0, s)
+    assert np.allclose(lam, [3.0, 4.0]) and rho == 100.0
+    assert dd.goal_update(lam, 100.0, np.array([0.3]), 0.3, s)[1] == 500.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("schedule", ["shrink", "interior"])
+def test_goal_constraint_reaches_the_goal_at_rest(schedule):
+    """task.goal_constraint, on a 3 s horizon (in 2 s the goal at rest is out of reach within
+    the bounds): with the paper's weights the plan ends on the goal (every goal row below
+    solver.ddp.goal_tol, the payload within 2 cm) and at rest, every hard row kept; the KKT
+    residual counts the goal rows; Ipopt with the goal rows as equalities reaches the goal
+    too, at no lower objective (interior)."""
+    prob = build_problem(load_scenario(SCENARIO, overrides=small_overrides(
+        "task.goal_constraint=true", "task.goal_tolerance=0.02", "task.horizon=3.0")))
+    free = build_problem(load_scenario(SCENARIO, overrides=small_overrides(
+        "task.horizon=3.0")))
+    b = prob.scenario.barrier.model_copy(update={"schedule": schedule})
+    res = dd.DDPSolver(prob, barrier=b).solve()
+    run = dd._run_of(prob, res, 0.0, b)
+    assert res.status == "converged" and run.feasible, run.violations
+    goal_tol = prob.scenario.solver.ddp.goal_tol
+    c = np.asarray(prob.symbolic["goal"](res.X[-1], res.w)).ravel()
+    assert np.abs(c).max() <= goal_tol
+    assert run.metrics["terminal_error_m"] <= 0.02
+    assert run.metrics["kkt_goal"] == pytest.approx(np.abs(c).max())
+    unconstrained = dd._run_of(free, dd.DDPSolver(free, barrier=b).solve(), 0.0, b)
+    assert unconstrained.metrics["terminal_error_m"] > 0.05  # what the constraint changes
+    if schedule == "interior":
+        ip = ib.solve(prob, "baumgarte")
+        assert ip.status == "converged" and ip.metrics["terminal_error_m"] < 1e-3
+        # measured: DDP 3.5233, Ipopt 3.5614 (another local minimum): DDP's constrained plan
+        # is at least as good as Ipopt's
+        assert run.cost <= ip.cost * (1 + 1e-3), (run.cost, ip.cost)

@@ -243,6 +243,8 @@ def _blocks(prob: Problem, formulation: str) -> tuple[list[_Block], int]:
         if N >= phi_from:
             rows.append(f["phi"](x[:sym.NQ], p))
         rows.append(f["phi_q"](x[:sym.NQ], p) @ x[sym.NQ:])
+    if "goal_lam" in prob.layout.slots:  # task.goal_constraint: the goal rows as equalities
+        rows.append(prob.symbolic["goal"](x, ca.DM(prob.w)))
     n_term_eq = sum(r.shape[0] for r in rows)
     rows.append(gf(x, tk))
     n_term = sum(r.shape[0] for r in rows)
