@@ -53,7 +53,7 @@ def test_fmt_prints_median_range_count_and_load_in_the_unit():
 
 def test_every_section_is_registered_and_an_unknown_one_is_refused(capsys):
     names = {"setup", "ddp", "whole_crane", "solve", "scaling", "ipopt", "mpc", "sweep",
-             "executable"}
+             "executable", "optimum"}
     assert names <= set(bench.SECTIONS)
     assert bench.main(["nonsense"]) == 2
     assert "sections:" in capsys.readouterr().err

@@ -176,3 +176,32 @@ def test_goal_constraint_reaches_the_goal_at_rest(schedule):
         # measured: DDP 3.5233, Ipopt 3.5614 (another local minimum): DDP's constrained plan
         # is at least as good as Ipopt's
         assert run.cost <= ip.cost * (1 + 1e-3), (run.cost, ip.cost)
+
+
+def test_crocoddyl_models_are_kbplans_functions(problem):
+    """The bench's Crocoddyl action models (kbplan.bench) evaluate kbplan's own step and cost:
+    next state, cost and every derivative equal DDPSolver.derivatives at a random point."""
+    pytest.importorskip("crocoddyl")
+    from kbplan import bench
+
+    solver = dd.DDPSolver(problem)
+    w = problem.with_barrier(0.01, 0.001)
+    rng = np.random.default_rng(5)
+    V = problem.start_controls() + 0.01 * rng.standard_normal((problem.N, 4))
+    X = solver.open_loop(problem.z0, V, w).X
+    D = solver.derivatives(X, V, w)
+    running, terminal = bench._crocoddyl_models(problem, [w])
+    for k in (0, problem.N // 2, problem.N - 1):
+        m = running[k]
+        data = m.createData()
+        m.calc(data, X[k], V[k])
+        m.calcDiff(data, X[k], V[k])
+        assert np.allclose(data.xnext, X[k + 1], rtol=1e-12, atol=1e-12)
+        assert np.allclose(data.Fx, D.A[k]) and np.allclose(data.Fu, D.B[k] * D.scale[None, :])
+        assert np.allclose(data.Lx, D.lx[k]) and np.allclose(data.Lu, D.lu[k])
+        assert np.allclose(data.Lxx, D.lxx[k]) and np.allclose(data.Luu, D.luu[k])
+        assert np.allclose(data.Lxu, D.lux[k].T)
+    data = terminal.createData()
+    terminal.calc(data, X[-1])
+    terminal.calcDiff(data, X[-1])
+    assert np.allclose(data.Lx, D.lfx) and np.allclose(data.Lxx, D.lfxx)
