@@ -21,7 +21,10 @@ with mu <= eps), ``step_accepted`` (the line search's acceptance, Armijo on the 
 decrease), ``extrapolate`` (an accepted full step whose decrease beat the model's is doubled
 while the cost falls, up to ``max_alpha``: the Gauss-Newton model can be too curved along d) and
 ``last_stage`` / ``shrink_barrier`` (the barrier schedule; stages before the last converge to
-``tol_stage``). Every option comes from
+``tol_stage``; the ``interior`` schedule drives omega to ``omega_final``, each stage ending on
+``centered``: its plan meets the KKT conditions of the hard-constrained problem, measured by
+``kbplan.ocp.kkt``) and ``goal_update`` (the augmented Lagrangian of the goal rows of
+``task.goal_constraint``, updated at each stage's end). Every option comes from
 the scenario schema (``DDPSettings``, ``Barrier``). Forward pass:
 v_k = v_bar_k + K_k (x_k - x_bar_k) + alpha d_k, rolled out in one compiled call per alpha.
 
