@@ -788,7 +788,8 @@ def solve(problem: Problem, variant: str | None = None,
     if problem.whole_crane and sc.solver.ddp.warm_start:
         # clearance of the cable and the booms is hard to reach from the holding controls:
         # plan with the payload's clearance alone first (the paper's problem), then the rest
-        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
+        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp,
+                         warm_barrier(barrier))
     setup = problem.setup_time_s + time.perf_counter() - t0
     res = _solve_warm(solver, warm, progress)
     run = _run_of(problem, res, setup, barrier)
@@ -798,7 +799,8 @@ def solve(problem: Problem, variant: str | None = None,
         # relaxed barrier): the payload-only warm start finds another (executable scenario,
         # spheres moved by up to 0.3 m: 60 of 60 plans feasible against 44 of 60, docs/execution.md)
         t1 = time.perf_counter()
-        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
+        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp,
+                         warm_barrier(barrier))
         run.setup_time_s = setup = setup + time.perf_counter() - t1
         again = _solve_warm(solver, warm, progress)
         its, took = again.iterations, again.solve_time_s
@@ -813,6 +815,15 @@ def solve(problem: Problem, variant: str | None = None,
         run.message += (f"; a retry from the payload-only warm start ({its} iterations, "
                         f"{took:.3f} s) {outcome}")
     return run
+
+
+def warm_barrier(barrier: Barrier) -> Barrier:
+    """The barrier of a payload-only warm start: the solve's own, but ``shrink`` for the
+    ``interior`` schedule (the warm start only gives the full solve its first trajectory;
+    the full solve starts again at the first omega)."""
+    if barrier.schedule == "interior":
+        return barrier.model_copy(update={"schedule": "shrink"})
+    return barrier
 
 
 def _chained(first: DDPResult, then: DDPResult, note: str) -> DDPResult:
