@@ -1,8 +1,9 @@
 """The backends: every one takes a built Problem and returns a Run.
 
 A backend is named ``ddp`` or ``ipopt``, optionally with a variant after a colon:
-``ddp:fixed`` / ``ddp:shrink`` (barrier schedule) and ``ipopt:dae`` / ``ipopt:dae_index1`` /
-``ipopt:baumgarte`` (transcription). Without a variant the scenario's setting is used.
+``ddp:fixed`` (= ``ddp:paper``) / ``ddp:shrink`` / ``ddp:interior`` (barrier schedule) and
+``ipopt:dae`` / ``ipopt:dae_index1`` / ``ipopt:baumgarte`` (transcription). Without a
+variant the scenario's setting is used.
 
 A new backend is one module with ``solve(problem, variant, progress) -> Run`` and one line in
 ``BACKENDS``.

@@ -773,12 +773,12 @@ class DDPSolver:
 
 def solve(problem: Problem, variant: str | None = None,
           progress: Callable[[dict], None] | None = None) -> Run:
-    """The DDP backend: ``variant`` is the barrier schedule (``fixed`` | ``shrink``; default the
-    scenario's). With clearance kept for parts beside the payload, a payload-only solve
-    warm-starts the full one (unless ``solver.ddp.warm_start`` is false; then, with
-    ``retry_warm``, only when the direct solve's plan violates a hard constraint: the retry's
-    plan is kept when it keeps every hard constraint or violates fewer, and the reported
-    iterations and solve time are those of both solves)."""
+    """The DDP backend: ``variant`` is the barrier schedule (``fixed`` = ``paper`` | ``shrink``
+    | ``interior``; default the scenario's). With clearance kept for parts beside the
+    payload, a payload-only solve warm-starts the full one (unless ``solver.ddp.warm_start``
+    is false; then, with ``retry_warm``, only when the direct solve's plan violates a hard
+    constraint: the retry's plan is kept when it keeps every hard constraint or violates
+    fewer, and the reported iterations and solve time are those of both solves)."""
     sc = problem.scenario
     barrier = sc.barrier if variant is None else sc.barrier.model_copy(
         update={"schedule": variant})
