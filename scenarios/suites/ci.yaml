@@ -4,6 +4,12 @@
 cases:
   - {scenario: scenarios/paper_static_obstacles.yaml, backend: ddp}
   - {scenario: scenarios/paper_static_obstacles.yaml, backend: "ddp:fixed"}
+  # the interior-point mode (the hard-constrained optimum, docs/optimum.md) and the goal as a
+  # constraint with the paper's weights (its own cost library: a first compile of ~1 min)
+  - {scenario: scenarios/paper_static_obstacles.yaml, backend: "ddp:interior"}
+  - {scenario: scenarios/paper_static_obstacles.yaml, backend: ddp,
+     set: [task.goal_constraint=true, task.goal_tolerance=0.02],
+     name: paper_static_obstacles__ddp_goal, slow: true}
   - {scenario: scenarios/paper_no_obstacles.yaml, backend: ddp}
   - {scenario: scenarios/static_obstacles_cable.yaml, backend: ddp}
   - {scenario: scenarios/paper_ipopt_comparison.yaml, backend: ddp}
