@@ -60,6 +60,7 @@ nav:
   - Background:
       - The crane model: model.md
       - The planning problem: problem.md
+      - The constrained optimum: optimum.md
       - The paper and our results: paper.md
       - The shipped cranes: default-crane.md
       - Speed: speed.md
