@@ -21,7 +21,10 @@ with mu <= eps), ``step_accepted`` (the line search's acceptance, Armijo on the 
 decrease), ``extrapolate`` (an accepted full step whose decrease beat the model's is doubled
 while the cost falls, up to ``max_alpha``: the Gauss-Newton model can be too curved along d) and
 ``last_stage`` / ``shrink_barrier`` (the barrier schedule; stages before the last converge to
-``tol_stage``). Every option comes from
+``tol_stage``; the ``interior`` schedule drives omega to ``omega_final``, each stage ending on
+``centered``: its plan meets the KKT conditions of the hard-constrained problem, measured by
+``kbplan.ocp.kkt``) and ``goal_update`` (the augmented Lagrangian of the goal rows of
+``task.goal_constraint``, updated at each stage's end). Every option comes from
 the scenario schema (``DDPSettings``, ``Barrier``). Forward pass:
 v_k = v_bar_k + K_k (x_k - x_bar_k) + alpha d_k, rolled out in one compiled call per alpha.
 
@@ -43,6 +46,7 @@ from kbplan.codegen import compiled_once, remembered
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import _dynamics
 from kbplan.ocp.evaluate import Run, make_run
+from kbplan.ocp.kkt import kkt_residual
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.scenario import Barrier, DDPSettings
 
@@ -92,6 +96,7 @@ class DDPResult:
     iterations: int
     solve_time_s: float
     history: dict[str, list[float]] = field(default_factory=dict)
+    w: np.ndarray | None = None  # the runtime parameters of the last stage (barrier, goal rows)
 
 
 @dataclass
@@ -302,13 +307,45 @@ def extrapolate(alpha: float, actual: float, dv1: float, dv2: float,
 
 def last_stage(omega: float, b: Barrier) -> bool:
     """True when no further barrier stage follows one at ``omega``: always for the fixed
-    schedule; for ``shrink`` when the next omega would fall below ``omega_min``."""
+    (paper) schedule; for ``shrink`` when the next omega would fall below ``omega_min``; for
+    ``interior`` once omega has reached ``omega_final``."""
+    if b.schedule == "interior":
+        return omega <= b.omega_final * (1 + 1e-9)
     return b.schedule != "shrink" or omega * b.shrink_factor < b.omega_min * (1 - 1e-9)
 
 
+def centered(expected: float, omega: float, b: Barrier, last: bool = False) -> bool:
+    """An interior stage is done when the plan is near the central path of its omega: the
+    Newton decrement of the barrier problem scaled by 1 / omega, -dv1 / omega (``expected``
+    = dv1 = sum d^T Q_u), is below ``center_tol`` (``center_tol_final`` for the ``last``
+    stage, whose plan is the result). Stopping on a cost change instead leaves the plan far from the
+    path, and the next, smaller omega then crawls (ill-conditioned)."""
+    return -expected <= (b.center_tol_final if last else b.center_tol) * omega
+
+
 def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float]:
-    """(omega, delta) of the next stage of the shrink schedule (delta at least 1e-6)."""
+    """(omega, delta) of the next stage. ``shrink``: both times ``shrink_factor`` (delta at
+    least 1e-6). ``interior``: the monotone rule omega <- max(omega_final, k omega) with
+    k = ``shrink_factor``, delta in proportion (so the relaxed region, where a row's dual
+    estimate would exceed 2 omega / delta, shrinks with omega: the barrier tends to the exact
+    log barrier). Ipopt's superlinear min(k omega, omega^1.5) took 116 iterations on the
+    executable scenario against 69 (a primal barrier recentres slowly after a large cut)."""
+    if b.schedule == "interior":
+        nxt = max(b.omega_final, omega * b.shrink_factor)
+        return nxt, max(delta * nxt / omega, 1e-300)
     return omega * b.shrink_factor, max(delta * b.shrink_factor, 1e-6)
+
+
+def goal_update(lam: np.ndarray, rho: float, c: np.ndarray, prev: float,
+                s: DDPSettings) -> tuple[np.ndarray, float]:
+    """The augmented Lagrangian's update after a stage whose goal rows are ``c`` (the last
+    stage's were ``prev`` in the max norm): lam <- lam + rho c (the first-order multiplier
+    update), and rho times ``goal_rho_factor`` (at most ``goal_rho_max``) when |c| fell by
+    less than ``goal_decrease`` times ``prev``."""
+    lam = lam + rho * c
+    if float(np.max(np.abs(c))) > s.goal_decrease * prev:
+        rho = min(rho * s.goal_rho_factor, s.goal_rho_max)
+    return lam, rho
 
 
 # --- compiled pieces ---------------------------------------------------------------------
@@ -476,6 +513,8 @@ class _State:
     mu: float = 0.0
     it: int = 0
     trials: int = 0
+    goal_prev: float = math.inf  # the goal rows' largest magnitude at the last stage's end
+    stages: int = 0  # barrier stages and goal updates completed
 
 
 #: at most this many threads for a solve's stage derivatives in this process, whatever
@@ -582,6 +621,8 @@ class DDPSolver:
         if V0 is None:
             V0 = prob.start_controls()
         w = prob.with_barrier(self.barrier.omega, self.barrier.delta)
+        if self.goal_rows:
+            w[prob.layout.slots["goal_rho"]] = s.goal_rho
         hist: dict[str, list[float]] = {k: [] for k in HISTORY_KEYS}
         st = _State(self.open_loop(prob.z0, V0, w), w)
         if not np.isfinite(st.cur.cost):
@@ -618,7 +659,7 @@ class DDPSolver:
         except (NotPositiveDefinite, KeyboardInterrupt):
             pass
         return DDPResult(st.cur.X, st.cur.V, gains, status, message, st.it,
-                         time.perf_counter() - t0, hist)
+                         time.perf_counter() - t0, hist, st.w)
 
     def _iterate(self, st: _State, log: Callable[[float], None]) -> tuple[str, str] | None:
         """One backward pass and line search, updating ``st``; (status, message) at the end."""
@@ -644,6 +685,8 @@ class DDPSolver:
             log(alpha)
         last = last_stage(self._omega(st.w), self.barrier)
         done = stage_converged(dv1, cost, rel, s, last)
+        if self.barrier.schedule == "interior":
+            done = centered(dv1, self._omega(st.w), self.barrier, last)
         if done:
             lower = undamp(mu_used, s)
             if lower is not None:
@@ -656,12 +699,48 @@ class DDPSolver:
             return None
         if not done:
             return None
-        if last:
-            return "converged", "converged: cost change and expected decrease below tol"
-        st.w = self.prob.with_barrier(*shrink_barrier(self._omega(st.w), self._delta(st.w),
-                                                      self.barrier))
+        st.stages += 1
+        goal_met = self._goal_step(st)
+        if last and goal_met:
+            msg = "converged: cost change and expected decrease below tol"
+            if self.goal_rows:
+                msg += f", goal rows below solver.ddp.goal_tol = {s.goal_tol:g}"
+            return "converged", msg
+        if not last:
+            omega, delta = shrink_barrier(self._omega(st.w), self._delta(st.w), self.barrier)
+            st.w = st.w.copy()
+            st.w[self.prob.layout.slots["omega"]] = omega
+            st.w[self.prob.layout.slots["delta"]] = delta
         st.cur = self.open_loop(self.prob.z0, st.cur.V, st.w)
         return None
+
+    @property
+    def goal_rows(self) -> bool:
+        """Does the problem carry the goal as constraint rows (``task.goal_constraint``)?"""
+        return "goal_lam" in self.prob.layout.slots
+
+    def goal_residual(self, X: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """The goal rows c(x_N) of a trajectory (empty without ``task.goal_constraint``)."""
+        if not self.goal_rows:
+            return np.zeros(0)
+        return np.asarray(self.prob.symbolic["goal"](X[-1], w)).ravel()
+
+    def _goal_step(self, st: _State) -> bool:
+        """At a stage's end: True when the goal rows are met (or absent); else the augmented
+        Lagrangian's multiplier (and penalty) update of ``goal_update`` in ``st.w``."""
+        if not self.goal_rows:
+            return True
+        s, L = self.settings, self.prob.layout.slots
+        c = self.goal_residual(st.cur.X, st.w)
+        size = float(np.max(np.abs(c)))
+        if size <= s.goal_tol:
+            return True
+        lam, rho = goal_update(st.w[L["goal_lam"]], float(st.w[L["goal_rho"]][0]), c,
+                               st.goal_prev, s)
+        st.goal_prev = size
+        st.w = st.w.copy()
+        st.w[L["goal_lam"]], st.w[L["goal_rho"]] = lam, rho
+        return False
 
     def lengthen(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
                  w: np.ndarray, alpha: float, trial: Iterate) -> tuple[float, Iterate, int]:
@@ -694,12 +773,12 @@ class DDPSolver:
 
 def solve(problem: Problem, variant: str | None = None,
           progress: Callable[[dict], None] | None = None) -> Run:
-    """The DDP backend: ``variant`` is the barrier schedule (``fixed`` | ``shrink``; default the
-    scenario's). With clearance kept for parts beside the payload, a payload-only solve
-    warm-starts the full one (unless ``solver.ddp.warm_start`` is false; then, with
-    ``retry_warm``, only when the direct solve's plan violates a hard constraint: the retry's
-    plan is kept when it keeps every hard constraint or violates fewer, and the reported
-    iterations and solve time are those of both solves)."""
+    """The DDP backend: ``variant`` is the barrier schedule (``fixed`` = ``paper`` | ``shrink``
+    | ``interior``; default the scenario's). With clearance kept for parts beside the
+    payload, a payload-only solve warm-starts the full one (unless ``solver.ddp.warm_start``
+    is false; then, with ``retry_warm``, only when the direct solve's plan violates a hard
+    constraint: the retry's plan is kept when it keeps every hard constraint or violates
+    fewer, and the reported iterations and solve time are those of both solves)."""
     sc = problem.scenario
     barrier = sc.barrier if variant is None else sc.barrier.model_copy(
         update={"schedule": variant})
@@ -709,7 +788,8 @@ def solve(problem: Problem, variant: str | None = None,
     if problem.whole_crane and sc.solver.ddp.warm_start:
         # clearance of the cable and the booms is hard to reach from the holding controls:
         # plan with the payload's clearance alone first (the paper's problem), then the rest
-        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
+        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp,
+                         warm_barrier(barrier))
     setup = problem.setup_time_s + time.perf_counter() - t0
     res = _solve_warm(solver, warm, progress)
     run = _run_of(problem, res, setup, barrier)
@@ -719,7 +799,8 @@ def solve(problem: Problem, variant: str | None = None,
         # relaxed barrier): the payload-only warm start finds another (executable scenario,
         # spheres moved by up to 0.3 m: 60 of 60 plans feasible against 44 of 60, docs/execution.md)
         t1 = time.perf_counter()
-        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp, barrier)
+        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp,
+                         warm_barrier(barrier))
         run.setup_time_s = setup = setup + time.perf_counter() - t1
         again = _solve_warm(solver, warm, progress)
         its, took = again.iterations, again.solve_time_s
@@ -734,6 +815,15 @@ def solve(problem: Problem, variant: str | None = None,
         run.message += (f"; a retry from the payload-only warm start ({its} iterations, "
                         f"{took:.3f} s) {outcome}")
     return run
+
+
+def warm_barrier(barrier: Barrier) -> Barrier:
+    """The barrier of a payload-only warm start: the solve's own, but ``shrink`` for the
+    ``interior`` schedule (the warm start only gives the full solve its first trajectory;
+    the full solve starts again at the first omega)."""
+    if barrier.schedule == "interior":
+        return barrier.model_copy(update={"schedule": "shrink"})
+    return barrier
 
 
 def _chained(first: DDPResult, then: DDPResult, note: str) -> DDPResult:
@@ -756,6 +846,8 @@ def _run_of(problem: Problem, res: DDPResult, setup: float, barrier: Barrier) ->
                    solve_time_s=res.solve_time_s, setup_time_s=setup, history=res.history,
                    gains=gains)
     run.metrics["barrier_schedule_shrink"] = float(barrier.schedule == "shrink")
+    if res.w is not None and np.all(np.isfinite(res.X)) and np.all(np.isfinite(res.V)):
+        run.metrics.update(kkt_residual(problem, res.X, res.V, res.w).metrics())
     return run
 
 
