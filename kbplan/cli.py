@@ -500,7 +500,7 @@ def solve(
     except KbplanError as err:
         raise _fail(err) from None
     from kbplan import codegen
-    from kbplan.solvers import run_backend
+    from kbplan.planner import plan_run
 
     with codegen.background():  # a long compile holds up neither plan nor execution
         try:
@@ -509,25 +509,11 @@ def solve(
                               f"dt = {sc.task.dt} s, {_n_obstacles(sc)} obstacle(s)")
             problem = build_problem(sc)
             prog = _Progress(quiet)
-            executed = None
-            if sc.robust.method != "fixed" and sc.verify:
-                from kbplan.sim.robust import STEPS, plan_headroom, plan_robust
-
-                def solve_(p):  # noqa: ANN001, ANN202
-                    return run_backend(p, backend, prog)
-
-                run, planned, sims, rounds = (
-                    plan_robust(problem, solve_, sc.robust.rounds)
-                    if sc.robust.method == "tighten" else plan_headroom(problem, solve_))
-                executed = {run.name: sims}
-                run.metrics["robust_rounds"] = float(len(rounds) - 1)
-                run.metrics.update({f"robust_{k}": float(getattr(planned.scenario.margins, k))
-                                    for k in STEPS})  # the kept plan's margins
-                for i, rd in enumerate(rounds):
-                    console.print(f"robust ({sc.robust.method}): {escape(rd.describe(i))} "
-                                  f"({rd.time_s:.2f} s)")
-            else:
-                run = run_backend(problem, backend, prog)
+            planned = plan_run(problem, backend, prog)
+            run, executed = planned.run, planned.executed
+            for i, rd in enumerate(planned.rounds):
+                console.print(f"robust ({sc.robust.method}): {escape(rd.describe(i))} "
+                              f"({rd.time_s:.2f} s)")
             prog.flush()
         except KeyboardInterrupt:
             err_console.print("interrupted before the solver started; nothing written")

@@ -11,21 +11,24 @@ A backend is named ``ddp`` or ``ipopt``, optionally with a variant after a colon
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from kbplan.crane.model import CraneModel
 from kbplan.io.result import Result, make_result
+from kbplan.ocp.evaluate import Run
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.scenario import Scenario, crane_model
 from kbplan.solvers import BACKENDS, parse_backend, run_backend
 
 if TYPE_CHECKING:
     from kbplan.sim.execute import Simulation
+    from kbplan.sim.robust import RobustRound
 
-__all__ = ["BACKENDS", "build_model", "compare", "execute", "parse_backend", "plan",
-           "run_backend"]
+__all__ = ["BACKENDS", "Planned", "build_model", "compare", "execute", "parse_backend", "plan",
+           "plan_run", "run_backend"]
 
 
 def build_model(scenario: Scenario) -> CraneModel:
@@ -33,11 +36,45 @@ def build_model(scenario: Scenario) -> CraneModel:
     return crane_model(scenario)
 
 
+@dataclass
+class Planned:
+    """One plan as :func:`plan_run` made it: the run, the verify cases it already executed
+    (run name -> simulations; None when none were run on the way) and the robust rounds."""
+
+    run: Run
+    executed: dict[str, list[Simulation]] | None = None
+    rounds: list[RobustRound] = field(default_factory=list)
+
+
+def plan_run(problem: Problem, backend: str = "ddp",
+             progress: Callable[[dict], None] | None = None) -> Planned:
+    """Plan ``problem`` with one backend as the scenario's ``robust:`` block says: once
+    (``method: fixed``, or no verify case), or plan -> verify -> widen the margins of what
+    failed -> replan (``tighten``), or margins from the feedback's measured use
+    (``headroom``). ``kbplan solve``, the sweep and :func:`plan` all plan through here."""
+    sc = problem.scenario
+    if sc.robust.method == "fixed" or not sc.verify:
+        return Planned(run_backend(problem, backend, progress))
+    from kbplan.sim.robust import STEPS, plan_headroom, plan_robust
+
+    def solve(p: Problem) -> Run:
+        return run_backend(p, backend, progress)
+
+    run, planned, sims, rounds = (
+        plan_robust(problem, solve, sc.robust.rounds)
+        if sc.robust.method == "tighten" else plan_headroom(problem, solve))
+    run.metrics["robust_rounds"] = float(len(rounds) - 1)
+    run.metrics.update({f"robust_{k}": float(getattr(planned.scenario.margins, k))
+                        for k in STEPS})  # the kept plan's margins
+    return Planned(run, {run.name: sims}, rounds)
+
+
 def plan(scenario: Scenario, backend: str = "ddp",
          progress: Callable[[dict], None] | None = None) -> Result:
-    """Plan with one backend; the Result the CLI writes to HDF5."""
+    """Plan with one backend (through :func:`plan_run`: the scenario's ``robust:`` loop
+    included); the Result the CLI writes to HDF5."""
     problem = build_problem(scenario)
-    return make_result(problem, [run_backend(problem, backend, progress)])
+    return make_result(problem, [plan_run(problem, backend, progress).run])
 
 
 def compare(scenario: Scenario, backends: list[str],

@@ -151,3 +151,40 @@ def test_headroom_sizes_the_margins_from_what_the_feedback_used() -> None:
     for k, start in (("force_fraction", 0.1), ("rate_fraction", 0.25)):
         want = min(CAPS[k], max(start, HEADROOM_FACTOR * need[k]))
         assert seen[1][k] == pytest.approx(want)
+
+
+def test_solve_sweep_and_api_plan_through_the_robust_loop(monkeypatch) -> None:
+    """planner.plan_run is the one place the robust: block is applied: with a method and
+    verify cases it runs the loop on the backend's plans (every backend call is a round's
+    plan), and the sweep's case runs through it too."""
+    import kbplan.planner as planner
+    import kbplan.sweep.case as case
+
+    calls: list[str] = []
+    hold, _ = holding()
+
+    def backend(p, name, progress=None):  # noqa: ANN001, ANN202
+        calls.append(name)
+        return hold(p)
+
+    monkeypatch.setattr(planner, "run_backend", backend)
+    pb = problem([{"name": "nominal", "feedback": "track"}], {"method": "tighten", "rounds": 2})
+    out = planner.plan_run(pb, "ddp")
+    assert calls and set(calls) == {"ddp"} and len(out.rounds) == len(calls)
+    assert out.executed is not None and [s.name for s in out.executed[out.run.name]] == ["nominal"]
+    assert out.run.metrics["robust_rounds"] == len(calls) - 1
+    calls.clear()
+    once = planner.plan_run(problem([{"name": "nominal", "feedback": "track"}],
+                                    {"method": "fixed"}), "ddp")
+    assert calls == ["ddp"] and once.executed is None and once.rounds == []
+
+    seen: list[str] = []
+    real = planner.plan_run
+
+    def spy(p, name, progress=None):  # noqa: ANN001, ANN202
+        seen.append(p.scenario.robust.method)
+        return real(p, name, progress)
+
+    monkeypatch.setattr(planner, "plan_run", spy)
+    row = case.run_case(pb.scenario.to_yaml(), "ddp").row
+    assert seen == ["tighten"] and "error" not in row, row

@@ -96,7 +96,7 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
     from kbplan.io.result import make_result, result_bytes, write_result, write_simulations
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import loads_scenario
-    from kbplan.planner import execute, run_backend
+    from kbplan.planner import execute, plan_run
 
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -108,11 +108,12 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
         # the scenario's verify cases), then the result file with its simulations
         problem = build_problem(loads_scenario(scenario_yaml, "sweep case"))
         t_backend = time.perf_counter()
-        run = run_backend(problem, backend)
+        planned = plan_run(problem, backend)  # the robust loop runs verify cases on the way
+        run = planned.run
         t_backend = time.perf_counter() - t_backend
         result = make_result(problem, [run], scenario_yaml)  # the text is to_yaml()'s
         t_exec = time.perf_counter()
-        sims = execute(result, problem)
+        sims = execute(result, problem, planned.executed)
         t_exec = time.perf_counter() - t_exec
         executed: dict[str, Any] = {}  # none without verify cases
         if any(sims.values()):
