@@ -214,6 +214,12 @@ def _n_obstacles(sc) -> int:
             + (o.ground is not None))
 
 
+def _slew_cell(run) -> str:  # noqa: ANN001  (a Run)
+    """The planned slew, signed (theta1 at the end minus at the start), and where it goes."""
+    a, b = (float(np.degrees(run.x[i, 0])) for i in (0, -1))
+    return f"{b - a:+.1f} ({a:.1f} -> {b:.1f})"
+
+
 def summary_table(result: Result) -> Table:
     names = result.obstacle_names
     t = Table(title=f"kbplan: {result.scenario_name}", show_lines=False)
@@ -226,6 +232,7 @@ def summary_table(result: Result) -> Table:
         ("setup time [s]", [f"{r.setup_time_s:.3f}" for r in result.runs]),
         ("solve time [s]", [f"{r.solve_time_s:.3f}" for r in result.runs]),
         ("cost (10), no barrier", [f"{r.cost:.6g}" for r in result.runs]),
+        ("planned slew [deg]", [_slew_cell(r) for r in result.runs]),
     ]
     for i, n in enumerate(names):
         rows.append((f"min payload clearance {n} [m]",

@@ -108,6 +108,14 @@ class Collision(_Strict):
     cable: NonNeg = 0.02
 
 
+class CraneLimits(_Strict):
+    """Ranges of the crane itself that no scenario may leave."""
+
+    slew_range_deg: tuple[Real, Real] | None = Field(
+        None, description="the slew angle theta1's range, deg, e.g. [-360, 360] (a slewing "
+        "ring with stops or a hose drum); none: the column turns without end")
+
+
 class CraneParams(_Strict):
     """Geometry, masses and inertias of a knuckle boom crane (SI units)."""
 
@@ -121,6 +129,7 @@ class CraneParams(_Strict):
     outer_cylinder: Cylinder
     payload: Payload
     collision: Collision = Collision()
+    limits: CraneLimits = CraneLimits()
 
     def vector(self) -> np.ndarray:
         """The flat parameter vector, in the order of ``PARAM_NAMES``."""

@@ -313,6 +313,8 @@ def _write(f: h5py.File, res: Result) -> None:
                   "solve_time_s", "setup_time_s", "cost"):
             ga[k] = getattr(r, k)
         ga["violations"] = np.array(r.violations, dtype=h5py.string_dtype())
+        # the slew planned (task.slew): theta1 at the end minus at the start, deg, signed
+        ga["slew_deg"] = float(np.degrees(r.x[-1, 0] - r.x[0, 0]))
         ga.update({f"metric_{k}": v for k, v in r.metrics.items()})
         _dataset(g, "t", r.t, units=_UNITS["t"])
         _dataset(g, "payload", r.payload, units=_UNITS["payload"], names=_strings(XYZ))

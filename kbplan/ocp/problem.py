@@ -50,7 +50,7 @@ from kbplan.ocp.constraints import (
     build_constraints,
     rate_limits,
 )
-from kbplan.ocp.scenario import Scenario, crane_model, pose_state
+from kbplan.ocp.scenario import Scenario, crane_model, task_states
 
 __all__ = ["BOUNDED_STATES", "Problem", "build_problem"]
 
@@ -380,8 +380,7 @@ def build_problem(scenario: Scenario, payload_only: bool = False) -> Problem:
     t0 = time.perf_counter()
     b = scenario.bounds
     model = crane_model(scenario)
-    x0 = pose_state(model, scenario.task.start)
-    xg = pose_state(model, scenario.task.goal)
+    x0, xg = task_states(model, scenario)
     u_hold = model.holding_controls(x0)
     u_scale = np.maximum(np.abs(b.u_min), np.abs(b.u_max))
     constraints = build_constraints(scenario)

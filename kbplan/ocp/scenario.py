@@ -20,7 +20,14 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
 
 from kbplan.crane.params import (
     Count,
@@ -91,9 +98,30 @@ class Pose(_Strict):
         return self
 
 
+SLEW_WORDS = ("shortest", "positive", "negative")
+
+
+def _slew_value(value: Any) -> Any:
+    """task.slew: one of SLEW_WORDS or a finite number of degrees (not a boolean)."""
+    if isinstance(value, str) and value.strip().lower() in SLEW_WORDS:
+        return value.strip().lower()
+    if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
+        return float(value)
+    raise ValueError("expected shortest, positive, negative, or the goal's slew angle in "
+                     "degrees (a number, e.g. 200 or -160)")
+
+
+Slew = Annotated[str | float, BeforeValidator(_slew_value)]
+
+
 class Task(_Strict):
     start: Pose
     goal: Pose
+    slew: Slew = Field(
+        "shortest", description="which way the column turns to a payload goal: shortest "
+        "(at most 180 deg either way), positive (counter-clockwise seen from above, theta1 "
+        "increasing), negative, or the goal's slew angle theta1 in degrees (within 1 deg of "
+        "the goal's bearing plus a multiple of 360), all within the crane's limits.slew_range_deg")
     horizon: Pos = Field(5.0, description="s")
     dt: Pos = Field(0.1, description="s")
     integrator: Literal["euler", "rk4"] = "euler"
@@ -758,6 +786,10 @@ def crane_geometry_problems(c: CraneParams) -> list[str]:
         if cyl.barrel_com > cyl.length_closed:
             out.append(f"crane.{cyl_name}.barrel_com: {cyl.barrel_com} m lies beyond the closed "
                        f"pin-to-pin length {cyl.length_closed} m")
+    lim = c.limits.slew_range_deg
+    if lim is not None and not lim[0] < lim[1]:
+        out.append(f"crane.limits.slew_range_deg: the lower end {lim[0]:g} deg must be below the "
+                   f"upper end {lim[1]:g} deg")
     if c.column.pivot[1] <= 0:
         out.append(f"crane.column.pivot: the pivot height {c.column.pivot[1]} m must be above "
                    "the base (> 0)")
@@ -865,6 +897,7 @@ def _check_poses(sc: Scenario, problems: list[str]) -> None:
     if any(p.startswith("bounds.") for p in problems):
         return
     model = crane_model(sc)
+    n_before = len(problems)
     for which in ("start", "goal"):
         pose: Pose = getattr(sc.task, which)
         field = "payload" if pose.payload is not None else "joints"
@@ -893,6 +926,30 @@ def _check_poses(sc: Scenario, problems: list[str]) -> None:
                                 f"{u[j]:.4g}, outside bounds.u_min/u_max[{j}] = "
                                 f"[{b.u_min[j]:g}, {b.u_max[j]:g}]")
         problems.extend(_pose_clearance_problems(sc, model, x, which))
+    if len(problems) == n_before:
+        problems.extend(_slew_problems(sc, model))
+
+
+def _slew_problems(sc: Scenario, model: CraneModel) -> list[str]:
+    """task.slew against the goal and the crane's slew range (reachable poses only)."""
+    t = sc.task
+    lim = sc.crane_params.limits.slew_range_deg
+    if t.goal.joints is not None and t.slew != "shortest":
+        return [f"task.slew: {t.slew!r} turns to a payload goal; this goal is given as "
+                "joints, whose theta1_deg is its slew angle already (leave task.slew out)"]
+    try:
+        task_states(model, sc)
+    except ValueError as err:
+        return [f"task.slew: {err}"]
+    if lim is None:
+        return []
+    out = []
+    for which in ("start", "goal"):
+        j = getattr(t, which).joints
+        if j is not None and not lim[0] <= j.theta1_deg <= lim[1]:
+            out.append(f"task.{which}.joints.theta1_deg: {j.theta1_deg:g} deg is outside the "
+                       f"crane's limits.slew_range_deg [{lim[0]:g}, {lim[1]:g}]")
+    return out
 
 
 def _pose_clearance_problems(sc: Scenario, model: CraneModel, x: np.ndarray,
@@ -923,6 +980,85 @@ def _pose_clearance_problems(sc: Scenario, model: CraneModel, x: np.ndarray,
 def _outer_deg(sc: Scenario, pose: Pose) -> float:
     return pose.outer_boom_angle_deg if pose.outer_boom_angle_deg is not None else \
         sc.task.outer_boom_angle_deg
+
+
+def _angle_range(crane: CraneParams | None) -> tuple[float, float] | None:
+    lim = None if crane is None else crane.limits.slew_range_deg
+    return None if lim is None else (math.radians(lim[0]), math.radians(lim[1]))
+
+
+def _turns(bearing: float, rng: tuple[float, float] | None) -> list[float]:
+    """The slew angles (rad) that point along ``bearing``: bearing + 2 pi k for small k, those
+    inside ``rng`` only (k = 0 gives the bearing itself, to the bit)."""
+    out = [bearing + 2 * math.pi * k if k else bearing for k in range(-3, 4)]
+    if rng is not None:
+        out = [a for a in out if rng[0] - 1e-9 <= a <= rng[1] + 1e-9]
+    return out
+
+
+def _range_text(crane: CraneParams | None) -> str:
+    lim = None if crane is None else crane.limits.slew_range_deg
+    return "" if lim is None else \
+        f" within the crane's limits.slew_range_deg [{lim[0]:g}, {lim[1]:g}]"
+
+
+def start_slew(bearing: float, crane: CraneParams | None) -> float:
+    """The start's slew angle (rad) for a payload start of this bearing: the bearing itself,
+    or (when the crane's slew range excludes it) the turn of it the range holds; ValueError
+    when none is."""
+    turns = _turns(bearing, _angle_range(crane))
+    if not turns:
+        raise ValueError(f"the start's bearing {math.degrees(bearing):.2f} deg (or that "
+                         f"+- 360 deg) is not{_range_text(crane)}")
+    return min(turns, key=abs) if bearing not in turns else bearing
+
+
+def goal_slew(theta_start: float, bearing: float, slew: str | float,
+              crane: CraneParams | None = None) -> float:
+    """The goal's slew angle theta1 (rad) for a payload goal of ``bearing`` (rad, any turn),
+    from the start's ``theta_start`` (rad), as ``task.slew`` asks (see ``Task.slew``), within
+    the crane's slew range. ValueError saying why when there is no such angle."""
+    turns = _turns(bearing, _angle_range(crane))
+    where = _range_text(crane)
+    b = math.degrees(bearing)
+    if isinstance(slew, float):
+        goal = math.radians(slew)
+        near = min(_turns(bearing, None), key=lambda a: abs(a - goal))
+        if abs(near - goal) > math.radians(1.0):
+            raise ValueError(f"{slew:g} deg does not point at the goal: its bearing is "
+                             f"{b:.2f} deg (give that plus a multiple of 360)")
+        if near not in turns:
+            raise ValueError(f"{slew:g} deg is not{where}")
+        return near
+    d = {a: a - theta_start for a in turns}
+    if slew == "positive":
+        pick = [a for a in turns if d[a] >= -1e-12]
+        pick = [min(pick, key=lambda a: d[a])] if pick else []
+    elif slew == "negative":
+        pick = [a for a in turns if d[a] <= 1e-12]
+        pick = [max(pick, key=lambda a: d[a])] if pick else []
+    else:  # shortest; of two equal ways, the positive one
+        pick = [min(turns, key=lambda a: (round(abs(d[a]), 12), -d[a]))] if turns else []
+    if not pick:
+        raise ValueError(f"{slew}: no slew from theta1 = {math.degrees(theta_start):.2f} deg "
+                         f"reaches the goal's bearing {b:.2f} deg{where}")
+    return pick[0]
+
+
+def task_states(model: Any, sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The start and goal rest states of a scenario's task, with the goal's slew angle as
+    ``task.slew`` asks (a payload goal; a goal given as joints has its theta1 already) and a
+    payload start turned into the crane's slew range. ValueError (the slew) or
+    UnreachableError (a pose) saying why."""
+    t = sc.task
+    crane = sc._crane
+    x0 = pose_state(model, t.start)
+    xg = pose_state(model, t.goal)
+    if t.start.payload is not None:
+        x0[0] = start_slew(float(x0[0]), crane)
+    if t.goal.payload is not None:
+        xg[0] = goal_slew(float(x0[0]), float(xg[0]), t.slew, crane)
+    return x0, xg
 
 
 def pose_state(model: Any, pose: Pose) -> np.ndarray:

@@ -823,6 +823,8 @@ class Controller:
                 xg = pose_state(m, tip)
             except UnreachableError:  # no rest state reaches the goal with it: not taken
                 return False
+            # the same turn of the column as the planned goal (task.slew)
+            xg[0] += 2 * np.pi * round((self.xg[0] - xg[0]) / (2 * np.pi))
             self.xg = xg
             self.w[L.slots["xd"]] = xg
         self._set_param("payload.cable_length", length)
