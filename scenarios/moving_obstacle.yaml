@@ -4,6 +4,7 @@ description: >
   Slew the payload from 60 to 120 deg at radius 9.46 m while a sphere of radius 0.5 m moves
   radially outward at 1.2 m/s through the path, crossing it at t = 2.5 s; the whole crane keeps
   clear of it at every instant.
+profile: paper                 # the schema defaults, no profile laid under (kbplan/ocp/profiles.py)
 crane:
   preset: default
 task:

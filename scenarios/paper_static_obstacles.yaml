@@ -2,6 +2,7 @@
 name: paper_static_obstacles
 description: >
   Slew the payload from 60 to 120 deg at radius 9.46 m past three spheres (paper Sec. 4.2).
+profile: paper                 # the schema defaults, no profile laid under (kbplan/ocp/profiles.py)
 crane:
   preset: default              # the paper gives no crane; see kbplan/cranes/default.yaml
 task:

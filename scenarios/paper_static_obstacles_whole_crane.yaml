@@ -3,6 +3,7 @@ name: paper_static_obstacles_whole_crane
 description: >
   The paper's Sec. 4.2 task (three spheres) with the whole crane kept clear: column, booms,
   cylinders, cable and payload, and the ground.
+profile: paper                 # the schema defaults, no profile laid under (kbplan/ocp/profiles.py)
 crane:
   preset: default              # the paper gives no crane; see kbplan/cranes/default.yaml
 task:

@@ -7,6 +7,7 @@ description: >
   Sec. 4.2 (three spheres) with RK4 substeps, first-order hold and the valve's force-rate
   bound, planned in the independent coordinates, the smooth cost, planning margins, verified
   on the continuous crane at payload mass x0.9 / x1.0 / x1.1 with tracking feedback.
+profile: executable            # the default; every setting below is the profile's own
 crane:
   preset: default
   # the rated load with room for +10 % mass: 6.0 t instead of 7.2 t. At 7.2 t x1.1 the outer

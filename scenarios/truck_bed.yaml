@@ -4,6 +4,7 @@ name: truck_bed
 description: >
   Slew the payload from 60 to 120 deg at radius 9.46 m and lower it into a truck bed (floor top
   at 0.8 m, walls up to 1.6 m): payload and cable clear the walls, nothing below the ground.
+profile: paper                 # the schema defaults, no profile laid under (kbplan/ocp/profiles.py)
 crane:
   preset: default
 task:

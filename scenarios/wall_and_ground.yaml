@@ -5,6 +5,7 @@ description: >
   Slew the payload from 60 to 120 deg at radius 9.46 m over a 4 m high wall that stands across
   the slewing path from 2 m to 12 m from the column: the inner boom must rise to clear it and
   the payload must be lifted over it.
+profile: paper                 # the schema defaults, no profile laid under (kbplan/ocp/profiles.py)
 crane:
   preset: default
 task:

@@ -43,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
 
 SCENARIO = {
-    "name": "mpc_test",
+    "name": "mpc_test", "profile": "paper",
     "crane": {"preset": "light"},  # the 1 t payload: a 1.5 s motion is within its forces
     "task": {"start": {"payload": [4.7321, 8.1962, 3.0]},
              "goal": {"payload": [3.5, 8.9, 3.2]},

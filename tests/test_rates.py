@@ -24,7 +24,7 @@ RATE = 4.0e4  # N/s: binds on the light crane's short move below (it needs 8.8e4
 
 def rate_data(horizon: float = 1.0, integrator: str = "euler", **task) -> dict:
     return {
-        "name": "rate_test",
+        "name": "rate_test", "profile": "paper",
         "crane": {"preset": "light"},
         "task": {"start": {"payload": [4.7321, 8.1962, 3.0]},
                  "goal": {"payload": [4.3, 8.4, 3.1]},

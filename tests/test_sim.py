@@ -29,7 +29,7 @@ runner = CliRunner()
 
 def short_problem(integrator: str = "euler", horizon: float = 0.5):
     data = {
-        "name": "sim_test",
+        "name": "sim_test", "profile": "paper",
         "task": {"start": {"payload": [4.7321, 8.1962, 3.0]},
                  "goal": {"payload": [4.0, 8.5, 3.2]},
                  "horizon": horizon, "dt": 0.1, "integrator": integrator},

@@ -29,7 +29,7 @@ CABLE = 2.0  # the default crane's cable length
 
 
 def holding_data(obstacles: dict, horizon: float = 0.5, **task) -> dict:
-    return {"name": "sim_clearance",
+    return {"name": "sim_clearance", "profile": "paper",
             "task": {"start": {"payload": START.tolist()}, "goal": {"payload": START.tolist()},
                      "horizon": horizon, "dt": 0.1, "integrator": "rk4", **task},
             "obstacles": obstacles}

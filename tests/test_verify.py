@@ -27,7 +27,7 @@ def scenario_data(verify: list[dict]) -> dict:
     # a sphere 1.2 m under the payload: cleared at the nominal cable (0.7 m), hit with a cable
     # 1.5 times as long (the payload hangs 1 m lower)
     below = [START[0], START[1], START[2] - 1.2]
-    return {"name": "verify_test",
+    return {"name": "verify_test", "profile": "paper",
             "task": {"start": {"payload": START}, "goal": {"payload": START},
                      "horizon": 0.5, "dt": 0.1, "integrator": "rk4"},
             "obstacles": {"spheres": [{"center": below, "radius": 0.5, "name": "below"}]},

@@ -41,6 +41,7 @@ from kbplan.crane.params import (
     preset_names,
 )
 from kbplan.errors import KbplanError, ScenarioError, UnreachableError
+from kbplan.ocp.profiles import DEFAULT_PROFILE, Uncertainty, apply_profile
 
 if TYPE_CHECKING:
     from kbplan.crane.model import CraneModel
@@ -395,6 +396,14 @@ class Scenario(_Strict):
     # starts with a letter or digit: the name becomes a folder (results/<name>/), never ".."
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,79}$")]
     description: str = ""
+    profile: Literal["executable", "paper"] = Field(
+        DEFAULT_PROFILE, description="the settings laid under this file's (kbplan/ocp/"
+        "profiles.py): executable (RK4, first-order hold, margins, verify cases for the "
+        "uncertainty; the default) or paper (the paper's Sec. 4 settings, the schema's "
+        "defaults); the file's own fields win")
+    uncertainty: Uncertainty | None = Field(
+        None, description="what the plan is verified against (payload mass and cable length "
+        "ranges, a control delay): writes the verify cases unless the file lists its own")
     crane: CraneRef = Field(default_factory=lambda: CraneRef(preset="default"))
     task: Task
     obstacles: Obstacles = Field(default_factory=Obstacles)
@@ -1088,7 +1097,11 @@ def scenario_from_data(data: Any, source: str, base_dir: Path | None = None) -> 
         # a resolved scenario (as stored in a result file) carries its crane inline
         inline = crane_raw["inline"]
         data = {**data, "crane": {"preset": "default"}}
-    problems: list[str] = []
+        # written out in full: nothing to lay under it (a file older than profiles: paper)
+        data.setdefault("profile", "paper")
+    data, problems = apply_profile(data)
+    if problems:
+        raise ScenarioError(source, problems)
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as err:
