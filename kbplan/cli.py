@@ -337,6 +337,13 @@ def _finish(result: Result, out: Path, plots: bool, fmt: str, reference: Path | 
             console.print(f"[yellow]{r.name}: {r.status}: {escape(r.message)}[/]")
         for text in _reported_collisions(result, r):
             console.print(f"{r.name}: {escape(text)}")
+    if problem is not None:  # in words a crane engineer acts on (kbplan/verdict.py)
+        from kbplan.verdict import verdict
+
+        for r in result.runs:
+            v = verdict(problem, r, sims.get(r.name, []))
+            for line in v.lines():
+                console.print(escape(line) if v.ok else f"[bold red]{escape(line)}[/]")
     if asked is not None:
         console.print(f"wrote {out} ({asked} exists and is kept; --force overwrites)")
     else:

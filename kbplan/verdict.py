@@ -1,0 +1,229 @@
+"""The verdict on a plan, in words a crane engineer acts on: which case failed, which
+constraint, by how much, and what to change (a longer horizon, a lighter payload, a goal inside
+the reach, the obstacle moved).
+
+It reads what the plan and its verify cases report - the run's status and the hard
+constraints each one violates (``Run.violations``, ``Simulation.violations``, worded by the
+constraint objects) - and turns each into a ``Finding``; ``advice`` then says what to change
+for the findings together. Nothing here changes the outcome: the exit code is 0 exactly when
+there is no finding.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Finding", "Verdict", "findings", "verdict"]
+
+#: what a control bound is called in the advice
+_FORCE_WORDS = {"slew_torque": "the slew torque", "extension_force": "the extension force",
+                "inner_cylinder_force": "the inner cylinder's force",
+                "outer_cylinder_force": "the outer cylinder's force"}
+_STROKE_WORDS = {"d4": "the boom extension d4", "d6": "the inner cylinder's stroke d6",
+                 "d8": "the outer cylinder's stroke d8"}
+
+_NUM = r"([-+]?\d*\.?\d+(?:[eE][-+]?\d+)?)"
+_STROKE = re.compile(rf"^(d4|d6|d8) leaves \[{_NUM}, {_NUM}\] m: range {_NUM} \.\. {_NUM}")
+_SWAY = re.compile(rf"^sway {_NUM} deg exceeds {_NUM} deg")
+_FORCE = re.compile(rf"^(\w+) leaves \[{_NUM}, {_NUM}\]$")
+_RATE = re.compile(rf"^(\w+) rate {_NUM} exceeds u_rate_max {_NUM}")
+_OBST = re.compile(rf"^obstacle (.+): (\w+) clearance {_NUM} m < d_safe {_NUM} m")
+_GROUND = re.compile(rf"^(\w+) (?:below the ground|too close to the ground): clearance "
+                     rf"{_NUM} m < d_safe {_NUM} m")
+_GOAL = re.compile(rf"^goal missed: terminal payload error {_NUM} m > .* {_NUM} m")
+_FINAL = re.compile(rf"^final sway {_NUM} deg > task.final_sway_deg {_NUM} deg")
+
+
+@dataclass
+class Finding:
+    """One thing that failed: in which case (``plan`` or a verify case's name), which kind of
+    constraint (stroke, sway, force, rate, clearance, ground, goal, final_sway, diverged,
+    solver), what exactly, and by how much (in words, with the unit)."""
+
+    case: str
+    kind: str
+    what: str
+    by: str = ""
+    raw: str = ""
+    excess: float = 0.0  # the amount past the bound, in the bound's unit (advice sizes on it)
+
+    def text(self) -> str:
+        where = "the plan" if self.case == "plan" else f"executed '{self.case}'"
+        return f"{where}: {self.what}" + (f", {self.by}" if self.by else "")
+
+
+def _mm(m: float) -> str:
+    return f"{1e3 * m:.1f} mm" if abs(m) < 1.0 else f"{m:.3f} m"
+
+
+def parse(case: str, v: str) -> Finding:
+    """A violation's words (as the constraint objects write them) as a Finding."""
+    if m := _STROKE.match(v):
+        name, lo, hi, a, b = m.group(1), *map(float, m.groups()[1:])
+        past = max(lo - a, b - hi)
+        end = "below" if lo - a >= b - hi else "above"
+        return Finding(case, "stroke", f"{_STROKE_WORDS[name]} leaves [{lo:g}, {hi:g}] m",
+                       f"{_mm(past)} {end} it (range {a:.4g} .. {b:.4g} m)", v, past)
+    if m := _SWAY.match(v):
+        s, lim = map(float, m.groups())
+        return Finding(case, "sway", f"the payload sways {s:.2f} deg, over its {lim:g} deg",
+                       f"{s - lim:.2f} deg too much", v, s - lim)
+    if m := _RATE.match(v):
+        name, r, lim = m.group(1), float(m.group(2)), float(m.group(3))
+        return Finding(case, "rate", f"{_FORCE_WORDS.get(name, name)} changes at {r:.3g} "
+                       f"per s, over its valve rate {lim:.3g}",
+                       f"{100 * (r / lim - 1):.0f} % too fast", v, r / lim - 1)
+    if m := _FORCE.match(v):
+        name, lo, hi = m.group(1), float(m.group(2)), float(m.group(3))
+        return Finding(case, "force", f"{_FORCE_WORDS.get(name, name)} leaves its bounds "
+                       f"[{lo:.3g}, {hi:.3g}]", "", v)
+    if m := _OBST.match(v):
+        name, part, c, d = m.group(1), m.group(2), float(m.group(3)), float(m.group(4))
+        return Finding(case, "clearance", f"the {part} passes {name} at {c:.3f} m, inside "
+                       f"d_safe {d:g} m", f"{_mm(d - c)} too close", v, d - c)
+    if m := _GROUND.match(v):
+        part, c, d = m.group(1), float(m.group(2)), float(m.group(3))
+        what = (f"the {part} goes {-c:.3f} m below the ground" if c < 0 else
+                f"the {part} comes {c:.3f} m from the ground, inside d_safe {d:g} m")
+        return Finding(case, "ground", what, f"{_mm(d - c)} too low", v, d - c)
+    if m := _GOAL.match(v):
+        e, tol = map(float, m.groups())
+        return Finding(case, "goal", f"the payload ends {_mm(e)} from the goal (allowed "
+                       f"{_mm(tol)})", f"{_mm(e - tol)} too far", v, e - tol)
+    if m := _FINAL.match(v):
+        s, lim = map(float, m.groups())
+        return Finding(case, "final_sway", f"the payload still sways {s:.2f} deg at the end "
+                       f"(allowed {lim:g} deg)", f"{s - lim:.2f} deg too much", v, s - lim)
+    if "not finite" in v:
+        return Finding(case, "diverged", "the motion diverged (its numbers blew up)", "", v)
+    return Finding(case, "other", v, "", v)
+
+
+def findings(run: Any, sims: list[Any]) -> list[Finding]:
+    """Every failure of a plan (its status and hard constraints) and of its executed verify
+    cases, in that order."""
+    out = []
+    if run.status != "converged":
+        why = {"max_iter": "the planner stopped at its iteration limit before converging",
+               "failed": "the planner failed to find a descent",
+               "interrupted": "the planner was interrupted"}.get(run.status, run.status)
+        out.append(Finding("plan", "solver", why, run.message, run.message))
+    out += [_sized(parse("plan", v), run.u) for v in run.violations]
+    for s in sims:
+        out += [_sized(parse(s.name, v), s.u) for v in s.violations]
+    return out
+
+
+def _sized(f: Finding, u: Any) -> Finding:
+    """A force finding with the amount past the bound, from the controls ``u`` (n, 4)."""
+    m = _FORCE.match(f.raw)
+    if f.kind != "force" or m is None or u is None:
+        return f
+    from kbplan.crane.symbolic import U_NAMES, U_UNITS
+
+    if m.group(1) not in U_NAMES:
+        return f
+    j = U_NAMES.index(m.group(1))
+    lo, hi = float(m.group(2)), float(m.group(3))
+    z = np.asarray(u, dtype=float)[:, j]
+    z = z[np.isfinite(z)]
+    if not len(z):
+        return f
+    past = max(lo - z.min(), z.max() - hi)
+    f.excess = past / max(abs(lo), abs(hi))
+    unit = U_UNITS[j]
+    f.by = f"{past / 1e3:.3g} k{unit} past it ({100 * f.excess:.1f} % of the bound)"
+    return f
+
+
+@dataclass
+class Verdict:
+    ok: bool
+    findings: list[Finding] = field(default_factory=list)
+    advice: list[str] = field(default_factory=list)
+
+    def lines(self) -> list[str]:
+        if self.ok:
+            return ["verdict: executable - the plan and every verify case keep every "
+                    "constraint"]
+        cases = sorted({f.case for f in self.findings}, key=lambda c: (c != "plan", c))
+        out = [f"verdict: NOT executable - {len(self.findings)} failure(s) in "
+               + ", ".join("the plan" if c == "plan" else f"'{c}'" for c in cases)]
+        out += [f"  - {f.text()}" for f in self.findings]
+        out += ["what to change:"] + [f"  - {a}" for a in self.advice]
+        return out
+
+
+def _next_horizon(h: float, factor: float) -> float:
+    """A horizon ``factor`` times longer, on a 0.5 s grid."""
+    return math.ceil(h * factor / 0.5) * 0.5
+
+
+def advice(problem: Any, fs: list[Finding]) -> list[str]:
+    """What to change for these findings, most useful first (each said once)."""
+    sc = problem.scenario
+    h = sc.task.horizon
+    # far off the goal: the motion is much too fast for the crane, else a little
+    far = any(f.kind == "goal" and f.excess > 0.5 for f in fs)
+    longer = (f"a longer task.horizon: {h:g} s -> {_next_horizon(h, 2.0 if far else 1.3):g} s "
+              "(or task.horizon: auto)")
+    mass = float(sc.crane_params.payload.mass)
+    lighter = f"a lighter payload: {mass / 1e3:g} t -> {0.85 * mass / 1e3:.2g} t"
+    kinds = {f.kind for f in fs}
+    mass_cases = {f.case for f in fs if re.search(r"mass1\.[0-9]", f.case)}
+    out: list[str] = []
+
+    def say(text: str) -> None:
+        if text not in out:
+            out.append(text)
+
+    edge = _goal_at_edge(problem)
+    for f in fs:
+        if f.kind == "stroke" and edge:
+            say(f"a goal inside the reach: at the goal {edge}; bring it nearer the column or "
+                "higher/lower into mid-stroke")
+        if f.kind in ("clearance", "ground"):
+            if f.kind == "clearance":
+                name = f.what.split(" passes ", 1)[1].split(" at ", 1)[0]
+                say(f"move {name} at least {_mm(f.excess + 0.05)} away from the path (or the "
+                    "start/goal away from it), or plan with a larger margins.clearance_m")
+            else:
+                say("raise the start/goal or the path's low point: the payload is lowered "
+                    "too near the ground")
+    if kinds & {"goal", "final_sway", "sway", "rate", "solver", "diverged", "stroke", "force"}:
+        say(longer)
+    if mass_cases or kinds & {"force"}:
+        if mass_cases:
+            who = ", ".join(f"'{c}'" for c in sorted(mass_cases))
+            say(f"{lighter} (the heavier payload of {who} is not held: the feedback runs out "
+                "of force or sways past its bound)")
+        else:
+            say(f"{lighter} (the plan needs more force than the cylinders give)")
+    if not out:
+        say(longer)
+    return out
+
+
+def _goal_at_edge(problem: Any) -> str:
+    """Which stroke the goal's rest pose holds within 5 % of its range from a bound ('' if
+    none): a goal at the edge of the crane's reach."""
+    b = problem.scenario.bounds
+    names = {"d4": 3, "d6": 5, "d8": 7}
+    out = []
+    for n, i in names.items():
+        lo, hi = getattr(b, n)
+        z = float(problem.xg[i])
+        if min(z - lo, hi - z) < 0.05 * (hi - lo):
+            out.append(f"{_STROKE_WORDS[n]} is {z:.3f} m of [{lo:g}, {hi:g}] m")
+    return "; ".join(out)
+
+
+def verdict(problem: Any, run: Any, sims: list[Any]) -> Verdict:
+    """The verdict on ``run`` of ``problem`` and its executed verify cases ``sims``."""
+    fs = findings(run, sims)
+    return Verdict(ok=not fs, findings=fs, advice=advice(problem, fs) if fs else [])

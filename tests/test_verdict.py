@@ -1,0 +1,100 @@
+"""The verdict: what failed, by how much, and what to change (kbplan/verdict.py, issue 22)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from kbplan.cli import app
+from kbplan.verdict import findings, parse, verdict
+
+
+@pytest.mark.parametrize("text, kind, words, excess", [
+    ("d6 leaves [0.0, 2.0] m: range 1.02 .. 2.179", "stroke",
+     ["inner cylinder's stroke d6", "179.0 mm above"], 0.179),
+    ("d4 leaves [0.0, 5.0] m: range -0.0858 .. 4.507", "stroke", ["85.8 mm below"], 0.0858),
+    ("sway 10.0771 deg exceeds 10.0 deg", "sway", ["10.08 deg", "0.08 deg too much"], 0.0771),
+    ("outer_cylinder_force rate 2.4e+06 exceeds u_rate_max 2e+06", "rate",
+     ["outer cylinder's force", "20 % too fast"], 0.2),
+    ("obstacle box 1: payload clearance 0.0400 m < d_safe 0.1 m", "clearance",
+     ["payload passes box 1 at 0.040 m", "60.0 mm too close"], 0.06),
+    ("cable below the ground: clearance -0.0500 m < d_safe 0.1 m (obstacle ground)", "ground",
+     ["cable goes 0.050 m below the ground", "150.0 mm too low"], 0.15),
+    ("goal missed: terminal payload error 0.0612 m > task.goal_tolerance 0.02 m", "goal",
+     ["61.2 mm from the goal", "41.2 mm too far"], 0.0412),
+    ("final sway 1.5000 deg > task.final_sway_deg 1.0 deg", "final_sway", ["1.50 deg"], 0.5),
+    ("the trajectory is not finite", "diverged", ["diverged"], 0.0),
+])
+def test_each_violation_is_worded(text: str, kind: str, words: list[str],
+                                  excess: float) -> None:
+    f = parse("mass1.1", text)
+    assert f.kind == kind and f.excess == pytest.approx(excess, abs=1e-9)
+    assert f.text().startswith("executed 'mass1.1': ")
+    assert all(w in f.text() for w in words), f.text()
+
+
+def _problem(horizon: float = 5.0, mass: float = 6000.0) -> SimpleNamespace:
+    bounds = SimpleNamespace(d4=(0.0, 5.0), d6=(0.0, 2.0), d8=(0.0, 1.6))
+    sc = SimpleNamespace(task=SimpleNamespace(horizon=horizon), bounds=bounds,
+                         crane_params=SimpleNamespace(payload=SimpleNamespace(mass=mass)))
+    xg = np.zeros(20)
+    xg[[3, 5, 7]] = (2.5, 1.0, 0.8)  # mid-stroke: inside the reach
+    return SimpleNamespace(scenario=sc, xg=xg)
+
+
+def _run(status: str = "converged", violations=(), u=None) -> SimpleNamespace:
+    return SimpleNamespace(status=status, message="stopped", violations=list(violations),
+                           u=u)
+
+
+def test_clean_plan_is_executable() -> None:
+    v = verdict(_problem(), _run(), [SimpleNamespace(name="nominal", violations=[], u=None)])
+    assert v.ok and not v.findings and "executable" in v.lines()[0]
+
+
+def test_mass_case_asks_for_a_lighter_payload_and_time() -> None:
+    sims = [SimpleNamespace(name="nominal", violations=[], u=None),
+            SimpleNamespace(name="mass1.1", violations=[
+                "sway 10.5 deg exceeds 10.0 deg"], u=None)]
+    v = verdict(_problem(), _run(), sims)
+    text = "\n".join(v.lines())
+    assert not v.ok and "'mass1.1'" in text and "0.50 deg too much" in text
+    assert "task.horizon: 5 s -> 6.5 s" in text and "6 t -> 5.1 t" in text
+
+
+def test_force_is_sized_from_the_controls() -> None:
+    u = np.zeros((10, 4))
+    u[4, 3] = 1.05e6
+    (f,) = findings(_run(violations=["outer_cylinder_force leaves [-1e+06, 1e+06]"], u=u), [])
+    assert f.excess == pytest.approx(0.05) and "50 kN past it (5.0 % of the bound)" in f.by
+
+
+def test_stroke_at_a_goal_on_the_edge_asks_for_a_goal_inside_the_reach() -> None:
+    p = _problem()
+    p.xg[3] = 4.98  # the extension nearly out
+    v = verdict(p, _run(violations=["d4 leaves [0.0, 5.0] m: range 0.5 .. 5.01"]), [])
+    assert any(a.startswith("a goal inside the reach") and "4.980 m" in a for a in v.advice)
+
+
+def test_obstacle_too_close_asks_to_move_it() -> None:
+    v = verdict(_problem(), _run(violations=[
+        "obstacle crate: payload clearance 0.0400 m < d_safe 0.1 m"]), [])
+    assert any(a.startswith("move crate at least 110.0 mm away") for a in v.advice)
+
+
+def test_not_converged_is_a_finding() -> None:
+    v = verdict(_problem(), _run(status="max_iter"), [])
+    assert not v.ok and v.findings[0].kind == "solver" and "iteration limit" in v.lines()[1]
+
+
+def test_too_short_a_horizon_exits_3_with_the_advice(tmp_path) -> None:
+    res = CliRunner().invoke(app, ["solve", "paper_no_obstacles", "--set", "task.horizon=1.5",
+                                   "--no-plots", "-q", "--out", str(tmp_path / "r.h5")])
+    assert res.exit_code == 3, res.output
+    out = " ".join(res.output.split())  # the console wraps long lines
+    assert "verdict: NOT executable" in out
+    assert "the payload ends" in out and "from the goal" in out
+    assert "a longer task.horizon: 1.5 s ->" in out
