@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: all install demo test test-all regress regress-update bench compare lint mutation clean
+.PHONY: all install demo test test-all regress regress-update bench compare workspace lint mutation clean
 
 all: test
 
@@ -50,6 +50,14 @@ bench: $(STAMP)
 compare: $(STAMP)
 	$(BIN)/kbplan compare ddp ddp:fixed ipopt ipopt:dae_index1 ipopt:baumgarte --force \
 		--scenario scenarios/paper_ipopt_comparison.yaml
+
+## tasks across the workspace, as a user writes them, planned and verified on the Dask sweep
+## (long; not in test): SEED, COUNT, WORKERS choose (python -m kbplan.workspace --help)
+SEED    ?= 2026
+COUNT   ?= 60
+WORKERS ?= 2
+workspace: $(STAMP)
+	$(BIN)/python -m kbplan.workspace --seed $(SEED) --count $(COUNT) --workers $(WORKERS)
 
 ## mutation testing: single-line bugs, each in a scratch copy, against pytest (long; not in test)
 mutation: $(STAMP)
