@@ -185,9 +185,23 @@ def _reasons(h5: Path) -> list[str]:
             for v in g.attrs.get("violations", []):
                 out.append(f"plan: {parse('plan', _text(v)).kind}")
             for name, s in g.get("simulations", {}).items():
-                kinds = {parse(name, _text(v)).kind for v in s.attrs.get("violations", [])}
-                out += [f"{name}: {k}" for k in sorted(kinds)]
+                fs = [parse(name, _text(v)) for v in s.attrs.get("violations", [])]
+                if fs:
+                    out.append(f"{name}: {_primary(fs)}")
     return out
+
+
+#: the first of these a failed case shows is its reason (a diverging motion shows them all)
+_ORDER = ("diverged", "stroke", "force", "rate", "sway", "clearance", "ground", "goal",
+          "final_sway", "other")
+
+
+def _primary(fs: list) -> str:
+    """One failed case's reason: diverged (not finite, or swaying past 60 deg), else the
+    first constraint of ``_ORDER`` it broke."""
+    if any(f.kind == "diverged" or (f.kind == "sway" and f.excess > 50.0) for f in fs):
+        return "diverged"
+    return min((f.kind for f in fs), key=lambda k: _ORDER.index(k) if k in _ORDER else 99)
 
 
 def _text(v: Any) -> str:

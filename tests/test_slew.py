@@ -91,3 +91,14 @@ def test_goal_slew_rules() -> None:
     for way in ("shortest", "positive", "negative"):
         a = goal_slew(s, b, way)
         assert np.isclose(math.cos(a), math.cos(b)) and np.isclose(math.sin(a), math.sin(b))
+
+
+@pytest.mark.slow
+def test_issue_task_is_planned_the_short_way() -> None:
+    from kbplan.ocp.problem import build_problem
+    from kbplan.solvers import run_backend
+
+    run = run_backend(build_problem(scenario_from_data(_data(), "<test>")), "ddp")
+    th = np.degrees(run.x[:, 0])
+    assert run.ok, run.violations
+    assert 70.0 < th[-1] - th[0] < 78.0 and th.max() - th.min() < 80.0
