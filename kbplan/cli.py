@@ -413,6 +413,9 @@ def solve(
     set_: SetOpt = None,
     reference: RefOpt = None,
     quiet: QuietOpt = False,
+    horizon_search: Annotated[bool, typer.Option(
+        "--horizon-search/--no-horizon-search", help="When the plan or a verify case fails: "
+        "search the shortest horizon that verifies and report it.")] = True,
 ) -> None:
     """Plan one scenario with one backend; write the result file and figures."""
     from kbplan.io.result import make_result
@@ -437,6 +440,9 @@ def solve(
         if not quiet:
             console.print(f"[bold]{sc.name}[/]: {backend}, N = {sc.task.N}, dt = {sc.task.dt} s, "
                           f"{_n_obstacles(sc)} obstacle(s)")
+        if sc._horizon_auto:  # task.horizon: auto: plan at the shortest that verifies
+            h = _horizon_search(sc, backend, quiet)
+            sc = load_scenario(_scenario_path(scenario), [*(set_ or []), f"task.horizon={h!r}"])
         problem = build_problem(sc)
         prog = _Progress(quiet)
         run = run_backend(problem, backend, prog)
@@ -445,7 +451,26 @@ def solve(
         err_console.print("interrupted before the solver started; nothing written")
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
     code = _finish(make_result(problem, [run]), out, plots, fmt, reference, asked, problem)
+    if code == EXIT_UNSOLVED and horizon_search and not sc._horizon_auto:
+        try:  # a fixed horizon that fails: is a longer one executable?
+            _horizon_search(sc, backend, quiet, failed=sc.task.horizon)
+        except KeyboardInterrupt:
+            raise typer.Exit(code=EXIT_INTERRUPTED) from None
     raise typer.Exit(code=code)
+
+
+def _horizon_search(sc, backend: str, quiet: bool, failed: float | None = None) -> float:  # noqa: ANN001
+    """Search the shortest horizon that verifies (kbplan/horizon.py), print it; the horizon
+    to plan at (the shortest found, else the longest tried)."""
+    from kbplan.horizon import search_horizon
+
+    what = "auto" if failed is None else f"{failed:g} s is not executable"
+    console.print(f"task.horizon: {what}; searching the shortest horizon whose plan verifies")
+    found = search_horizon(sc, backend, failed=failed, max_trials=12 if failed is None else 8,
+                           log=(lambda t: None) if quiet else console.print)
+    for line in found.lines():
+        console.print(line)
+    return found.best if found.best is not None else found.trials[-1].horizon_s
 
 
 @app.command()

@@ -98,3 +98,6 @@ def test_too_short_a_horizon_exits_3_with_the_advice(tmp_path) -> None:
     assert "verdict: NOT executable" in out
     assert "the payload ends" in out and "from the goal" in out
     assert "a longer task.horizon: 1.5 s ->" in out
+    # and the horizon that is executable, searched above the failing one
+    assert "task.horizon: 1.5 s is not executable" in out
+    assert "shortest horizon that verifies:" in out and "tried: 2.1 s fails" in out

@@ -139,3 +139,17 @@ def apply_profile(data: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
     out["uncertainty"] = u.model_dump(mode="json")
     return out, []
 
+
+
+#: the first horizon ``task.horizon: auto`` tries, s
+AUTO_START = 5.0
+
+
+def take_auto_horizon(data: dict[str, Any]) -> tuple[dict[str, Any], bool]:
+    """``task.horizon: auto`` replaced by ``AUTO_START`` (the search's first trial), and
+    whether it was asked for (``kbplan solve`` then searches, kbplan/horizon.py)."""
+    task = data.get("task")
+    h = task.get("horizon") if isinstance(task, dict) else None
+    if isinstance(h, str) and h.strip().lower() == "auto":
+        return {**data, "task": {**task, "horizon": AUTO_START}}, True
+    return data, False

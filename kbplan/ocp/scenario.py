@@ -41,7 +41,7 @@ from kbplan.crane.params import (
     preset_names,
 )
 from kbplan.errors import KbplanError, ScenarioError, UnreachableError
-from kbplan.ocp.profiles import DEFAULT_PROFILE, Uncertainty, apply_profile
+from kbplan.ocp.profiles import DEFAULT_PROFILE, Uncertainty, apply_profile, take_auto_horizon
 
 if TYPE_CHECKING:
     from kbplan.crane.model import CraneModel
@@ -123,7 +123,8 @@ class Task(_Strict):
         "(at most 180 deg either way), positive (counter-clockwise seen from above, theta1 "
         "increasing), negative, or the goal's slew angle theta1 in degrees (within 1 deg of "
         "the goal's bearing plus a multiple of 360), all within the crane's limits.slew_range_deg")
-    horizon: Pos = Field(5.0, description="s")
+    horizon: Pos = Field(5.0, description="s; auto: kbplan solve plans the shortest horizon "
+                         "(to dt) whose plan verifies")
     dt: Pos = Field(0.1, description="s")
     integrator: Literal["euler", "rk4"] = "euler"
     substeps: Count(ge=1, le=20) = Field(
@@ -420,6 +421,7 @@ class Scenario(_Strict):
     # filled by load_scenario: the resolved crane and where the file came from
     _crane: CraneParams | None = None
     _source: str = "<scenario>"
+    _horizon_auto: bool = False  # task.horizon: auto (kbplan solve searches it)
 
     @property
     def crane_params(self) -> CraneParams:
@@ -1102,6 +1104,7 @@ def scenario_from_data(data: Any, source: str, base_dir: Path | None = None) -> 
     data, problems = apply_profile(data)
     if problems:
         raise ScenarioError(source, problems)
+    data, auto_horizon = take_auto_horizon(data)
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as err:
@@ -1116,6 +1119,7 @@ def scenario_from_data(data: Any, source: str, base_dir: Path | None = None) -> 
         crane = _resolve_crane(sc.crane, base_dir or Path("."), problems)
     sc._crane = crane
     sc._source = source
+    sc._horizon_auto = auto_horizon
     _check_semantics(sc, problems)
     if crane is not None and not problems:
         _check_poses(sc, problems)
