@@ -113,10 +113,30 @@ def findings(run: Any, sims: list[Any]) -> list[Finding]:
                "failed": "the planner failed to find a descent",
                "interrupted": "the planner was interrupted"}.get(run.status, run.status)
         out.append(Finding("plan", "solver", why, run.message, run.message))
-    out += [_sized(parse("plan", v), run.u) for v in run.violations]
+    out += _collapsed([_sized(parse("plan", v), run.u) for v in run.violations])
     for s in sims:
-        out += [_sized(parse(s.name, v), s.u) for v in s.violations]
+        out += _collapsed([_sized(parse(s.name, v), s.u) for v in s.violations])
     return out
+
+
+#: sway past its bound by more than this, deg: the motion diverged (no tracking error sways so)
+DIVERGED_SWAY_DEG = 50.0
+
+
+def _collapsed(fs: list[Finding]) -> list[Finding]:
+    """One case's findings; a diverged motion (not finite, or swaying far past its bound),
+    which crosses every bound at once, as one finding saying how far it went."""
+    if not any(f.kind == "diverged" or (f.kind == "sway" and f.excess > DIVERGED_SWAY_DEG)
+               for f in fs):
+        return fs
+    sway = max((f.excess for f in fs if f.kind in ("sway", "final_sway")), default=0.0)
+    goal = next((f for f in fs if f.kind == "goal"), None)
+    parts = [f"sway {sway:.0f} deg past its bound"] if sway else []
+    if goal is not None:
+        parts.append(goal.what.split(" (allowed")[0].replace("the payload ends", "ending"))
+    return [Finding(fs[0].case, "diverged", "the executed motion diverged under its "
+                    "tracking law" + (f" ({', '.join(parts)})" if parts else ""),
+                    f"{len(fs)} constraints broken", "; ".join(f.raw for f in fs), sway)]
 
 
 def _sized(f: Finding, u: Any) -> Finding:
@@ -195,7 +215,11 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
             else:
                 say("raise the start/goal or the path's low point: the payload is lowered "
                     "too near the ground")
-    if kinds & {"goal", "final_sway", "sway", "rate", "solver", "diverged", "stroke", "force"}:
+    diverged = sorted({f.case for f in fs if f.kind == "diverged"})
+    if diverged:
+        say(f"{', '.join(repr(c) for c in diverged)} diverged: the plan is too aggressive for "
+            "its tracking law there; " + longer.replace("a longer", "give it a longer"))
+    if kinds & {"goal", "final_sway", "sway", "rate", "solver", "stroke", "force"}:
         say(longer)
     if mass_cases or kinds & {"force"}:
         if mass_cases:

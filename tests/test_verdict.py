@@ -101,3 +101,17 @@ def test_too_short_a_horizon_exits_3_with_the_advice(tmp_path) -> None:
     # and the horizon that is executable, searched above the failing one
     assert "task.horizon: 1.5 s is not executable" in out
     assert "shortest horizon that verifies:" in out and "tried: 2.1 s fails" in out
+
+
+def test_a_diverged_case_is_one_finding() -> None:
+    sims = [SimpleNamespace(name="mass0.9", u=None, violations=[
+        "d4 leaves [0.0, 5.0] m: range 0.05531 .. 107.5",
+        "sway 637.7883 deg exceeds 10.0 deg",
+        "payload below the ground: clearance -112.9058 m < d_safe 0.1 m (obstacle ground)",
+        "goal missed: terminal payload error 117.7330 m > task.goal_tolerance 0.02 m",
+        "final sway 332.7099 deg > task.final_sway_deg 1.0 deg"])]
+    v = verdict(_problem(), _run(), sims)
+    assert [f.kind for f in v.findings] == ["diverged"]
+    assert "628 deg past its bound" in v.findings[0].what and "117.733 m" in v.findings[0].what
+    assert v.advice[0].startswith("'mass0.9' diverged") and "longer task.horizon" in v.advice[0]
+    assert not any("move" in a or "inside the reach" in a for a in v.advice)
