@@ -100,3 +100,17 @@ def test_bad_profile_or_uncertainty_is_named(data: dict, words: list[str]) -> No
     with pytest.raises(ScenarioError) as e:
         scenario_from_data({"name": "b", "task": TASK, **data}, "<b>")
     assert all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_a_problem_with_a_profile_field_says_where_it_came_from() -> None:
+    with pytest.raises(ScenarioError) as e:
+        scenario_from_data({"name": "z", "task": {**TASK, "hold": "zoh"}}, "<z>")
+    text = str(e.value)
+    assert "task.coordinates: reduced needs task.hold: foh" in text
+    assert "[task.coordinates comes from the executable profile: set it in the file, or " \
+        "write profile: paper]" in text
+    with pytest.raises(ScenarioError) as e:  # given in the file: no note
+        scenario_from_data({"name": "z", "task": {**TASK, "hold": "zoh",
+                                                  "coordinates": "reduced"}}, "<z>")
+    assert "task.coordinates: reduced needs" in str(e.value)
+    assert "[task.coordinates comes from" not in str(e.value)

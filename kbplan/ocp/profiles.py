@@ -153,3 +153,19 @@ def take_auto_horizon(data: dict[str, Any]) -> tuple[dict[str, Any], bool]:
     if isinstance(h, str) and h.strip().lower() == "auto":
         return {**data, "task": {**task, "horizon": AUTO_START}}, True
     return data, False
+
+
+def profile_note(problem: str, given: dict[str, Any], profile: str) -> str:
+    """A problem about a field the profile set and the file did not, saying so (the user
+    never wrote it)."""
+    path = problem.split(":", 1)[0].split(" ", 1)[0]
+    head = path.split("[", 1)[0].split(".")
+    node: Any = PROFILES.get(profile, {})
+    mine: Any = given
+    for part in head:
+        node = node.get(part) if isinstance(node, dict) else None
+        mine = mine.get(part) if isinstance(mine, dict) else None
+    if node is None or mine is not None:
+        return problem
+    return (f"{problem} [{path} comes from the {profile} profile: set it in the file, or "
+            "write profile: paper]")

@@ -41,7 +41,13 @@ from kbplan.crane.params import (
     preset_names,
 )
 from kbplan.errors import KbplanError, ScenarioError, UnreachableError
-from kbplan.ocp.profiles import DEFAULT_PROFILE, Uncertainty, apply_profile, take_auto_horizon
+from kbplan.ocp.profiles import (
+    DEFAULT_PROFILE,
+    Uncertainty,
+    apply_profile,
+    profile_note,
+    take_auto_horizon,
+)
 
 if TYPE_CHECKING:
     from kbplan.crane.model import CraneModel
@@ -1101,6 +1107,7 @@ def scenario_from_data(data: Any, source: str, base_dir: Path | None = None) -> 
         data = {**data, "crane": {"preset": "default"}}
         # written out in full: nothing to lay under it (a file older than profiles: paper)
         data.setdefault("profile", "paper")
+    given = data
     data, problems = apply_profile(data)
     if problems:
         raise ScenarioError(source, problems)
@@ -1124,7 +1131,7 @@ def scenario_from_data(data: Any, source: str, base_dir: Path | None = None) -> 
     if crane is not None and not problems:
         _check_poses(sc, problems)
     if problems:
-        raise ScenarioError(source, problems)
+        raise ScenarioError(source, [profile_note(p, given, sc.profile) for p in problems])
     return sc
 
 
