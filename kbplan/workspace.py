@@ -302,6 +302,12 @@ def run_workspace(seed: int, count: int, workers: int | None, out: Path,
                                    sort_keys=False))
     sweep = Sweep(f"workspace_{seed}", spec, paths[0], [backend],
                   ["slew_deg", "mass_t", "obstacles"], cases)
+    import kbplan.sweep.runner as runner
+    from kbplan import codegen
+
+    if codegen.compiler() is None:  # KBPLAN_NO_COMPILE: a warm-up would compile nothing
+        runner._warm_many, runner._warm_on_workers = (lambda reps: 0), (lambda c, reps: None)
+        log("no compiler (KBPLAN_NO_COMPILE): CasADi's virtual machine, no warm-up")
     rep = run_sweep(sweep, out, workers=workers, log=log,
                     progress=lambda row, c: log(
                         f"[{c.done}/{c.total}] case {row['case']}: {row.get('exit_class')} "

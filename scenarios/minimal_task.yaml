@@ -1,6 +1,7 @@
 # The smallest scenario: the crane and its payload, where from, where to, how long, what to
 # avoid. Every other setting is the default profile's, executable (kbplan/ocp/profiles.py).
 name: minimal_task
+description: The starting point - the task alone; every other setting from the default profile.
 crane: {preset: default, overrides: {payload: {mass: 4000.0}}}
 task:
   start: {payload: [4.7321, 8.1962, 3.0]}

@@ -50,7 +50,7 @@ def test_minimal_task_is_short_and_takes_the_default() -> None:
     p = shipped_scenario("minimal_task")
     assert p is not None and len(p.read_text().splitlines()) <= 15
     raw = yaml.safe_load(p.read_text())
-    assert set(raw) <= {"name", "crane", "task", "obstacles"}
+    assert set(raw) <= {"name", "description", "crane", "task", "obstacles"}
     assert set(raw["task"]) <= {"start", "goal", "horizon"}
     sc = load_scenario(p)
     assert sc.profile == "executable" and sc.task.hold == "foh"
