@@ -18,7 +18,7 @@ import statistics
 import sys
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -217,6 +217,7 @@ class Summary:
     times: list[float]  # solve + verify, s, per planned case
     reasons: Counter
     cases_failing: Counter  # verify case name -> tasks where it failed
+    cpu: list[float] = field(default_factory=list)  # the whole case's CPU time, s
 
     def lines(self) -> list[str]:
         med = statistics.median(self.times) if self.times else float("nan")
@@ -227,6 +228,9 @@ class Summary:
                f"every verify case kept (exit 0)    {self.kept} of {self.total} ({pct:.0f} %)",
                f"invalid or error                   {self.invalid}",
                f"solve + verify [s], median / max   {med:.2f} / {mx:.2f}"]
+        if self.cpu:
+            out.append(f"CPU per case [s], median / max     {statistics.median(self.cpu):.2f} / "
+                       f"{max(self.cpu):.2f}")
         if self.cases_failing:
             out.append("verify cases failed (tasks): " + ", ".join(
                 f"{k} {v}" for k, v in self.cases_failing.most_common()))
@@ -240,6 +244,7 @@ def summarize(rows: list[dict[str, Any]], out: Path) -> Summary:
     """The benchmark's figures from the sweep's rows (and its case files, for the reasons)."""
     planned = kept = invalid = 0
     times: list[float] = []
+    cpu: list[float] = []
     reasons: Counter = Counter()
     failing: Counter = Counter()
     for r in rows:
@@ -254,12 +259,14 @@ def summarize(rows: list[dict[str, Any]], out: Path) -> Summary:
         t = _float(r.get("backend_time_s")) + _float(r.get("execute_time_s"))
         if math.isfinite(t):
             times.append(t)
+        if math.isfinite(_float(r.get("case_cpu_s"))):
+            cpu.append(_float(r.get("case_cpu_s")))
         for k, v in r.items():
             if k.startswith("exec_") and k.endswith("_feasible") and not _true(v):
                 failing[k[5:-9]] += 1
         if cls != "solved" and r.get("file"):
             reasons.update(set(_reasons(out / str(r["file"]))))
-    return Summary(len(rows), planned, kept, invalid, times, reasons, failing)
+    return Summary(len(rows), planned, kept, invalid, times, reasons, failing, cpu)
 
 
 def _true(v: Any) -> bool:

@@ -61,7 +61,8 @@ def test_both_ways_and_every_shape() -> None:
 
 def test_summary_counts_and_reasons(tmp_path) -> None:
     rows = [{"exit_class": "solved", "status": "converged", "feasible": "True",
-             "backend_time_s": "0.5", "execute_time_s": "1.0", "exec_mass1.1_feasible": "True"},
+             "backend_time_s": "0.5", "execute_time_s": "1.0", "exec_mass1.1_feasible": "True",
+             "case_cpu_s": "2.0"},
             {"exit_class": "unsolved", "status": "converged", "feasible": "True",
              "backend_time_s": "1.0", "execute_time_s": "2.0",
              "exec_mass1.1_feasible": "False"},
@@ -70,4 +71,4 @@ def test_summary_counts_and_reasons(tmp_path) -> None:
     assert (s.total, s.planned, s.kept, s.invalid) == (3, 2, 1, 1)
     assert s.times == [1.5, 3.0] and s.cases_failing == Counter({"mass1.1": 1})
     text = "\n".join(s.lines())
-    assert "1 of 3 (33 %)" in text and "2.25 / 3.00" in text
+    assert "1 of 3 (33 %)" in text and "2.25 / 3.00" in text and s.cpu == [2.0]
