@@ -214,6 +214,12 @@ def _n_obstacles(sc) -> int:
             + (o.ground is not None))
 
 
+def _slew_cell(run) -> str:  # noqa: ANN001  (a Run)
+    """The planned slew, signed (theta1 at the end minus at the start), and where it goes."""
+    a, b = (float(np.degrees(run.x[i, 0])) for i in (0, -1))
+    return f"{b - a:+.1f} ({a:.1f} -> {b:.1f})"
+
+
 def summary_table(result: Result) -> Table:
     names = result.obstacle_names
     t = Table(title=f"kbplan: {result.scenario_name}", show_lines=False)
@@ -226,6 +232,7 @@ def summary_table(result: Result) -> Table:
         ("setup time [s]", [f"{r.setup_time_s:.3f}" for r in result.runs]),
         ("solve time [s]", [f"{r.solve_time_s:.3f}" for r in result.runs]),
         ("cost (10), no barrier", [f"{r.cost:.6g}" for r in result.runs]),
+        ("planned slew [deg]", [_slew_cell(r) for r in result.runs]),
     ]
     for i, n in enumerate(names):
         rows.append((f"min payload clearance {n} [m]",
@@ -356,6 +363,13 @@ def _finish(result: Result, out: Path, plots: bool, fmt: str, reference: Path | 
             console.print(f"[yellow]{r.name}: {r.status}: {escape(r.message)}[/]")
         for text in _reported_collisions(result, r):
             console.print(f"{r.name}: {escape(text)}")
+    if problem is not None:  # in words a crane engineer acts on (kbplan/verdict.py)
+        from kbplan.verdict import verdict
+
+        for r in result.runs:
+            v = verdict(problem, r, sims.get(r.name, []))
+            for line in v.lines():
+                console.print(escape(line) if v.ok else f"[bold red]{escape(line)}[/]")
     if asked is not None:
         console.print(f"wrote {out} ({asked} exists and is kept; --force overwrites)")
     else:
@@ -480,6 +494,9 @@ def solve(
     set_: SetOpt = None,
     reference: RefOpt = None,
     quiet: QuietOpt = False,
+    horizon_search: Annotated[bool, typer.Option(
+        "--horizon-search/--no-horizon-search", help="When the plan or a verify case fails: "
+        "search the shortest horizon that verifies and report it.")] = True,
 ) -> None:
     """Plan one scenario with one backend; write the result file and figures."""
     from kbplan.io.result import make_result
@@ -507,6 +524,10 @@ def solve(
             if not quiet:
                 console.print(f"[bold]{sc.name}[/]: {backend}, N = {sc.task.N}, "
                               f"dt = {sc.task.dt} s, {_n_obstacles(sc)} obstacle(s)")
+            if sc._horizon_auto:  # task.horizon: auto: plan at the shortest that verifies
+                h = _horizon_search(sc, backend, quiet)
+                sc = load_scenario(_scenario_path(scenario),
+                                   [*(set_ or []), f"task.horizon={h!r}"])
             problem = build_problem(sc)
             prog = _Progress(quiet)
             planned = plan_run(problem, backend, prog)
@@ -520,7 +541,26 @@ def solve(
             raise typer.Exit(code=EXIT_INTERRUPTED) from None
         code = _finish(make_result(problem, [run]), out, plots, fmt, reference, asked, problem,
                        executed)
+        if code == EXIT_UNSOLVED and horizon_search and not sc._horizon_auto:
+            try:  # a fixed horizon that fails: is a longer one executable?
+                _horizon_search(sc, backend, quiet, failed=sc.task.horizon)
+            except KeyboardInterrupt:
+                raise typer.Exit(code=EXIT_INTERRUPTED) from None
     raise typer.Exit(code=code)
+
+
+def _horizon_search(sc, backend: str, quiet: bool, failed: float | None = None) -> float:  # noqa: ANN001
+    """Search the shortest horizon that verifies (kbplan/horizon.py), print it; the horizon
+    to plan at (the shortest found, else the longest tried)."""
+    from kbplan.horizon import search_horizon
+
+    what = "auto" if failed is None else f"{failed:g} s is not executable"
+    console.print(f"task.horizon: {what}; searching the shortest horizon whose plan verifies")
+    found = search_horizon(sc, backend, failed=failed, max_trials=12 if failed is None else 8,
+                           log=(lambda t: None) if quiet else console.print)
+    for line in found.lines():
+        console.print(line)
+    return found.best if found.best is not None else found.trials[-1].horizon_s
 
 
 @app.command()
