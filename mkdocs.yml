@@ -56,6 +56,7 @@ nav:
       - Robust plans: robust.md
       - Replanning in the loop: mpc.md
       - Batch sweeps: sweeps.md
+      - Across the workspace: workspace.md
       - Sharing a plan: report.md
       - Command line conventions: cli.md
   - Background:

@@ -6,8 +6,9 @@ whatever the file gives wins, key by key (a list, e.g. ``verify``, as a whole). 
 
 - ``executable`` (the default of a scenario that names none): the settings of
   ``scenarios/static_obstacles_executable.yaml`` - RK4, first-order hold with the valve's
-  force-rate bound, reduced coordinates, the smooth cost, planning margins, and verify cases
-  for payload mass x0.9 .. x1.1 and a 0.1 s control delay with prediction;
+  force-rate bound, reduced coordinates, the smooth cost, planning margins, verify cases
+  for payload mass x0.9 .. x1.1 and a 0.1 s control delay with prediction, and the robust
+  loop that replans with wider margins when a case fails (``robust: {method: tighten}``);
 - ``paper``: nothing laid under the file: the schema's own defaults, which are the paper's
   (Euler, zero-order hold, eq. (10)); every paper scenario names it.
 """
@@ -47,6 +48,9 @@ PROFILES: dict[str, dict[str, Any]] = {
                    "ipopt": {"formulation": "baumgarte", "tol": 1.0e-6}},
         # the verify cases come from it (see Uncertainty.cases)
         "uncertainty": {"mass_scale": [0.9, 1.1], "delay_s": 0.1},
+        # a plan whose verify cases fail is replanned with the margins of what failed
+        # widened (kbplan/sim/robust.py)
+        "robust": {"method": "tighten", "rounds": 3},
     },
 }
 
