@@ -139,3 +139,38 @@ def test_animate_writes_a_gif_with_the_expected_frames(result_file: Path, tmp_pa
 def test_animate_rejects_other_formats(result_file: Path, tmp_path: Path) -> None:
     res = runner.invoke(app, ["animate", str(result_file), "--out", str(tmp_path / "a.avi")])
     assert res.exit_code == 2, res.output
+
+
+def test_animate_top_view_draws_the_obstacles_at_x_y(result_file: Path, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """The top view (the second axes) shows each obstacle as a circle at its (x, y) with its
+    radius, and the payload path in (x, y); the 3D view's limits hold the obstacles."""
+    from matplotlib.figure import Figure
+
+    from kbplan.io import animate as anim
+
+    made: list[Figure] = []
+
+    class Kept(Figure):  # the figure as drawn: animate clears it when done
+        def __init__(self, *a, **k) -> None:
+            super().__init__(*a, **k)
+            made.append(self)
+
+        def clear(self, keep_observers: bool = False) -> None:
+            if self not in made:  # (Figure.__init__ clears too)
+                super().clear(keep_observers)
+
+    monkeypatch.setattr(anim, "Figure", Kept)
+    res = read_result(result_file)
+    run = res.runs[0]
+    anim.animate(res, run, tmp_path / "a.gif", fps=1.0)
+    top = made[-1].axes[1]
+    centers = np.asarray(res.obstacles["center"], float).reshape(-1, 3)
+    radii = np.asarray(res.obstacles["radius"], float).reshape(-1)
+    balls = np.isfinite(radii)  # the spheres (a half-space has no radius)
+    assert balls.any() and not np.allclose(centers[balls, 1], centers[balls, 2])  # y != z
+    circles = sorted((*p.center, p.radius) for p in top.patches if np.isfinite(p.radius))
+    want = sorted((c[0], c[1], r) for c, r in zip(centers[balls], radii[balls], strict=True))
+    np.testing.assert_allclose(np.array(circles), np.array(want), rtol=0, atol=1e-12)
+    path = [ln for ln in top.lines if ln.get_label() == "payload path"][0]
+    np.testing.assert_allclose(path.get_xydata(), np.asarray(run.payload)[:, :2])

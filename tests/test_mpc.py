@@ -757,3 +757,66 @@ def test_cable_length_estimate_plans_to_the_goal_for_the_measured_cable(planned)
     assert ctl.set_cable(length) and not np.array_equal(ctl.xg, xg)
     # the new goal state holds the payload at the goal with the new cable
     assert np.allclose(own.model.payload_position(ctl.xg[:10]), problem.scenario.task.goal.payload)
+
+
+#: SCENARIO with a second sphere walking a two-waypoint path: the structure of the planner's
+#: slot for a seen sphere, so the compiled code is test_seen_sphere_is_predicted's
+WALKER = {"name": "walker", "center": [1.0, 6.0, 6.0], "radius": 0.3,
+          "path": [{"t": 0.0, "at": [1.0, 6.0, 6.0]}, {"t": 1.5, "at": [2.5, 5.0, 6.3]}]}
+PATHED = {**SCENARIO, "name": "mpc_path",
+          "obstacles": {"spheres": [*SCENARIO["obstacles"]["spheres"], WALKER]}}
+
+
+def test_scenario_path_obstacle_is_planned_at_the_plans_own_time(planned):
+    """A scenario obstacle walking a ``path:``: measured at t = 0.5 s for a plan whose node 0
+    is at 0.6 s (a 0.1 s delay), the planner's rows see it at stage time tau where the path
+    has it at 0.6 + tau (not at 0.5 + tau, nor at tau)."""
+    from kbplan.ocp.constraints.shapes import NP
+
+    _, run = planned
+    prob = build_problem(scenario_from_data(PATHED, "<test>"))
+    ctl = Controller(prob, run, MPCSettings(**ZOH))
+    i = [o.name for o in prob.obstacles].index("walker")
+    shape, sl = prob.obstacles[i].shape, ctl.obs_slots[i]
+    w = ctl.obstacle_w(0.5, 0.6)
+    for tau in (0.0, 0.3, 0.9):
+        seen = np.asarray(shape.where(NP, w[sl], np.asarray(tau))).ravel()
+        true = np.asarray(shape.where(NP, prob.w[sl], np.asarray(0.6 + tau))).ravel()
+        np.testing.assert_allclose(seen, true, rtol=0, atol=1e-12)
+    # it moves 0.06 m per 0.1 s: the wrong time would be seen
+    a, b = (np.asarray(shape.where(NP, prob.w[sl], np.asarray(t))).ravel() for t in (0.5, 0.6))
+    assert np.linalg.norm(a - b) > 0.05
+
+
+def test_clearance_margin_tightens_every_planned_obstacle_row(planned):
+    """clearance_margin_m: every obstacle row the planner keeps (node and sub-samples) reads
+    the clearance minus the margin (rows in m / clearance_scale); no other row moves."""
+    problem, run = planned
+    g = problem.symbolic["g"]
+    rows = {}
+    for margin in (0.0, 0.3):
+        ctl = Controller(problem, run, MPCSettings(clearance_margin_m=margin, **ZOH))
+        rows[margin] = np.asarray(g(problem.z0, np.zeros(4), ctl.w, 0.0)).ravel()
+    diff = (rows[0.0] - rows[0.3]) * problem.scenario.barrier.clearance_scale
+    moved = np.abs(diff) > 1e-12
+    assert moved.sum() >= 2 * len(problem.obstacles)  # each obstacle, node and sub-sample
+    np.testing.assert_allclose(diff[moved], 0.3, rtol=0, atol=1e-12)
+
+
+def test_delay_prediction_is_the_plants_state_one_delay_ahead(planned):
+    """With a 0.1 s delay every cycle plans from the state predicted one delay ahead: on the
+    nominal crane without disturbances the plant's state at t + delay, to the difference of
+    the prediction's 10 ms RK4 steps from the plant's 1 ms ones (1e-6 measured); a plant
+    step short of it is 0.7 mm or more off (measured), far outside."""
+    problem, run = planned
+    s = MPCSettings(delay_s=0.1, **ZOH)
+    m = run_mpc(problem, run, s)
+    nP, nd = int(round(s.period / s.dt)), int(round(s.delay_s / s.dt))
+    X = m.sim.x
+    err, step = [], []
+    for c, cy in enumerate(m.cycles[1:], start=1):
+        i = c * nP + nd
+        err.append(np.abs(cy.x_start - X[i]).max())
+        step.append(np.abs(X[i] - X[i - 1]).max())
+    assert max(err) < 1e-4, max(err)
+    assert min(step) > 5e-4  # one plant step moves the state far more than that

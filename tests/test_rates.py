@@ -233,3 +233,22 @@ def test_smooth_preset_is_a_time_integral() -> None:
             costs[preset, dt] = pr.cost_without_barrier(X, U)
     assert costs["smooth", 0.05] == pytest.approx(costs["smooth", 0.1], rel=0.02)
     assert costs["paper", 0.05] == pytest.approx(2 * costs["paper", 0.1], rel=0.05)
+
+
+def test_rate_report_takes_the_magnitude_of_a_falling_force() -> None:
+    """The executed force-rate report is |du/dt|: a force falling at twice the limit is
+    reported at 2x and violates the bound, as a rising one does; one within it passes."""
+    from kbplan.ocp.constraints import RateBound, Trajectory
+
+    con = RateBound("u2", 2, RATE)
+    t = np.linspace(0.0, 0.01, 11)
+    X = np.zeros((len(t), 20))
+    for sign in (-1.0, 1.0):
+        U = np.zeros((len(t), 4))
+        U[:, 2] = 1e5 + sign * 2 * RATE * t
+        traj = Trajectory(t, X, U, np.zeros((len(t), 0, 3)))
+        assert con.max_rate(traj) == pytest.approx(2 * RATE, rel=1e-9)
+        assert con.violations(traj, 1e-6) and "exceeds u_rate_max" in con.violations(traj,
+                                                                                     1e-6)[0]
+        U[:, 2] = 1e5 + sign * 0.5 * RATE * t
+        assert con.violations(Trajectory(t, X, U, np.zeros((len(t), 0, 3))), 1e-6) == []

@@ -276,3 +276,23 @@ def test_a_diverging_execution_ends_in_nan_after_the_first_bad_state(rng) -> Non
     assert not finite[first:].any()
     assert np.isfinite(sim.u[first - 1]).all() and np.isnan(sim.u[first:]).all()
     assert sim.metrics["diverged_at_s"] == pytest.approx(sim.t[first])
+
+
+def test_goal_is_judged_on_the_executed_payload_geometry() -> None:
+    """With the plant's cable 1.3x the nominal 2 m, a crane held at the goal pose hangs its
+    payload 0.6 m below the goal: the executed motion misses the goal (terminal error 0.6 m,
+    a violation), though the nominal crane's payload in the same state is on it."""
+    from conftest import holding_run
+
+    here = [4.7321, 8.1962, 3.0]
+    data = {"name": "goal_test", "task": {"start": {"payload": here}, "goal": {"payload": here},
+                                          "horizon": 0.3, "dt": 0.1, "integrator": "rk4",
+                                          "goal_tolerance": 0.1}}
+    pr = build_problem(scenario_from_data(data, "<test>"))
+    run = holding_run(pr)
+    assert pr.model.p[PARAM_INDEX["payload.cable_length"]] == 2.0
+    same = simulate(run, pr, SimSettings(feedback="none"))
+    assert same.violations == [] and same.metrics["terminal_error_m"] < 1e-6
+    longer = simulate(run, pr, SimSettings(feedback="none", cable_scale=1.3))
+    assert longer.metrics["terminal_error_m"] == pytest.approx(0.6, abs=1e-6)
+    assert any("goal missed" in v for v in longer.violations), longer.violations

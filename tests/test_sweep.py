@@ -402,3 +402,56 @@ def test_case_texts_load_and_dump_to_themselves() -> None:
     assert len(texts) > 100
     for text in texts:
         assert loads_scenario(text).to_yaml() == text
+
+
+def test_a_row_is_solved_only_when_every_verify_case_held() -> None:
+    """A converged, feasible plan whose executed verify case broke a hard constraint is an
+    unsolved row (exit 3), as ``kbplan solve`` exits; with every case held it is solved."""
+    from types import SimpleNamespace
+
+    from kbplan.sweep.case import run_row
+
+    run = SimpleNamespace(ok=True, status="converged", feasible=True, iterations=5,
+                          setup_time_s=0.1, solve_time_s=0.2, cost=1.0, violations=[],
+                          message="", metrics={})
+    held = {"exec_gains_feasible": True, "exec_mass1.1_feasible": True}
+    broke = {"exec_gains_feasible": True, "exec_mass1.1_feasible": False}
+    assert (run_row(run, held)["exit_class"], run_row(run, held)["exit_code"]) == ("solved", 0)
+    row = run_row(run, broke)
+    assert (row["exit_class"], row["exit_code"]) == ("unsolved", 3)
+    assert run_row(run, {})["exit_class"] == "solved"  # no verify cases: the plan alone
+    unsolved = SimpleNamespace(**{**vars(run), "ok": False, "status": "max_iter"})
+    assert run_row(unsolved, held)["exit_class"] == "unsolved"
+
+
+def test_resume_reruns_interrupted_and_missing_cases_only(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    """--resume skips the (case, backend) pairs the table has, except those whose row says
+    interrupted: those run again, as do the pairs the table lacks; a rerun without --resume
+    skips the same. (Fast: a recording case function, no warm-up.)"""
+    from kbplan.sweep import runner as sweep_runner
+    from kbplan.sweep.case import CaseOutcome
+
+    monkeypatch.setattr(sweep_runner, "_warm_many", lambda reps: 0)
+    p = write_sweep(tmp_path, {"grid": {"task.goal.payload[1]": [7.9, 8.0, 8.1]}})
+    sweep = load_sweep(p)
+    out = tmp_path / "out"
+    out.mkdir()
+    t = Table(out / "table.csv", sweep.fields)
+    a, b, c = sweep.cases
+    t.append({"case": a.index, "hash": a.hash, "backend": "ddp", "exit_class": "solved"})
+    t.append({"case": b.index, "hash": b.hash, "backend": "ddp", "exit_class": "interrupted"})
+    t.close()
+    called: list[str] = []
+
+    def fake(scenario_yaml: str, backend: str) -> CaseOutcome:
+        called.append(scenario_yaml)
+        return CaseOutcome({"exit_class": "solved", "exit_code": 0}, None)
+
+    rep = run_sweep(sweep, out, workers=0, resume=True, case_function=fake)
+    assert sorted(called) == sorted([b.scenario_yaml, c.scenario_yaml])
+    assert rep.skipped == 1 and rep.counts.done == 2
+    called.clear()
+    rep = run_sweep(sweep, out, workers=0, case_function=fake)
+    assert called == [] and rep.skipped == 3
