@@ -3,6 +3,8 @@ and the Armijo acceptance binding inside the real line search."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -152,85 +154,93 @@ def test_extrapolate_doubles_a_full_step_that_beat_the_model() -> None:
 FULL = "task.coordinates=full"
 
 
-def test_lengthened_step_is_the_rollout_at_the_longer_alpha() -> None:
-    """On the executable scenario's first stage (where the Gauss-Newton steps stop short),
-    ``lengthen`` returns a trial that is the rollout at its alpha, with a lower cost than the
-    full step, and stops at the first longer step that does not lower the cost."""
-    prob = build_problem(load_scenario("scenarios/static_obstacles_executable.yaml",
-                                       ["solver.ddp.max_alpha=16", FULL]))
-    sv = DDPSolver(prob)
-    cur = sv.open_loop(prob.z0, prob.start_controls(), prob.w)
-    refused = 0
-    for _ in range(40):
-        K, d, dv1, dv2 = sv.backward(cur.X, cur.V, prob.w, 0.0)
-        a, trial, _ = sv.line_search(cur, K, d, dv1, dv2, prob.w)
-        assert trial is not None
-        if a == 1.0 and extrapolate(1.0, cur.cost - trial.cost, dv1, dv2, sv.settings):
-            alpha, longer, n = sv.lengthen(cur, K, d, dv1, dv2, prob.w, a, trial)
-            if alpha > 1.0:
-                break
-            # refused: one rollout at alpha 2, not lower, and the full step kept
-            assert n == 1 and longer is trial
-            assert not sv.rollout(cur.X, cur.V, K, d, 2.0, prob.w).cost < trial.cost
-            refused += 1
-        cur = trial
-    else:
-        pytest.fail("no full step was lengthened")
-    assert longer.cost < trial.cost
-    again = sv.rollout(cur.X, cur.V, K, d, alpha, prob.w)
-    assert again.cost == longer.cost and np.array_equal(again.V, longer.V)
-    half = sv.rollout(cur.X, cur.V, K, d, alpha / 2, prob.w)
-    assert longer.cost < half.cost  # every doubling lowered the cost
-    doublings = round(np.log2(alpha))
-    more = extrapolate(alpha, cur.cost - longer.cost, dv1, dv2, sv.settings)
-    if more is None:  # it stopped because the rule asked for no longer step
-        assert n == doublings
-    else:  # or because the longer one was refused
-        assert n == doublings + 1
-        assert not sv.rollout(cur.X, cur.V, K, d, more, prob.w).cost < longer.cost
-
-
 @pytest.fixture(scope="module")
 def solver() -> DDPSolver:
-    # the light crane: its first step from the holding controls falls short of the model
+    # the light crane's Sec. 4.2 problem, one barrier stage (its code is shared with the
+    # other tests of the light crane's obstacle scenario)
     return DDPSolver(build_problem(load_scenario("scenarios/paper_static_obstacles.yaml",
                                                  ["barrier.schedule=fixed",
                                                   "crane.preset=light"])))
 
 
-def test_armijo_rejects_a_decreasing_step_that_falls_short(solver: DDPSolver) -> None:
-    """Along the iterates from the holding controls, the first accepted step that gains much
-    less than the quadratic model predicts (the obstacle terms bend the cost). With
-    armijo = 0 it is taken; with armijo just above its ratio it is refused and a shorter step
-    that meets the Armijo test is taken instead. (The default armijo = 1e-4 never binds on the
-    shipped scenarios, so only a test like this one sees the rule.)"""
+@pytest.fixture
+def first_step(solver: DDPSolver):
+    """The first iterate from the holding controls and its backward pass: (cur, K, d, dv1,
+    dv2). A fixed computation (no iteration path): its full and half steps raise the cost
+    (the barrier of the obstacles), a quarter step lowers it as the model predicts."""
     prob = solver.prob
     cur = solver.open_loop(prob.x0, prob.start_controls(), prob.w)
+    K, d, dv1, dv2 = solver.backward(cur.X, cur.V, prob.w, 1e-5)
+    return cur, K, d, dv1, dv2
+
+
+def test_lengthened_step_is_the_rollout_at_the_longer_alpha(solver: DDPSolver,
+                                                            first_step) -> None:
+    """``lengthen`` on a step that stops short of its model: the first step's direction cut
+    to an eighth (its rollout at alpha is the real step's at alpha / 8) with a model whose
+    curvature is too high (dv2 = 0.4 |dv1|: the Gauss-Newton case the rule is for). The full
+    step beats that model by more than ``extrapolate``, so alpha 2 is tried and lowers the
+    cost; alpha 4 (the real half step, which raises it) is tried and refused: the trial is
+    the rollout at alpha 2, bit for bit, with a lower cost than alpha 1's."""
+    cur, K, d, dv1, dv2 = first_step
+    w = solver.prob.w
+    base = solver.settings
+    ds, m1 = d / 8, dv1 / 8
+    m2 = -0.4 * m1
+    try:
+        solver.settings = base.model_copy(update={"max_alpha": 16.0, "extrapolate": 1.2})
+        full = solver.rollout(cur.X, cur.V, K, ds, 1.0, w)
+        # the premise, constructed: the full step beat the model by more than extrapolate
+        assert extrapolate(1.0, cur.cost - full.cost, m1, m2, solver.settings) == 2.0
+        alpha, longer, n = solver.lengthen(cur, K, ds, m1, m2, w, 1.0, full)
+        more = extrapolate(alpha, cur.cost - longer.cost, m1, m2, solver.settings)
+    finally:
+        solver.settings = base
+    assert alpha == 2.0 and longer.cost < full.cost
+    again = solver.rollout(cur.X, cur.V, K, ds, alpha, w)
+    assert again.cost == longer.cost and np.array_equal(again.V, longer.V)
+    # it asked for alpha 4, whose rollout does not lower the cost: refused, one rollout more
+    assert more == 4.0 and n == 2
+    assert not solver.rollout(cur.X, cur.V, K, ds, more, w).cost < longer.cost
+    # with its own model (dv1 / 8, dv2 / 64: it predicts the short step well) it is not
+    # lengthened at all
+    solver.settings = base.model_copy(update={"max_alpha": 16.0, "extrapolate": 1.2})
+    try:
+        same = solver.lengthen(cur, K, ds, m1, dv2 / 64, w, 1.0, full)
+    finally:
+        solver.settings = base
+    assert same[0] == 1.0 and same[1] is full and same[2] == 0
+
+
+def test_armijo_rejects_a_decreasing_step_that_falls_short(solver: DDPSolver,
+                                                           first_step) -> None:
+    """At the first iterate (a fixed computation), the line search with armijo = 0 takes the
+    first step that lowers the cost (alpha 1/4: the full and half steps raise it). With
+    armijo between that step's ratio of actual to predicted decrease and the next shorter
+    step's (the ratio grows towards 1 as the step shrinks), the 1/4 step is refused and the
+    shorter one, which meets the Armijo test, is taken; every longer step fails the test.
+    (The default armijo = 1e-4 never binds on the shipped scenarios, so only a test like
+    this one sees the rule.)"""
+    cur, K, d, dv1, dv2 = first_step
+    w = solver.prob.w
     base = solver.settings
 
     def ratio(a: float) -> float:
-        trial = solver.rollout(cur.X, cur.V, K, d, a, prob.w)
+        trial = solver.rollout(cur.X, cur.V, K, d, a, w)
         return (cur.cost - trial.cost) / -(a * dv1 + a * a * dv2)
 
     try:
         solver.settings = base.model_copy(update={"armijo": 0.0})
-        # the iterates of the armijo = 0 line search, up to the first whose accepted step
-        # decreases the cost far less than predicted
-        for _ in range(20):
-            K, d, dv1, dv2 = solver.backward(cur.X, cur.V, prob.w, 1e-5)
-            a0, step, n0 = solver.line_search(cur, K, d, dv1, dv2, prob.w)
-            assert step is not None
-            r0 = ratio(a0)
-            if r0 < 0.5:
-                break
-            cur = step
-        assert 0 < r0 < 0.5, r0  # a decrease, well short of the prediction
-        c = r0 + 0.5 * (1 - r0)
+        a0, step, n0 = solver.line_search(cur, K, d, dv1, dv2, w)
+        assert step is not None and a0 < 1.0
+        r0, r1 = ratio(a0), ratio(a0 / 2)
+        assert 0 < r0 < r1 - 1e-3, (r0, r1)  # the premise: a shorter step meets more
+        c = 0.5 * (r0 + r1)
         solver.settings = base.model_copy(update={"armijo": c})
-        alpha, trial, n = solver.line_search(cur, K, d, dv1, dv2, prob.w)
+        alpha, trial, n = solver.line_search(cur, K, d, dv1, dv2, w)
     finally:
         solver.settings = base
-    assert trial is not None and alpha < a0 and n > n0
+    assert trial is not None and alpha == a0 / 2 and n == n0 + 1
     assert ratio(alpha) >= c
     assert all(ratio(a) < c for a in BACKTRACK_ALPHAS if a > alpha)
 
@@ -260,7 +270,10 @@ def test_warm_start_off_plans_the_whole_crane_from_the_start() -> None:
     assert run.iterations == direct.iterations and "warm start" not in run.message
     assert np.array_equal(run.x, prob.controls(direct.X, direct.V)[0])
     warm = ddp.solve(build_problem(load_scenario(path, ["solver.ddp.warm_start=true", FULL])))
-    assert "warm start" in warm.message and warm.iterations > direct.iterations
+    # the payload-only solve's iterations are counted with the whole crane's (not how many
+    # more there are than the direct solve's: that depends on the machine's rounding)
+    first = int(re.search(r"warm start: (\d+) iterations", warm.message).group(1))
+    assert 0 < first <= warm.iterations == len(warm.history["cost"]) - 1
 
 
 def test_threads_change_no_number() -> None:

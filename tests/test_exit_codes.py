@@ -16,8 +16,6 @@ import yaml
 from typer.testing import CliRunner
 
 from kbplan.cli import app
-from kbplan.ocp.scenario import load_scenario
-from kbplan.planner import compare
 from kbplan.regress import compare_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,22 +36,30 @@ def invoke(*args: object):
 
 
 # -- compare: one failing run among several fails the command ---------------------------------
-@pytest.fixture(scope="module")
-def split_max_iter() -> int:
-    """A max_iter with which exactly one of ddp:fixed and ddp (shrink) converges: between the
-    two runs' iteration counts on the obstacle scenario."""
-    res = compare(load_scenario(STATIC), ["ddp:fixed", "ddp"])
-    its = sorted(r.iterations for r in res.runs)
-    assert all(r.status == "converged" for r in res.runs) and its[0] < its[1], its
-    return (its[0] + its[1]) // 2
+@pytest.mark.parametrize("short", ["ddp:fixed", "ddp"])
+def test_compare_fails_when_one_of_the_runs_fails(tmp_path: Path, short: str,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """Of two runs, the first or the second stops at max_iter (constructed: that backend's
+    run gets max_iter = 3; from the holding controls DDP takes tens of iterations here), the
+    other converges: compare exits 3."""
+    import copy
 
+    from kbplan import solvers
 
-@pytest.mark.parametrize("order", [("ddp:fixed", "ddp"), ("ddp", "ddp:fixed")])
-def test_compare_fails_when_one_of_the_runs_fails(tmp_path: Path, order: tuple,
-                                                  split_max_iter: int) -> None:
+    real = solvers.run_backend
+
+    def run_backend(problem, spec, progress=None):  # noqa: ANN001, ANN202
+        if spec == short:
+            problem = copy.copy(problem)
+            sc = problem.scenario
+            problem.scenario = sc.model_copy(update={"solver": sc.solver.model_copy(update={
+                "ddp": sc.solver.ddp.model_copy(update={"max_iter": 3})})})
+        return real(problem, spec, progress)
+
+    monkeypatch.setattr(solvers, "run_backend", run_backend)
     out = tmp_path / "c.h5"
-    result = invoke("compare", *order, "--scenario", STATIC, "--no-plots", "--quiet",
-                    "--out", out, "--set", f"solver.ddp.max_iter={split_max_iter}")
+    result = invoke("compare", "ddp:fixed", "ddp", "--scenario", STATIC, "--no-plots",
+                    "--quiet", "--out", out)
     with h5py.File(out, "r") as f:
         status = {str(r): f[str(r)].attrs["status"] for r in f.attrs["runs"]}
     assert sorted(status.values()) == ["converged", "max_iter"], status  # the premise
