@@ -820,3 +820,20 @@ def test_delay_prediction_is_the_plants_state_one_delay_ahead(planned):
         step.append(np.abs(X[i] - X[i - 1]).max())
     assert max(err) < 1e-4, max(err)
     assert min(step) > 5e-4  # one plant step moves the state far more than that
+
+
+def test_a_gust_acts_on_the_plant_for_its_own_duration(planned):
+    """A 30 ms gust inside one control period (0.53 to 0.56 s): the plant feels it from its
+    start, between two measurements. Until 0.53 s the closed loop is the one without it, bit
+    for bit; the step after 0.53 s differs by the gust's impulse (velocity, not position,
+    first), and from the next plant sample on the states differ."""
+    problem, run = planned
+    s = MPCSettings(**ZOH)
+    calm = run_mpc(problem, run, s)
+    gust = run_mpc(problem, run, MPCSettings(gusts=[Gust(0.53, 0.03, (3000.0, 0.0, 0.0))],
+                                             **ZOH))
+    i = int(round(0.53 / s.dt))
+    np.testing.assert_array_equal(gust.sim.x[:i + 1], calm.sim.x[:i + 1])
+    dv = np.abs(gust.sim.x[i + 1, 10:] - calm.sim.x[i + 1, 10:]).max()
+    assert dv > 1e-4, dv  # 3 kN on the 1 t payload for 1 ms: of order 3e-3 m/s
+    assert np.abs(gust.sim.x[i + 30] - calm.sim.x[i + 30]).max() > 1e-3
