@@ -252,3 +252,41 @@ def test_rate_report_takes_the_magnitude_of_a_falling_force() -> None:
                                                                                      1e-6)[0]
         U[:, 2] = 1e5 + sign * 0.5 * RATE * t
         assert con.violations(Trajectory(t, X, U, np.zeros((len(t), 0, 3))), 1e-6) == []
+
+
+def test_planner_keeps_the_rate_bound_shrunk_by_its_margin() -> None:
+    """margins.rate_fraction = 0.1: the planner's rate rows (of the normalized rate, the
+    decision of a foh stage) are negative at 95 % of u_rate_max and positive at 85 % (the
+    planned bound is 90 %), for either sign; the reports judge the full bound."""
+    data = rate_data()
+    data["margins"] = {"rate_fraction": 0.1}
+    pr = build_problem(scenario_from_data(data, "<test>"))
+    g = pr.symbolic["g"]
+    rows = [i for i, c in enumerate(pr.constraints) if type(c).__name__ == "RateBound"]
+    assert len(rows) == 4 and all(pr.constraints[i].limit == RATE for i in rows)
+
+    def rate_rows(frac: float) -> np.ndarray:
+        v = np.zeros(4)
+        v[2] = frac  # rates normalized by u_rate_max
+        full = np.asarray(g(pr.z0, v, pr.w, 0.0)).ravel()
+        at = np.asarray(g(pr.z0, np.zeros(4), pr.w, 0.0)).ravel()
+        return full[np.abs(full - at) > 1e-12]  # the rows the rate moves: u2's two
+
+    for sign in (1.0, -1.0):
+        assert rate_rows(sign * 0.95).min() < 0
+        assert rate_rows(sign * 0.85).min() > 0
+
+
+def test_valve_rate_is_the_pressure_build_up_of_the_default_cylinders() -> None:
+    """bounds.u_rate_max: valve is dF/dt = A B Q / V of the documented cylinder (2.0e6 N/s,
+    kbplan.ocp.hydraulics), for each of the four drives."""
+    from kbplan.ocp.constraints import rate_limits
+    from kbplan.ocp.hydraulics import VALVE_RATE_MAX, cylinder_force_rate
+
+    rate = cylinder_force_rate()
+    assert rate == pytest.approx(np.pi * 0.1**2 * 1.6e9 * (86e-3 / 60) / 0.036, rel=1e-12)
+    assert rate == pytest.approx(2.0e6, rel=0.01)
+    assert VALVE_RATE_MAX == pytest.approx((rate,) * 4, rel=0.01)
+    data = rate_data()
+    data["bounds"] = {"u_rate_max": "valve"}
+    assert rate_limits(scenario_from_data(data, "<test>")) == VALVE_RATE_MAX

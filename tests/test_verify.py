@@ -51,6 +51,17 @@ def test_verified_needs_the_plan_and_every_case() -> None:
     assert not verified(run, sims[:1])
 
 
+def test_a_converged_plan_that_breaks_a_hard_constraint_is_not_solved() -> None:
+    """Run.ok (exit 0) needs both: converged and every hard constraint kept. A converged plan
+    that holds the crane at its start misses a goal 0.5 m away: not ok, not verified."""
+    data = scenario_data([])
+    data["task"]["goal"] = {"payload": [START[0], START[1] - 0.5, START[2]]}
+    pr = build_problem(scenario_from_data(data, "<test>"))
+    run = holding_run(pr)
+    assert run.status == "converged" and any("goal missed" in v for v in run.violations)
+    assert not run.feasible and not run.ok and not verified(run, [])
+
+
 def test_model_error_against_an_independent_integration(rng) -> None:
     pr = build_problem(scenario_from_data(scenario_data([]), "<test>"))
     U = pr.u_hold + rng.normal(size=(pr.N, 4)) * 2e4
