@@ -457,3 +457,41 @@ def test_compiled_coal_loop_equals_coal_from_python_for_every_still_shape(tmp_pa
     slow = V.verify(obs[0].parts, obs, prob.model, t, Q).values
     assert len(calls) == n  # the Python loop this time
     assert fast.tobytes() == slow.tobytes() == ref.tobytes()
+
+
+def test_resampling_keeps_both_ends_of_the_motion():
+    """The verification resamples every 10 ms from the first sample and always includes the
+    last one (a motion whose length is no multiple of 10 ms, and one that is), with q linear
+    between the samples."""
+    from kbplan.ocp.verify import resample
+
+    Q = np.array([[0.0, 1.0], [2.1, -1.0]])
+    for t1, n in ((0.105, 12), (0.1, 11)):
+        ts, Qs = resample(np.array([0.0, t1]), Q)
+        assert len(ts) == n and ts[0] == 0.0 and ts[-1] == t1
+        np.testing.assert_allclose(np.diff(ts[:11]), 0.01, rtol=1e-9)
+        np.testing.assert_allclose(Qs[-1], Q[-1], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(Qs[:, 0], 2.1 * ts / t1, rtol=1e-12, atol=1e-15)
+
+
+def test_outer_boom_part_reaches_the_tip_through_the_extension():
+    """The outer boom's capsule runs from the knuckle to the boom tip (the extension is part
+    of it): a sphere around the middle of the extension, clear of every other part, is inside
+    the outer boom, and the start check says so, naming the part."""
+    from kbplan.errors import ScenarioError
+    from kbplan.ocp.scenario import scenario_from_data
+
+    here = [4.7321, 8.1962, 3.0]
+    base = {"name": "boom", "task": {"start": {"payload": here}, "goal": {"payload": here},
+                                     "horizon": 0.3, "dt": 0.1}}
+    pr = build_problem(scenario_from_data(base, "<test>"))
+    P = pr.model.crane_points_many(pr.x0[None, :10])[0]
+    ext, tip = P[POINT_NAMES.index("ext_base")], P[POINT_NAMES.index("tip")]
+    assert np.linalg.norm(tip - ext) > 1.0  # the extension is out: d4 = 3 m
+    mid = ((ext + tip) / 2).tolist()
+    data = {**base, "obstacles": {"spheres": [{"name": "on_ext", "center": mid, "radius": 0.2}]}}
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_data(data, "<test>")
+    assert "outer_boom" in str(err.value) and "task.start" in str(err.value)
+    parts = crane_parts(pr.scenario.crane_params)
+    assert (parts["outer_boom"].a, parts["outer_boom"].b) == ("knuckle", "tip")

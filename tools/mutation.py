@@ -8,6 +8,13 @@ compare against the stored baselines, a timeout per mutant). A mutant whose snip
 longer in the file (the code moved on) is reported STALE, not skipped silently.
 
     python tools/mutation.py [--jobs 2] [--timeout 900] [--only ID ...] [--list]
+                             [--tests TEST ...] [--full]
+
+A mutant may name the tests that judge it (``tests``: files or pytest node ids, the direct
+tests of the code it changes): only those run for it, so a mutant of generated code compiles
+only what those tests build; the others run the whole suite (``FIRST`` files first, ``-x``).
+``--full`` runs the whole suite for every mutant; ``--tests`` runs the given tests for every
+mutant (triage: does this test catch these mutants?).
 
 Prints a table (mutant, file, result, seconds) and the score; exits 1 if any mutant survived
 or is stale, 2 if the unmutated suite fails in the scratch copy. Compiled libraries are shared
@@ -44,6 +51,15 @@ def _test_files(copy: Path) -> list[str]:
     return [f"tests/{n}" for n in order]
 
 
+def _selection(m: Mutant, copy: Path, override: list[str] | None, full: bool) -> list[str]:
+    """The tests a mutant is judged on: --tests, else its own (unless --full), else all."""
+    if override:
+        return list(override)
+    if m.tests and not full:
+        return list(m.tests)
+    return _test_files(copy)
+
+
 @dataclass(frozen=True)
 class Mutant:
     id: str
@@ -51,6 +67,7 @@ class Mutant:
     old: str  # exact snippet, must occur exactly once
     new: str
     why: str
+    tests: tuple[str, ...] = ()  # the tests that judge it (default: the whole suite)
 
 
 M = Mutant
@@ -163,8 +180,8 @@ MUTANTS: list[Mutant] = [
       "if alpha < s.short_step:", "if alpha <= s.short_step:",
       "a step of exactly short_step counts as short"),
     M("stage_tol_scale", "kbplan/solvers/ddp.py",
-      "return -expected < s.tol * max(1.0, abs(cost)) or (",
-      "return -expected < s.tol * abs(cost) or (",
+      "return -expected < tol * max(1.0, abs(cost)) or (",
+      "return -expected < tol * abs(cost) or (",
       "stage test relative to a tiny cost"),
     M("undamp_never", "kbplan/solvers/ddp.py",
       "return mu_used / 10 if mu_used > s.reg_init else None", "return None",
@@ -193,7 +210,7 @@ MUTANTS: list[Mutant] = [
       "Kp = K * self.v_scale[None, :, None]", "Kp = K.copy()",
       "feedback gains stored in normalized units"),
     M("warm_iterations", "kbplan/solvers/ddp.py",
-      "res.iterations += first.iterations", "res.iterations = res.iterations",
+      "then.iterations += first.iterations", "then.iterations = then.iterations",
       "warm-start iterations not counted"),
     # --- Ipopt ---------------------------------------------------------------------------
     M("ipopt_inequality_bound", "kbplan/solvers/ipopt.py",
@@ -259,6 +276,186 @@ MUTANTS: list[Mutant] = [
     M("exit_validate", "kbplan/cli.py",
       "raise typer.Exit(code=EXIT_INPUT if bad else EXIT_OK)", "raise typer.Exit(code=EXIT_OK)",
       "validate exits 0 on a bad file"),
+    # === second set (issue 20): simulation, MPC, verification, rates, shapes, foh, reduced
+    # coordinates, export, animation, sweeps, status. Each names the direct tests judging it
+    # --- MPC (kbplan/sim/mpc.py) -----------------------------------------------------------
+    M("mpc_path_time", "kbplan/sim/mpc.py",
+      "w[k:k + len(m.path)] = m.times - t_plan", "w[k:k + len(m.path)] = m.times - t",
+      "a scenario obstacle's path seen at the measurement's time, not the plan's",
+      ("tests/test_mpc.py::test_scenario_path_obstacle_is_planned_at_the_plans_own_time",)),
+    M("mpc_margin_rows", "kbplan/sim/mpc.py",
+      'w[L.slots["d_plan"]] += settings.clearance_margin_m', 'w[L.slots["d_plan"]] += 0.0',
+      "the controller's clearance margin not added to the planner's obstacle rows",
+      ("tests/test_mpc.py::test_clearance_margin_tightens_every_planned_obstacle_row",)),
+    M("mpc_delay_short", "kbplan/sim/mpc.py",
+      "xs = _predict(xm, issued[i0:i0 + nd + 1], h,", "xs = _predict(xm, issued[i0:i0 + nd], h,",
+      "the delay prediction one plant step short",
+      ("tests/test_mpc.py::test_delay_prediction_is_the_plants_state_one_delay_ahead",)),
+    M("mpc_sway_margin_sign", "kbplan/sim/mpc.py",
+      "tight_deg = c.phi_max_deg - c.margin_deg - settings.sway_margin_deg",
+      "tight_deg = c.phi_max_deg - c.margin_deg + settings.sway_margin_deg",
+      "the controller's sway margin widens the bound",
+      ("tests/test_mpc.py::test_controller_sway_margin_is_inside_the_planning_bound",)),
+    M("mpc_gust_time", "kbplan/sim/mpc.py",
+      "f = sum((g.at(i * h) for g in s.gusts), np.zeros(3))",
+      "f = sum((g.at(i0 * h) for g in s.gusts), np.zeros(3))",
+      "a gust's force sampled once per period",
+      ("tests/test_mpc.py::test_gust_is_the_generalized_force_of_the_payload",
+       "tests/test_mpc.py::test_a_gust_acts_on_the_plant_for_its_own_duration")),
+    M("mpc_shift_off_by_one", "kbplan/sim/mpc.py",
+      "ix = np.minimum(np.arange(N + 1) + k, N)", "ix = np.minimum(np.arange(N + 1) + k - 1, N)",
+      "the shift warm start's states one node behind its controls",
+      ("tests/test_mpc.py::test_shift_plan_moves_nodes_and_repeats_the_tail",)),
+    # --- execution on the continuous crane (kbplan/sim) --------------------------------------
+    M("plant_cable_scale", "kbplan/sim/execute.py",
+      'p[PARAM_INDEX["payload.cable_length"]] *= cable_scale',
+      'p[PARAM_INDEX["payload.cable_length"]] *= 1.0',
+      "the plant ignores cable_scale",
+      ("tests/test_sim.py::test_mass_and_cable_scale_change_the_plant",)),
+    M("goal_nominal_geometry", "kbplan/sim/execute.py",
+      "payload_end=payload[-1], goal_tolerance=goal_tolerance)", "goal_tolerance=goal_tolerance)",
+      "the executed goal judged on the nominal payload geometry",
+      ("tests/test_sim.py::test_goal_is_judged_on_the_executed_payload_geometry",)),
+    M("sim_delay_ignored", "kbplan/sim/execute.py",
+      "shift = 0 if s.predict else nd", "shift = 0",
+      "a control delay not applied",
+      ("tests/test_sim.py::test_delay_shifts_the_applied_controls",)),
+    M("sim_no_saturation", "kbplan/sim/execute.py",
+      "ca_, cb_ = np.clip(ua, lo, hi), np.clip(ub_, lo, hi)", "ca_, cb_ = ua, ub_",
+      "the applied controls not clipped to the bounds",
+      ("tests/test_sim.py::test_saturation_clips_to_the_bounds",)),
+    M("sim_rate_clip", "kbplan/sim/execute.py",
+      "rate = np.clip(rate, -np.asarray(rmax), np.asarray(rmax))",
+      "rate = np.clip(rate, -2 * np.asarray(rmax), 2 * np.asarray(rmax))",
+      "rate feedback clipped at twice the rate bound",
+      ("tests/test_rates.py::test_rate_feedback_keeps_the_rate_bound_and_prediction_undoes_the_delay",)),
+    M("sim_foh_held", "kbplan/sim/execute.py",
+      "seg = seg + frac * (Uref[k + 1] - Uref[k])[None]", "seg = seg + 0 * frac",
+      "a foh plan executed with its controls held",
+      ("tests/test_rates.py::test_foh_execution_matches_an_independent_integration",)),
+    M("lqr_gain_sign", "kbplan/sim/lqr.py",
+      "K[k] = -np.linalg.solve(H, PB.T @ Ak)", "K[k] = np.linalg.solve(H, PB.T @ Ak)",
+      "TV-LQR gains of the wrong sign",
+      ("tests/test_sim.py::test_tvlqr_gains_against_finite_differences_of_a_dense_lq_solve",)),
+    M("lqr_riccati", "kbplan/sim/lqr.py",
+      "P = np.diag(Q) + Ak.T @ P @ (Ak + Bk @ K[k])", "P = np.diag(Q) + Ak.T @ P @ Ak",
+      "Riccati recursion without the closed loop",
+      ("tests/test_sim.py::test_tvlqr_gains_against_finite_differences_of_a_dense_lq_solve",)),
+    M("verified_ignores_cases", "kbplan/sim/verify.py",
+      "return run.ok and all(s.feasible for s in sims)", "return run.ok",
+      "a broken verify case does not fail the solve",
+      ("tests/test_verify.py::test_verified_needs_the_plan_and_every_case",)),
+    # --- status logic ------------------------------------------------------------------------
+    M("ok_ignores_violations", "kbplan/ocp/evaluate.py",
+      'return self.status == "converged" and self.feasible', 'return self.status == "converged"',
+      "a converged plan that breaks a hard constraint counts as solved",
+      ("tests/test_verify.py::test_a_converged_plan_that_breaks_a_hard_constraint_is_not_solved",
+       "tests/test_exit_codes.py")),
+    # --- force rates -------------------------------------------------------------------------
+    M("rate_report_signed", "kbplan/ocp/constraints/bounds.py",
+      "return float(np.nanmax(np.abs(np.diff(traj.U[:, self.index]) / dt)))",
+      "return float(np.nanmax(np.diff(traj.U[:, self.index]) / dt))",
+      "the force-rate report takes the signed rate",
+      ("tests/test_rates.py::test_rate_report_takes_the_magnitude_of_a_falling_force",)),
+    M("rate_margin_sign", "kbplan/ocp/constraints/bounds.py",
+      "return np.array([self.limit * (1 - self.margin)])",
+      "return np.array([self.limit * (1 + self.margin)])",
+      "the planner's rate margin widens the bound",
+      ("tests/test_rates.py::test_planner_keeps_the_rate_bound_shrunk_by_its_margin",)),
+    M("valve_rate_formula", "kbplan/ocp/hydraulics.py",
+      "return area * bulk_modulus * flow / volume", "return area * bulk_modulus * flow * volume",
+      "the valve's force rate multiplied by the volume",
+      ("tests/test_rates.py::test_valve_rate_is_the_pressure_build_up_of_the_default_cylinders",)),
+    # --- first-order hold and reduced coordinates (kbplan/crane) -----------------------------
+    M("foh_control_update", "kbplan/crane/model.py",
+      "unn = un + dt * rs / us", "unn = un + rs / us",
+      "foh: the next control misses the interval's length",
+      ("tests/test_rates.py::test_foh_step_integrates_linear_controls",)),
+    M("foh_jacobian", "kbplan/crane/model.py",
+      "dun = ca.horzcat(ca.SX(nu, nx), ca.SX.eye(nu), ca.diag(dt / us))",
+      "dun = ca.horzcat(ca.SX(nu, nx), ca.SX.eye(nu), ca.diag(1 / us))",
+      "foh: the control rows of the step Jacobian miss dt",
+      ("tests/test_rates.py::test_substeps_are_repeated_steps_with_exact_jacobians",
+       "tests/test_reduced.py::test_reduced_foh_step_jacobian_against_finite_differences")),
+    M("reduced_velocities", "kbplan/crane/symbolic.py",
+      "X_INDEPENDENT = Q_INDEPENDENT + tuple(NQ + i for i in Q_INDEPENDENT)",
+      "X_INDEPENDENT = Q_INDEPENDENT + tuple(NQ + i for i in range(NQR))",
+      "the reduced state takes the wrong velocities",
+      ("tests/test_reduced.py::test_closed_form_coordinates_close_both_loops",
+       "tests/test_reduced.py::test_one_reduced_step_is_the_full_step_on_the_manifold")),
+    # --- shapes (kbplan/ocp/constraints/shapes.py) -------------------------------------------
+    M("box_yaw_sign", "kbplan/ocp/constraints/shapes.py",
+      "q = [ops.fabs(c * dx + s * dy) - prm[3], ops.fabs(-s * dx + c * dy) - prm[4],",
+      "q = [ops.fabs(c * dx - s * dy) - prm[3], ops.fabs(s * dx + c * dy) - prm[4],",
+      "a yawed box turned the other way",
+      ("tests/test_collision.py::test_ball_distances_equal_coal",)),
+    M("capsule_sample_bound", "kbplan/ocp/constraints/shapes.py",
+      "return [(f[i] + f[i + 1]) / 2 - L / (2 * m) for i in range(m)]",
+      "return [(f[i] + f[i + 1]) / 2 - L / (4 * m) for i in range(m)]",
+      "sampled capsule rows no longer a lower bound",
+      ("tests/test_collision.py::test_capsule_rows_against_coal",)),
+    M("path_before_start", "kbplan/ocp/constraints/shapes.py",
+      "tau = ops.fmin(ops.fmax(t, T[i]), T[i + 1]) - T[i]", "tau = ops.fmin(t, T[i + 1]) - T[i]",
+      "a path obstacle not held before its first waypoint",
+      ("tests/test_collision.py::test_moving_obstacle_clearance_at_its_own_time",)),
+    M("velocity_motion", "kbplan/ocp/constraints/shapes.py",
+      "return ops.expand(anchor, t) + ops.stack([m[j] * t for j in range(3)])",
+      "return ops.expand(anchor, t) + ops.stack([m[j] * 0.5 * t for j in range(3)])",
+      "a moving obstacle at half its velocity",
+      ("tests/test_collision.py::test_moving_obstacle_clearance_at_its_own_time",)),
+    # --- coal verification -------------------------------------------------------------------
+    M("verify_drops_end", "kbplan/ocp/verify.py",
+      "    if ts[-1] < t[-1] - 1e-12:\n        ts = np.append(ts, t[-1])",
+      "    if False:\n        ts = np.append(ts, t[-1])",
+      "the verification's resampling drops the motion's end",
+      ("tests/test_collision.py::test_resampling_keeps_both_ends_of_the_motion",)),
+    M("coal_half_length", "kbplan/ocp/verify.py",
+      "L[todo] / 2, R[todo], centre[todo], _r,", "L[todo], R[todo], centre[todo], _r,",
+      "the compiled coal loop given the full length as the half length",
+      ("tests/test_collision.py",)),
+    M("coal_box_yaw", "kbplan/ocp/verify.py",
+      "R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])",
+      "R = np.array([[cy, sy, 0.0], [-sy, cy, 0.0], [0.0, 0.0, 1.0]])",
+      "coal's box turned the other way",
+      ("tests/test_collision.py",)),
+    M("ground_exempt_column", "kbplan/ocp/verify.py",
+      "skip = [[o.is_ground and n in GROUND_EXEMPT and n not in o.kept for n in names]",
+      "skip = [[False for n in names]",
+      "the column's foot checked against the ground it stands on",
+      ("tests/test_collision.py",)),
+    M("outer_boom_short", "kbplan/crane/collision.py",
+      '"outer_boom": ("knuckle", "tip"),', '"outer_boom": ("knuckle", "ext_base"),',
+      "the outer boom's capsule without the extension",
+      ("tests/test_collision.py::test_outer_boom_part_reaches_the_tip_through_the_extension",)),
+    # --- export and animation ----------------------------------------------------------------
+    M("export_hermite_dt", "kbplan/io/export.py",
+      "q = h00 * q0 + h10 * dt * v0 + h01 * q1 + h11 * dt * v1",
+      "q = h00 * q0 + h10 * v0 + h01 * q1 + h11 * v1",
+      "export's positions between samples miss dt",
+      ("tests/test_export_animate.py",)),
+    M("export_foh_controls", "kbplan/io/export.py",
+      "u = (1 - tt) * Uf[k] + tt * Uf[k + 1]", "u = Uf[k]",
+      "foh controls exported held between samples",
+      ("tests/test_export_animate.py",)),
+    M("animate_top_xz", "kbplan/io/animate.py",
+      "(c[0], c[1]), r, color=", "(c[0], c[2]), r, color=",
+      "the top view draws obstacles at (x, z)",
+      ("tests/test_export_animate.py::test_animate_top_view_draws_the_obstacles_at_x_y",)),
+    M("animate_frames", "kbplan/io/animate.py",
+      "n = int(math.floor((t1 - t0) * fps + 1e-9)) + 1",
+      "n = int(math.floor((t1 - t0) * fps + 1e-9))",
+      "the animation one frame short",
+      ("tests/test_export_animate.py",)),
+    # --- sweeps ------------------------------------------------------------------------------
+    M("resume_skips_interrupted", "kbplan/sweep/table.py",
+      'def keys(self, exclude_classes: tuple[str, ...] = ("interrupted",))',
+      "def keys(self, exclude_classes: tuple[str, ...] = ())",
+      "--resume skips interrupted cases",
+      ("tests/test_sweep.py::test_resume_reruns_interrupted_and_missing_cases_only",)),
+    M("sweep_solved_ignores_verify", "kbplan/sweep/case.py",
+      "solved = run.ok and feasible_exec", "solved = run.ok",
+      "a sweep row solved though a verify case failed",
+      ("tests/test_sweep.py::test_a_row_is_solved_only_when_every_verify_case_held",)),
 ]
 
 
@@ -291,9 +488,9 @@ def _stop_all(*_: object) -> None:
     raise SystemExit(130)
 
 
-def _pytest(copy: Path, timeout: float) -> tuple[str, float, str]:
+def _pytest(copy: Path, timeout: float, tests: list[str]) -> tuple[str, float, str]:
     t0 = time.monotonic()
-    p = subprocess.Popen([sys.executable, "-m", "pytest", *PYTEST_ARGS, *_test_files(copy)],
+    p = subprocess.Popen([sys.executable, "-m", "pytest", *PYTEST_ARGS, *tests],
                          cwd=copy, env=_env(copy), stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, text=True, start_new_session=True)
     _ACTIVE.add(p)
@@ -311,14 +508,15 @@ def _pytest(copy: Path, timeout: float) -> tuple[str, float, str]:
         (tail[-1] if tail else out[-200:])
 
 
-def run_mutant(m: Mutant, copy: Path, timeout: float) -> tuple[str, float, str]:
+def run_mutant(m: Mutant, copy: Path, timeout: float,
+               tests: list[str]) -> tuple[str, float, str]:
     f = copy / m.file
     text = f.read_text()
     if text.count(m.old) != 1:
         return "STALE", 0.0, f"snippet found {text.count(m.old)} times"
     f.write_text(text.replace(m.old, m.new))
     try:
-        outcome, secs, detail = _pytest(copy, timeout)
+        outcome, secs, detail = _pytest(copy, timeout, tests)
     finally:
         f.write_text(text)
     result = {"passed": "SURVIVED", "failed": "caught", "timeout": "caught (timeout)"}[outcome]
@@ -331,12 +529,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds per mutant")
     ap.add_argument("--only", nargs="*", help="mutant ids to run")
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--tests", nargs="+", help="run these tests (files or node ids) for "
+                    "every mutant instead of its own selection")
+    ap.add_argument("--full", action="store_true",
+                    help="the whole suite for every mutant (ignore the mutants' own tests)")
     a = ap.parse_args(argv)
     todo = [m for m in MUTANTS if not a.only or m.id in a.only]
+    unknown = sorted(set(a.only or ()) - {m.id for m in MUTANTS})
+    if unknown:
+        print(f"--only: no mutant {', '.join(unknown)}")
+        return 2
     signal.signal(signal.SIGTERM, _stop_all)
     if a.list:
         for m in todo:
-            print(f"{m.id:26s} {m.file:26s} {m.why}")
+            print(f"{m.id:26s} {m.file:26s} {m.why}  [{' '.join(m.tests) or 'all tests'}]")
         return 0
     with tempfile.TemporaryDirectory(prefix="kbplan_mutation_") as tmp:
         copies = [Path(tmp) / f"copy{i}" for i in range(max(1, a.jobs))]
@@ -349,7 +555,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"the scratch copy does not import its own kbplan (got {where!r})")
             return 2
         print(f"{len(todo)} mutants; unmutated suite first ...", flush=True)
-        outcome, secs, detail = _pytest(copies[0], a.timeout)
+        # the unmutated run: every test any of these mutants is judged on (once each)
+        base: list[str] = []
+        for m in todo:
+            base += [t for t in _selection(m, copies[0], a.tests, a.full) if t not in base]
+        outcome, secs, detail = _pytest(copies[0], a.timeout, base)
         if outcome != "passed":
             print(f"the unmutated suite does not pass in the scratch copy ({outcome}, "
                   f"{secs:.0f} s): {detail}")
@@ -363,7 +573,7 @@ def main(argv: list[str] | None = None) -> int:
         def job(m: Mutant) -> None:
             c = free.pop()
             try:
-                results[m.id] = run_mutant(m, c, a.timeout)
+                results[m.id] = run_mutant(m, c, a.timeout, _selection(m, c, a.tests, a.full))
             finally:
                 free.append(c)
             r, s, d = results[m.id]
