@@ -174,3 +174,13 @@ def test_animate_top_view_draws_the_obstacles_at_x_y(result_file: Path, tmp_path
     np.testing.assert_allclose(np.array(circles), np.array(want), rtol=0, atol=1e-12)
     path = [ln for ln in top.lines if ln.get_label() == "payload path"][0]
     np.testing.assert_allclose(path.get_xydata(), np.asarray(run.payload)[:, :2])
+
+
+def test_frame_times_are_evenly_spaced_and_end_at_the_plans_end() -> None:
+    """fps frames per second from the first sample, and the last sample as a final frame when
+    the spacing does not reach it exactly."""
+    np.testing.assert_allclose(frame_times(np.array([0.0, 2.1]), 4.0),
+                               [*np.arange(9) * 0.25, 2.1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(frame_times(np.array([1.0, 3.0]), 2.0), 1.0 + np.arange(5) * 0.5,
+                               rtol=0, atol=1e-12)
+    assert len(frame_times(np.array([0.0, 0.05]), 4.0)) == 2  # shorter than one frame

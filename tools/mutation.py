@@ -445,7 +445,7 @@ MUTANTS: list[Mutant] = [
       "n = int(math.floor((t1 - t0) * fps + 1e-9)) + 1",
       "n = int(math.floor((t1 - t0) * fps + 1e-9))",
       "the animation one frame short",
-      ("tests/test_export_animate.py",)),
+      ("tests/test_export_animate.py::test_frame_times_are_evenly_spaced_and_end_at_the_plans_end",)),
     # --- sweeps ------------------------------------------------------------------------------
     M("resume_skips_interrupted", "kbplan/sweep/table.py",
       'def keys(self, exclude_classes: tuple[str, ...] = ("interrupted",))',
