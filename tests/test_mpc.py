@@ -34,9 +34,9 @@ from kbplan.sim.mpc import (
     MPCSettings,
     parse_disturbance,
     parse_noise,
-    run_mpc,
     shift_plan,
 )
+from kbplan.sim.mpc import run_mpc as _run_mpc
 from kbplan.solvers import ddp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,6 +60,19 @@ SCENARIO = {
 #: step code compiles in seconds (RK4's two-substep code takes about 100 s on an empty
 #: cache, and the logic that picks the model does not depend on the integrator)
 ZOH = {"fine_nodes": 0}
+
+
+def frozen() -> float:
+    """A clock that stands still: no cycle overruns and no budget cuts an iteration short,
+    whatever the load of the machine (a loaded one made the wall clock's cycles overrun and
+    plans differ), so a closed loop is one computation. The budget and overrun rules have
+    their own tests, on a clock made slow on purpose."""
+    return 0.0
+
+
+def run_mpc(problem, offline, settings=None, clock=frozen, progress=None):  # noqa: ANN001, ANN201
+    """kbplan.sim.mpc.run_mpc on the frozen clock unless a test passes its own."""
+    return _run_mpc(problem, offline, settings, clock=clock, progress=progress)
 
 
 @pytest.fixture(scope="module")
@@ -181,7 +194,7 @@ def test_seeded_noisy_runs_are_reproducible_across_processes(tmp_path):
         f"p = build_problem(scenario_from_data({SCENARIO!r}, '<t>'))\n"
         "r = ddp.solve(p); r.name = 'ddp'\n"
         "m = run_mpc(p, r, MPCSettings(noise_q=1e-4, noise_qd=1e-3, seed=int(sys.argv[1]),"
-        " fine_nodes=0))\n"
+        " fine_nodes=0), clock=lambda: 0.0)\n"  # the frozen clock: see frozen
         "print(hashlib.sha256(m.sim.x.tobytes()).hexdigest())\n")
     f = tmp_path / "run.py"
     f.write_text(code)
@@ -191,9 +204,18 @@ def test_seeded_noisy_runs_are_reproducible_across_processes(tmp_path):
                              text=True, check=True)
         return out.stdout.strip().splitlines()[-1]
 
-    a, b, c = digest(7), digest(7), digest(8)
-    assert a == b
-    assert a != c
+    def here(seed: int) -> str:  # the same run in this process
+        import hashlib
+
+        p = build_problem(scenario_from_data(SCENARIO, "<t>"))
+        r = ddp.solve(p)
+        r.name = "ddp"
+        m = run_mpc(p, r, MPCSettings(noise_q=1e-4, noise_qd=1e-3, seed=seed, fine_nodes=0))
+        return hashlib.sha256(m.sim.x.tobytes()).hexdigest()
+
+    a = digest(7)
+    assert here(7) == a
+    assert here(8) != a
 
 
 def test_gust_is_the_generalized_force_of_the_payload(planned):
