@@ -328,15 +328,15 @@ def assert_clean_input_error(result, expected: list[str]) -> None:
 def test_broken_scenario(tmp_path: Path, content: Callable, expected: list[str]) -> None:
     f = materialize(tmp_path, content)
     out_dir = tmp_path / "out"
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU: a loaded machine's wall clock says nothing
     result = solve_cli(f, out_dir / "r.h5")
-    elapsed = time.perf_counter() - t0
+    elapsed = time.process_time() - t0
     assert_clean_input_error(result, expected)
     assert str(f) in result.output  # the message names the file
     assert "iter" not in result.stdout  # rejected before any solving
     assert not out_dir.exists() or not any(out_dir.iterdir())  # no result file, no temp file
     assert not (tmp_path / "pwned").exists()  # no YAML tag ever ran a command
-    assert elapsed < 10, f"validation took {elapsed:.1f} s"
+    assert elapsed < 10, f"validation took {elapsed:.1f} s CPU"
 
 
 def test_several_problems_are_listed_at_once(tmp_path: Path) -> None:

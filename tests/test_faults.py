@@ -262,9 +262,9 @@ def _unwritable_targets(tmp_path: Path) -> dict[str, tuple[Path, str]]:
 @pytest.mark.parametrize("case", ["parent-is-file", "grandparent-is-file", "out-is-folder"])
 def test_unwritable_destination_fails_before_solving(tmp_path: Path, case: str) -> None:
     out, expected = _unwritable_targets(tmp_path)[case]
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU: a loaded machine's wall clock says nothing
     result = runner.invoke(app, ["solve", str(SCENARIO), "--no-plots", "--out", str(out)])
-    elapsed = time.perf_counter() - t0
+    elapsed = time.process_time() - t0
     _no_traceback(result)
     assert result.exit_code == 1, result.output
     assert expected in result.output and str(out) in result.output
