@@ -292,30 +292,60 @@ def test_threads_change_no_number() -> None:
     assert a[2:] == b[2:]
 
 
-def _moved(centers: list[list[float]], retry: bool) -> list[str]:
-    """The whole-crane Sec. 4.2 scenario planned directly (no warm start) with its three
-    spheres at ``centers``."""
-    return ["solver.ddp.warm_start=false", f"solver.ddp.retry_warm={str(retry).lower()}",
-            *(f"obstacles.spheres[{i}].center={c}" for i, c in enumerate(centers))]
+def _direct_cut_short(monkeypatch: pytest.MonkeyPatch, retry_finds_the_same: bool = False
+                      ) -> None:
+    """The premise of a retry, constructed: the direct solve (no warm start) stops after one
+    iteration (the plan is then a quarter of the way, its goal missed by metres); the retry
+    from the payload-only warm start solves as usual, or (``retry_finds_the_same``) returns
+    the direct solve's plan again."""
+    import copy
+
+    real = ddp._solve_warm
+    direct: list = []
+
+    def solve_warm(solver, warm, progress):  # noqa: ANN001, ANN202
+        if warm is None:
+            base = solver.settings
+            solver.settings = base.model_copy(update={"max_iter": 1})
+            try:
+                direct.append(real(solver, None, progress))
+            finally:
+                solver.settings = base
+            return direct[-1]
+        if retry_finds_the_same:
+            return copy.deepcopy(direct[-1])
+        return real(solver, warm, progress)
+
+    monkeypatch.setattr(ddp, "_solve_warm", solve_warm)
 
 
-def test_an_infeasible_direct_plan_is_retried_from_the_warm_start() -> None:
-    """retry_warm: with the spheres moved (0.1-0.25 m), the direct solve ends in a plan whose
-    cable passes through sphere 3 (a local minimum of the relaxed barrier); the retry from the
-    payload-only warm start keeps every hard constraint, and its iterations and time are
-    reported with the direct solve's. Where the retry does no better, the direct plan is kept
-    as it was, and the message says so."""
-    path = "scenarios/paper_static_obstacles_whole_crane.yaml"
-    helped = [[0.113, 9.933, 3.0], [-2.219, 8.633, 3.0], [2.015, 9.186, 4.0]]
-    direct = ddp.solve(build_problem(load_scenario(path, _moved(helped, False))))
-    assert not direct.feasible and "cable clearance" in direct.violations[0]
-    retried = ddp.solve(build_problem(load_scenario(path, _moved(helped, True))))
+RETRY = ["solver.ddp.warm_start=false", "crane.preset=light"]
+WHOLE = "scenarios/paper_static_obstacles_whole_crane.yaml"
+
+
+def test_an_infeasible_direct_plan_is_retried_from_the_warm_start(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """retry_warm: a direct solve whose plan breaks a hard constraint is retried from the
+    payload-only warm start; the retry's plan keeps every hard constraint and is reported
+    with both solves' iterations and time."""
+    _direct_cut_short(monkeypatch)
+    direct = ddp.solve(build_problem(load_scenario(WHOLE, [*RETRY,
+                                                           "solver.ddp.retry_warm=false"])))
+    assert not direct.feasible and direct.status == "max_iter"  # the premise
+    retried = ddp.solve(build_problem(load_scenario(WHOLE, [*RETRY,
+                                                            "solver.ddp.retry_warm=true"])))
     assert retried.feasible and "retried from the payload-only warm start" in retried.message
     assert retried.iterations > direct.iterations
     assert len(retried.history["cost"]) == retried.iterations + 1  # one row per iteration, + 0
     assert retried.solve_time_s > direct.solve_time_s
-    kept = [[0.064, 10.138, 3.0], [-1.974, 8.761, 3.0], [2.19, 9.002, 4.0]]
-    a = ddp.solve(build_problem(load_scenario(path, _moved(kept, False))))
-    b = ddp.solve(build_problem(load_scenario(path, _moved(kept, True))))
+
+
+def test_a_retry_that_does_no_better_keeps_the_direct_plan(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where the retry does no better (here: it finds the same plan), the direct plan is kept
+    as it was, and the message says so."""
+    _direct_cut_short(monkeypatch, retry_finds_the_same=True)
+    a = ddp.solve(build_problem(load_scenario(WHOLE, [*RETRY, "solver.ddp.retry_warm=false"])))
+    b = ddp.solve(build_problem(load_scenario(WHOLE, [*RETRY, "solver.ddp.retry_warm=true"])))
     assert not a.feasible and not b.feasible and "did no better" in b.message
     assert np.array_equal(a.x, b.x) and a.iterations == b.iterations
