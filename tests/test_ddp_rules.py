@@ -147,13 +147,6 @@ def test_extrapolate_doubles_a_full_step_that_beat_the_model() -> None:
     assert extrapolate(1.0, 1e3, 0.0, 0.0, s) is None  # the model expects nothing
 
 
-#: the executable scenario's tests below plan in full coordinates (state 24), as before it
-#: switched to reduced ones: its reduced RK4 step compiles in about 3x the time of the full
-#: one (gcc 235 against 80 s, side by side under load 3-4), more than a fresh make test can
-#: afford; the reduced solve is tested by the slow shipped-scenario test and regression case
-FULL = "task.coordinates=full"
-
-
 @pytest.fixture(scope="module")
 def solver() -> DDPSolver:
     # the light crane's Sec. 4.2 problem, one barrier stage (its code is shared with the
@@ -256,20 +249,28 @@ def test_solver_reads_its_options_from_the_scenario() -> None:
     assert np.array_equal(prob.start_controls()[3], prob.u_hold / prob.u_scale)
 
 
-def test_warm_start_off_plans_the_whole_crane_from_the_start() -> None:
-    """The executable scenario sets solver.ddp.warm_start: false: ``kbplan solve``'s backend
-    then runs exactly the direct solve of the whole-crane problem; with it on, the
-    payload-only solve comes first."""
-    from kbplan.solvers import ddp
+#: the light crane's whole-crane Sec. 4.2 problem, planned directly: its compiled code is the
+#: regression case's (the whole-crane scenario) and the retry tests' below, so these tests
+#: add no compile of their own (they used the executable scenario in full coordinates before:
+#: four libraries only they needed)
+WHOLE = "scenarios/paper_static_obstacles_whole_crane.yaml"
+DIRECT = ["crane.preset=light", "solver.ddp.warm_start=false", "solver.ddp.retry_warm=false"]
 
-    path = "scenarios/static_obstacles_executable.yaml"
-    prob = build_problem(load_scenario(path, [FULL]))
-    assert prob.whole_crane and not prob.scenario.solver.ddp.warm_start
+
+def test_warm_start_off_plans_the_whole_crane_from_the_start() -> None:
+    """solver.ddp.warm_start: false (the executable scenario sets it): ``kbplan solve``'s
+    backend then runs exactly the direct solve of the whole-crane problem; with it on, the
+    payload-only solve comes first and its iterations are counted in the total."""
+    exe = build_problem(load_scenario("scenarios/static_obstacles_executable.yaml"))
+    assert exe.whole_crane and not exe.scenario.solver.ddp.warm_start  # (not solved here)
+    prob = build_problem(load_scenario(WHOLE, DIRECT))
+    assert prob.whole_crane
     run = ddp.solve(prob)
     direct = DDPSolver(prob).solve()
     assert run.iterations == direct.iterations and "warm start" not in run.message
     assert np.array_equal(run.x, prob.controls(direct.X, direct.V)[0])
-    warm = ddp.solve(build_problem(load_scenario(path, ["solver.ddp.warm_start=true", FULL])))
+    warm = ddp.solve(build_problem(load_scenario(WHOLE, [*DIRECT,
+                                                         "solver.ddp.warm_start=true"])))
     # the payload-only solve's iterations are counted with the whole crane's (not how many
     # more there are than the direct solve's: that depends on the machine's rounding)
     first = int(re.search(r"warm start: (\d+) iterations", warm.message).group(1))
@@ -279,15 +280,16 @@ def test_warm_start_off_plans_the_whole_crane_from_the_start() -> None:
 def test_threads_change_no_number() -> None:
     """solver.ddp.threads evaluates the stages' derivatives on several threads: the gains,
     steps and expected decrease are exactly those of one thread."""
-    path = "scenarios/static_obstacles_executable.yaml"
-    one, two = (DDPSolver(build_problem(load_scenario(path, [f"solver.ddp.threads={n}", FULL])))
+    one, two = (DDPSolver(build_problem(load_scenario(WHOLE, [*DIRECT,
+                                                              f"solver.ddp.threads={n}"])))
                 for n in (1, 2))
     assert (one.settings.threads, two.settings.threads) == (1, 2)
     prob = one.prob
-    cur = one.open_loop(prob.z0, 0.3 * np.sin(np.arange(prob.N * 4)).reshape(prob.N, 4),
-                        prob.w)
-    a = one.backward(cur.X, cur.V, prob.w, 1e-3)
-    b = two.backward(cur.X, cur.V, prob.w, 1e-3)
+    # the holding controls with a wiggle; mu = 1 keeps Q_uu positive definite along it
+    wiggle = 0.01 * np.sin(np.arange(prob.N * 4)).reshape(prob.N, 4)
+    cur = one.open_loop(prob.z0, prob.start_controls() + wiggle, prob.w)
+    a = one.backward(cur.X, cur.V, prob.w, 1.0)
+    b = two.backward(cur.X, cur.V, prob.w, 1.0)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     assert a[2:] == b[2:]
 
@@ -320,7 +322,6 @@ def _direct_cut_short(monkeypatch: pytest.MonkeyPatch, retry_finds_the_same: boo
 
 
 RETRY = ["solver.ddp.warm_start=false", "crane.preset=light"]
-WHOLE = "scenarios/paper_static_obstacles_whole_crane.yaml"
 
 
 def test_an_infeasible_direct_plan_is_retried_from_the_warm_start(

@@ -123,7 +123,7 @@ def test_export_usage_errors(result_file: Path, tmp_path: Path) -> None:
 
 def test_animate_writes_a_gif_with_the_expected_frames(result_file: Path, tmp_path: Path) -> None:
     run = read_result(result_file).runs[0]
-    fps = 4.0
+    fps = 1.0  # 6 frames (each frame is rendered: 4 fps took 33 s on a loaded machine)
     out = tmp_path / "a.gif"
     res = runner.invoke(app, ["animate", str(result_file), "--fps", str(fps), "--out", str(out)])
     assert res.exit_code == 0, res.output

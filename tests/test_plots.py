@@ -36,7 +36,10 @@ def _has_magic(path: Path, fmt: str) -> bool:
     return head.startswith(MAGIC[fmt])
 
 
-@pytest.mark.parametrize("fmt", ["png", "pdf", "svg"])
+# png in the fast suite; pdf and svg (the same figures, another matplotlib backend) in
+# make test-all
+@pytest.mark.parametrize("fmt", ["png", pytest.param("pdf", marks=pytest.mark.slow),
+                                 pytest.param("svg", marks=pytest.mark.slow)])
 def test_files_written(result, tmp_path, fmt):
     paths = plot_result(result, tmp_path / "figs", fmt=fmt)
     assert {p.name for p in paths} == {f"{n}.{fmt}" for n in FIGURE_NAMES}

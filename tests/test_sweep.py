@@ -225,6 +225,7 @@ def test_failing_cases_are_rows(grid_sweep: tuple[Path, Path]) -> None:
     assert (full["metric_min_clearance_1_m"] >= 0.1 - 1e-6).all()
 
 
+@pytest.mark.slow  # the fast suite: test_resume_reruns_interrupted_and_missing_cases_only
 def test_rerun_and_resume_run_nothing_twice(grid_sweep: tuple[Path, Path]) -> None:
     p, out = grid_sweep
     rows = []
