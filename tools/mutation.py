@@ -40,8 +40,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PYTEST_ARGS = ["-x", "-q", "-p", "no:cacheprovider", "-m", "not slow and not baseline"]
 #: test files run first (quick and direct: a mutant is usually caught within seconds); every
-#: other test file follows in name order
-FIRST = ["test_ddp_rules.py", "test_problem.py", "test_validation_rules.py",
+#: other test file follows in name order. test_problem (the cost and barrier by hand, no
+#: solve) before test_ddp_rules, whose last tests solve to convergence: a broken barrier
+#: made them iterate for minutes
+FIRST = ["test_problem.py", "test_ddp_rules.py", "test_validation_rules.py",
          "test_architecture.py", "test_metrics.py", "test_exit_codes.py"]
 
 
