@@ -161,10 +161,13 @@ MUTANTS: list[Mutant] = [
       "if z.min() < self.lo - tol * max(1, abs(self.lo)) or \\",
       "if z.min() < self.lo - tol * max(1, abs(self.lo)) and \\",
       "control bound violated only if both bounds are"),
-    M("cable_samples", "kbplan/ocp/evaluate.py",
-      "s = np.linspace(0.0, 1.0, points)[:, None]",
-      "s = np.linspace(0.0, 0.5, points)[:, None]",
-      "cable clearance checks half the cable"),
+    # (retargeted: its first snippet, evaluate.segment_clearance, is no longer called: the
+    # cable is a capsule of the coal verification, measured SURVIVED as dead code)
+    M("cable_samples", "kbplan/ocp/verify.py",
+      "return np.where(cap, L, 0.0), R, centre",
+      "return np.where(cap, L / 2, 0.0), R, centre",
+      "the verification checks half of every capsule (the cable's too)",
+      ("tests/test_metrics.py::test_cable_clearance_by_hand",)),
     # --- result file ----------------------------------------------------------------------
     M("metric_names_read", "kbplan/io/result.py",
       'metrics = {k[7:]: float(v) for k, v in ga.items() if k.startswith("metric_")}',
