@@ -3,6 +3,8 @@ and the Armijo acceptance binding inside the real line search."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -145,111 +147,93 @@ def test_extrapolate_doubles_a_full_step_that_beat_the_model() -> None:
     assert extrapolate(1.0, 1e3, 0.0, 0.0, s) is None  # the model expects nothing
 
 
-#: the executable scenario's tests below plan in full coordinates (state 24), as before it
-#: switched to reduced ones: its reduced RK4 step compiles in about 3x the time of the full
-#: one (gcc 235 against 80 s, side by side under load 3-4), more than a fresh make test can
-#: afford; the reduced solve is tested by the slow shipped-scenario test and regression case
-FULL = "task.coordinates=full"
-
-
-def _line(solver: DDPSolver):
-    """The first Newton direction from the holding controls, and the cost along it at
-    alpha = 2^-8 .. 2^2 (rollouts with the direction's feedback; inf where one diverged)."""
-    prob = solver.prob
-    cur = solver.open_loop(prob.x0, prob.start_controls(), prob.w)
-    K, d, dv1, dv2 = solver.backward(cur.X, cur.V, prob.w, 1e-5)
-    alphas = 2.0 ** np.arange(-8, 3)
-    costs = np.array([solver.rollout(cur.X, cur.V, K, d, a, prob.w).cost for a in alphas])
-    costs[~np.isfinite(costs)] = np.inf  # a rollout that diverged
-    return cur, K, d, dv1, dv2, alphas, costs
-
-
-def test_lengthened_step_is_the_rollout_at_the_longer_alpha(solver: DDPSolver) -> None:
-    """``lengthen`` returns a trial that is the rollout at its alpha, with a lower cost than
-    the full step, and stops at the first longer step that does not lower the cost; a full
-    step at the line's minimum is refused at once. The premise is constructed, not hoped for
-    along some iteration path: the step is a fraction s of the Newton step along which the
-    cost falls, and the model handed over expects a quarter of the step's linear decrease, so
-    every full step beats it and ``extrapolate`` always asks for a longer one."""
-    prob = solver.prob
-    base = solver.settings
-    cur, K, d, dv1, dv2, alphas, costs = _line(solver)
-    best = int(np.argmin(costs[:-1]))  # the line's lowest grid point (2 alpha on the grid too)
-    assert best >= 3 and costs[best] < cur.cost, costs  # the cost falls along the direction
-    try:
-        solver.settings = base.model_copy(update={"max_alpha": 16.0, "extrapolate": 1.5})
-        # lengthened: from an eighth of the line's lowest point, every doubling lowers the
-        # cost up to that point (the grid's costs fall monotonically there)
-        s = alphas[best - 3]
-        assert np.all(np.diff(costs[best - 3:best + 1]) < 0), costs
-        ds, m1, m2 = s * d, 0.25 * s * dv1, 0.0
-        trial = solver.rollout(cur.X, cur.V, K, ds, 1.0, prob.w)
-        assert extrapolate(1.0, cur.cost - trial.cost, m1, m2, solver.settings) == 2.0
-        alpha, longer, n = solver.lengthen(cur, K, ds, m1, m2, prob.w, 1.0, trial)
-        assert alpha >= 8.0 and longer.cost < trial.cost
-        again = solver.rollout(cur.X, cur.V, K, ds, alpha, prob.w)
-        assert again.cost == longer.cost and np.array_equal(again.V, longer.V)
-        half = solver.rollout(cur.X, cur.V, K, ds, alpha / 2, prob.w)
-        assert longer.cost < half.cost  # every doubling lowered the cost
-        doublings = round(np.log2(alpha))
-        more = extrapolate(alpha, cur.cost - longer.cost, m1, m2, solver.settings)
-        if more is None:  # it stopped because max_alpha asks for no longer step
-            assert n == doublings and alpha == 16.0
-        else:  # or because the longer one was refused
-            assert n == doublings + 1
-            assert not solver.rollout(cur.X, cur.V, K, ds, more, prob.w).cost < longer.cost
-        # refused: a full step at the line's lowest point; its double costs more
-        s = alphas[best]
-        trial = solver.rollout(cur.X, cur.V, K, s * d, 1.0, prob.w)
-        m1 = 0.25 * s * dv1
-        assert extrapolate(1.0, cur.cost - trial.cost, m1, 0.0, solver.settings) == 2.0
-        alpha, kept, n = solver.lengthen(cur, K, s * d, m1, 0.0, prob.w, 1.0, trial)
-        assert (alpha, n) == (1.0, 1) and kept is trial
-    finally:
-        solver.settings = base
-
-
 @pytest.fixture(scope="module")
 def solver() -> DDPSolver:
-    # the light crane: its first step from the holding controls falls short of the model
+    # the light crane's Sec. 4.2 problem, one barrier stage (its code is shared with the
+    # other tests of the light crane's obstacle scenario)
     return DDPSolver(build_problem(load_scenario("scenarios/paper_static_obstacles.yaml",
                                                  ["barrier.schedule=fixed",
                                                   "crane.preset=light"])))
 
 
-def test_armijo_rejects_a_decreasing_step_that_falls_short(solver: DDPSolver) -> None:
-    """Along the iterates from the holding controls, the first accepted step that gains much
-    less than the quadratic model predicts (the obstacle terms bend the cost). With
-    armijo = 0 it is taken; with armijo just above its ratio it is refused and a shorter step
-    that meets the Armijo test is taken instead. (The default armijo = 1e-4 never binds on the
-    shipped scenarios, so only a test like this one sees the rule.)"""
+@pytest.fixture
+def first_step(solver: DDPSolver):
+    """The first iterate from the holding controls and its backward pass: (cur, K, d, dv1,
+    dv2). A fixed computation (no iteration path): its full and half steps raise the cost
+    (the barrier of the obstacles), a quarter step lowers it as the model predicts."""
     prob = solver.prob
     cur = solver.open_loop(prob.x0, prob.start_controls(), prob.w)
+    K, d, dv1, dv2 = solver.backward(cur.X, cur.V, prob.w, 1e-5)
+    return cur, K, d, dv1, dv2
+
+
+def test_lengthened_step_is_the_rollout_at_the_longer_alpha(solver: DDPSolver,
+                                                            first_step) -> None:
+    """``lengthen`` on a step that stops short of its model: the first step's direction cut
+    to an eighth (its rollout at alpha is the real step's at alpha / 8) with a model whose
+    curvature is too high (dv2 = 0.4 |dv1|: the Gauss-Newton case the rule is for). The full
+    step beats that model by more than ``extrapolate``, so alpha 2 is tried and lowers the
+    cost; alpha 4 (the real half step, which raises it) is tried and refused: the trial is
+    the rollout at alpha 2, bit for bit, with a lower cost than alpha 1's."""
+    cur, K, d, dv1, dv2 = first_step
+    w = solver.prob.w
+    base = solver.settings
+    ds, m1 = d / 8, dv1 / 8
+    m2 = -0.4 * m1
+    try:
+        solver.settings = base.model_copy(update={"max_alpha": 16.0, "extrapolate": 1.2})
+        full = solver.rollout(cur.X, cur.V, K, ds, 1.0, w)
+        # the premise, constructed: the full step beat the model by more than extrapolate
+        assert extrapolate(1.0, cur.cost - full.cost, m1, m2, solver.settings) == 2.0
+        alpha, longer, n = solver.lengthen(cur, K, ds, m1, m2, w, 1.0, full)
+        more = extrapolate(alpha, cur.cost - longer.cost, m1, m2, solver.settings)
+    finally:
+        solver.settings = base
+    assert alpha == 2.0 and longer.cost < full.cost
+    again = solver.rollout(cur.X, cur.V, K, ds, alpha, w)
+    assert again.cost == longer.cost and np.array_equal(again.V, longer.V)
+    # it asked for alpha 4, whose rollout does not lower the cost: refused, one rollout more
+    assert more == 4.0 and n == 2
+    assert not solver.rollout(cur.X, cur.V, K, ds, more, w).cost < longer.cost
+    # with its own model (dv1 / 8, dv2 / 64: it predicts the short step well) it is not
+    # lengthened at all
+    solver.settings = base.model_copy(update={"max_alpha": 16.0, "extrapolate": 1.2})
+    try:
+        same = solver.lengthen(cur, K, ds, m1, dv2 / 64, w, 1.0, full)
+    finally:
+        solver.settings = base
+    assert same[0] == 1.0 and same[1] is full and same[2] == 0
+
+
+def test_armijo_rejects_a_decreasing_step_that_falls_short(solver: DDPSolver,
+                                                           first_step) -> None:
+    """At the first iterate (a fixed computation), the line search with armijo = 0 takes the
+    first step that lowers the cost (alpha 1/4: the full and half steps raise it). With
+    armijo between that step's ratio of actual to predicted decrease and the next shorter
+    step's (the ratio grows towards 1 as the step shrinks), the 1/4 step is refused and the
+    shorter one, which meets the Armijo test, is taken; every longer step fails the test.
+    (The default armijo = 1e-4 never binds on the shipped scenarios, so only a test like
+    this one sees the rule.)"""
+    cur, K, d, dv1, dv2 = first_step
+    w = solver.prob.w
     base = solver.settings
 
     def ratio(a: float) -> float:
-        trial = solver.rollout(cur.X, cur.V, K, d, a, prob.w)
+        trial = solver.rollout(cur.X, cur.V, K, d, a, w)
         return (cur.cost - trial.cost) / -(a * dv1 + a * a * dv2)
 
     try:
         solver.settings = base.model_copy(update={"armijo": 0.0})
-        # the iterates of the armijo = 0 line search, up to the first whose accepted step
-        # decreases the cost far less than predicted
-        for _ in range(20):
-            K, d, dv1, dv2 = solver.backward(cur.X, cur.V, prob.w, 1e-5)
-            a0, step, n0 = solver.line_search(cur, K, d, dv1, dv2, prob.w)
-            assert step is not None
-            r0 = ratio(a0)
-            if r0 < 0.5:
-                break
-            cur = step
-        assert 0 < r0 < 0.5, r0  # a decrease, well short of the prediction
-        c = r0 + 0.5 * (1 - r0)
+        a0, step, n0 = solver.line_search(cur, K, d, dv1, dv2, w)
+        assert step is not None and a0 < 1.0
+        r0, r1 = ratio(a0), ratio(a0 / 2)
+        assert 0 < r0 < r1 - 1e-3, (r0, r1)  # the premise: a shorter step meets more
+        c = 0.5 * (r0 + r1)
         solver.settings = base.model_copy(update={"armijo": c})
-        alpha, trial, n = solver.line_search(cur, K, d, dv1, dv2, prob.w)
+        alpha, trial, n = solver.line_search(cur, K, d, dv1, dv2, w)
     finally:
         solver.settings = base
-    assert trial is not None and alpha < a0 and n > n0
+    assert trial is not None and alpha == a0 / 2 and n == n0 + 1
     assert ratio(alpha) >= c
     assert all(ratio(a) < c for a in BACKTRACK_ALPHAS if a > alpha)
 
@@ -265,75 +249,92 @@ def test_solver_reads_its_options_from_the_scenario() -> None:
     assert np.array_equal(prob.start_controls()[3], prob.u_hold / prob.u_scale)
 
 
-def test_warm_start_off_plans_the_whole_crane_from_the_start() -> None:
-    """The executable scenario sets solver.ddp.warm_start: false: ``kbplan solve``'s backend
-    then runs exactly the direct solve of the whole-crane problem; with it on, the
-    payload-only solve comes first."""
-    from kbplan.solvers import ddp
+#: the light crane's whole-crane Sec. 4.2 problem, planned directly: its compiled code is the
+#: regression case's (the whole-crane scenario) and the retry tests' below, so these tests
+#: add no compile of their own (they used the executable scenario in full coordinates before:
+#: four libraries only they needed)
+WHOLE = "scenarios/paper_static_obstacles_whole_crane.yaml"
+DIRECT = ["crane.preset=light", "solver.ddp.warm_start=false", "solver.ddp.retry_warm=false"]
 
-    path = "scenarios/static_obstacles_executable.yaml"
-    prob = build_problem(load_scenario(path, [FULL]))
-    assert prob.whole_crane and not prob.scenario.solver.ddp.warm_start
+
+def test_warm_start_off_plans_the_whole_crane_from_the_start() -> None:
+    """solver.ddp.warm_start: false (the executable scenario sets it): ``kbplan solve``'s
+    backend then runs exactly the direct solve of the whole-crane problem; with it on, the
+    payload-only solve comes first and its iterations are counted in the total."""
+    exe = build_problem(load_scenario("scenarios/static_obstacles_executable.yaml"))
+    assert exe.whole_crane and not exe.scenario.solver.ddp.warm_start  # (not solved here)
+    prob = build_problem(load_scenario(WHOLE, DIRECT))
+    assert prob.whole_crane
     run = ddp.solve(prob)
     direct = DDPSolver(prob).solve()
     assert run.iterations == direct.iterations and "warm start" not in run.message
     assert np.array_equal(run.x, prob.controls(direct.X, direct.V)[0])
-    warm = ddp.solve(build_problem(load_scenario(path, ["solver.ddp.warm_start=true", FULL])))
-    assert "warm start" in warm.message and warm.iterations > direct.iterations
+    warm = ddp.solve(build_problem(load_scenario(WHOLE, [*DIRECT,
+                                                         "solver.ddp.warm_start=true"])))
+    # the payload-only solve's iterations are counted with the whole crane's (not how many
+    # more there are than the direct solve's: that depends on the machine's rounding)
+    first = int(re.search(r"warm start: (\d+) iterations", warm.message).group(1))
+    assert 0 < first <= warm.iterations == len(warm.history["cost"]) - 1
 
 
 def test_threads_change_no_number() -> None:
     """solver.ddp.threads evaluates the stages' derivatives on several threads: the gains,
     steps and expected decrease are exactly those of one thread."""
-    path = "scenarios/static_obstacles_executable.yaml"
-    one, two = (DDPSolver(build_problem(load_scenario(path, [f"solver.ddp.threads={n}", FULL])))
+    one, two = (DDPSolver(build_problem(load_scenario(WHOLE, [*DIRECT,
+                                                              f"solver.ddp.threads={n}"])))
                 for n in (1, 2))
     assert (one.settings.threads, two.settings.threads) == (1, 2)
     prob = one.prob
-    cur = one.open_loop(prob.z0, 0.3 * np.sin(np.arange(prob.N * 4)).reshape(prob.N, 4),
-                        prob.w)
-    a = one.backward(cur.X, cur.V, prob.w, 1e-3)
-    b = two.backward(cur.X, cur.V, prob.w, 1e-3)
+    # the holding controls with a wiggle; mu = 1 keeps Q_uu positive definite along it
+    wiggle = 0.01 * np.sin(np.arange(prob.N * 4)).reshape(prob.N, 4)
+    cur = one.open_loop(prob.z0, prob.start_controls() + wiggle, prob.w)
+    a = one.backward(cur.X, cur.V, prob.w, 1.0)
+    b = two.backward(cur.X, cur.V, prob.w, 1.0)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     assert a[2:] == b[2:]
 
 
-def _direct(retry: bool) -> list[str]:
-    """The whole-crane Sec. 4.2 scenario planned directly (no warm start)."""
-    return ["solver.ddp.warm_start=false", f"solver.ddp.retry_warm={str(retry).lower()}"]
+def _direct_cut_short(monkeypatch: pytest.MonkeyPatch, retry_finds_the_same: bool = False
+                      ) -> None:
+    """The premise of a retry, constructed: the direct solve (no warm start) stops after one
+    iteration (the plan is then a quarter of the way, its goal missed by metres); the retry
+    from the payload-only warm start solves as usual, or (``retry_finds_the_same``) returns
+    the direct solve's plan again."""
+    import copy
 
-
-PATH_WHOLE = "scenarios/paper_static_obstacles_whole_crane.yaml"
-
-
-def _cut_direct(monkeypatch, max_iter: int) -> None:
-    """The direct solve (no warm start) stops after ``max_iter`` iterations, so its plan is
-    far from the goal and violates a hard constraint on any machine; a solve from the warm
-    start runs as it would."""
     real = ddp._solve_warm
+    direct: list = []
 
-    def cut(solver, warm, progress):
-        if warm is not None:
-            return real(solver, warm, progress)
-        kept = solver.settings
-        solver.settings = kept.model_copy(update={"max_iter": max_iter})
-        try:
-            return real(solver, warm, progress)
-        finally:
-            solver.settings = kept
+    def solve_warm(solver, warm, progress):  # noqa: ANN001, ANN202
+        if warm is None:
+            base = solver.settings
+            solver.settings = base.model_copy(update={"max_iter": 1})
+            try:
+                direct.append(real(solver, None, progress))
+            finally:
+                solver.settings = base
+            return direct[-1]
+        if retry_finds_the_same:
+            return copy.deepcopy(direct[-1])
+        return real(solver, warm, progress)
 
-    monkeypatch.setattr(ddp, "_solve_warm", cut)
+    monkeypatch.setattr(ddp, "_solve_warm", solve_warm)
 
 
-def test_an_infeasible_direct_plan_is_retried_from_the_warm_start(monkeypatch) -> None:
-    """retry_warm: a direct solve whose plan violates a hard constraint (constructed: it is
-    stopped after 2 iterations) is solved again from the payload-only warm start; the retry's
-    plan keeps every hard constraint, and its iterations, history and time are reported with
-    the direct solve's. Without retry_warm the direct plan is returned as it is."""
-    _cut_direct(monkeypatch, 2)
-    direct = ddp.solve(build_problem(load_scenario(PATH_WHOLE, _direct(False))))
-    assert not direct.feasible and direct.iterations == 2
-    retried = ddp.solve(build_problem(load_scenario(PATH_WHOLE, _direct(True))))
+RETRY = ["solver.ddp.warm_start=false", "crane.preset=light"]
+
+
+def test_an_infeasible_direct_plan_is_retried_from_the_warm_start(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """retry_warm: a direct solve whose plan breaks a hard constraint is retried from the
+    payload-only warm start; the retry's plan keeps every hard constraint and is reported
+    with both solves' iterations and time."""
+    _direct_cut_short(monkeypatch)
+    direct = ddp.solve(build_problem(load_scenario(WHOLE, [*RETRY,
+                                                           "solver.ddp.retry_warm=false"])))
+    assert not direct.feasible and direct.status == "max_iter"  # the premise
+    retried = ddp.solve(build_problem(load_scenario(WHOLE, [*RETRY,
+                                                            "solver.ddp.retry_warm=true"])))
     assert retried.feasible and "retried from the payload-only warm start" in retried.message
     assert retried.iterations > direct.iterations
     assert len(retried.history["cost"]) == retried.iterations + 1  # one row per iteration, + 0
@@ -341,23 +342,12 @@ def test_an_infeasible_direct_plan_is_retried_from_the_warm_start(monkeypatch) -
     assert retried.solve_time_s > direct.solve_time_s
 
 
-def test_a_retry_that_does_no_better_keeps_the_direct_plan(monkeypatch) -> None:
-    """When the retry's plan violates as many hard constraints as the direct one
-    (constructed: the retry returns the direct solve's result again), the direct plan is kept
-    as it was, its time grows by the retry's, and the message says so."""
-    _cut_direct(monkeypatch, 2)
-    first: list = []
-    real = ddp._solve_warm
-
-    def same_again(solver, warm, progress):
-        if warm is None:
-            first.append(real(solver, warm, progress))
-            return first[-1]
-        res = first[-1]
-        return ddp.DDPResult(**{**res.__dict__, "history": dict(res.history)})
-
-    monkeypatch.setattr(ddp, "_solve_warm", same_again)
-    a = ddp.solve(build_problem(load_scenario(PATH_WHOLE, _direct(False))))
-    b = ddp.solve(build_problem(load_scenario(PATH_WHOLE, _direct(True))))
+def test_a_retry_that_does_no_better_keeps_the_direct_plan(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where the retry does no better (here: it finds the same plan), the direct plan is kept
+    as it was, and the message says so."""
+    _direct_cut_short(monkeypatch, retry_finds_the_same=True)
+    a = ddp.solve(build_problem(load_scenario(WHOLE, [*RETRY, "solver.ddp.retry_warm=false"])))
+    b = ddp.solve(build_problem(load_scenario(WHOLE, [*RETRY, "solver.ddp.retry_warm=true"])))
     assert not a.feasible and not b.feasible and "did no better" in b.message
     assert np.array_equal(a.x, b.x) and a.iterations == b.iterations

@@ -152,7 +152,7 @@ def test_export_usage_errors(result_file: Path, tmp_path: Path) -> None:
 
 def test_animate_writes_a_gif_with_the_expected_frames(result_file: Path, tmp_path: Path) -> None:
     run = read_result(result_file).runs[0]
-    fps = 4.0
+    fps = 1.0  # 6 frames (each frame is rendered: 4 fps took 33 s on a loaded machine)
     out = tmp_path / "a.gif"
     res = runner.invoke(app, ["animate", str(result_file), "--fps", str(fps), "--out", str(out)])
     assert res.exit_code == 0, res.output
@@ -214,3 +214,48 @@ def test_animate_draws_every_obstacle_shape_and_moves_the_moving_ones(
         np.testing.assert_allclose(c, [2.0, 9.0 - 0.5 * t, 5.0], atol=1e-12)
     with Image.open(out) as im:
         assert im.size == (1200, 600) and im.n_frames == n == len(ts)
+
+
+def test_animate_top_view_draws_the_obstacles_at_x_y(result_file: Path, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """The top view (the second axes) shows each obstacle as a circle at its (x, y) with its
+    radius, and the payload path in (x, y); the 3D view's limits hold the obstacles."""
+    from matplotlib.figure import Figure
+
+    from kbplan.io import animate as anim
+
+    made: list[Figure] = []
+
+    class Kept(Figure):  # the figure as drawn: animate clears it when done
+        def __init__(self, *a, **k) -> None:
+            super().__init__(*a, **k)
+            made.append(self)
+
+        def clear(self, keep_observers: bool = False) -> None:
+            if self not in made:  # (Figure.__init__ clears too)
+                super().clear(keep_observers)
+
+    monkeypatch.setattr(anim, "Figure", Kept)
+    res = read_result(result_file)
+    run = res.runs[0]
+    anim.animate(res, run, tmp_path / "a.gif", fps=1.0)
+    top = made[-1].axes[1]
+    centers = np.asarray(res.obstacles["center"], float).reshape(-1, 3)
+    radii = np.asarray(res.obstacles["radius"], float).reshape(-1)
+    balls = np.isfinite(radii)  # the spheres (a half-space has no radius)
+    assert balls.any() and not np.allclose(centers[balls, 1], centers[balls, 2])  # y != z
+    circles = sorted((*p.center, p.radius) for p in top.patches if np.isfinite(p.radius))
+    want = sorted((c[0], c[1], r) for c, r in zip(centers[balls], radii[balls], strict=True))
+    np.testing.assert_allclose(np.array(circles), np.array(want), rtol=0, atol=1e-12)
+    path = [ln for ln in top.lines if ln.get_label() == "payload path"][0]
+    np.testing.assert_allclose(path.get_xydata(), np.asarray(run.payload)[:, :2])
+
+
+def test_frame_times_are_evenly_spaced_and_end_at_the_plans_end() -> None:
+    """fps frames per second from the first sample, and the last sample as a final frame when
+    the spacing does not reach it exactly."""
+    np.testing.assert_allclose(frame_times(np.array([0.0, 2.1]), 4.0),
+                               [*np.arange(9) * 0.25, 2.1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(frame_times(np.array([1.0, 3.0]), 2.0), 1.0 + np.arange(5) * 0.5,
+                               rtol=0, atol=1e-12)
+    assert len(frame_times(np.array([0.0, 0.05]), 4.0)) == 2  # shorter than one frame

@@ -34,9 +34,9 @@ from kbplan.sim.mpc import (
     MPCSettings,
     parse_disturbance,
     parse_noise,
-    run_mpc,
     shift_plan,
 )
+from kbplan.sim.mpc import run_mpc as _run_mpc
 from kbplan.solvers import ddp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,6 +60,19 @@ SCENARIO = {
 #: step code compiles in seconds (RK4's two-substep code takes about 100 s on an empty
 #: cache, and the logic that picks the model does not depend on the integrator)
 ZOH = {"fine_nodes": 0}
+
+
+def frozen() -> float:
+    """A clock that stands still: no cycle overruns and no budget cuts an iteration short,
+    whatever the load of the machine (a loaded one made the wall clock's cycles overrun and
+    plans differ), so a closed loop is one computation. The budget and overrun rules have
+    their own tests, on a clock made slow on purpose."""
+    return 0.0
+
+
+def run_mpc(problem, offline, settings=None, clock=frozen, progress=None):  # noqa: ANN001, ANN201
+    """kbplan.sim.mpc.run_mpc on the frozen clock unless a test passes its own."""
+    return _run_mpc(problem, offline, settings, clock=clock, progress=progress)
 
 
 @pytest.fixture(scope="module")
@@ -181,7 +194,7 @@ def test_seeded_noisy_runs_are_reproducible_across_processes(tmp_path):
         f"p = build_problem(scenario_from_data({SCENARIO!r}, '<t>'))\n"
         "r = ddp.solve(p); r.name = 'ddp'\n"
         "m = run_mpc(p, r, MPCSettings(noise_q=1e-4, noise_qd=1e-3, seed=int(sys.argv[1]),"
-        " fine_nodes=0))\n"
+        " fine_nodes=0), clock=lambda: 0.0)\n"  # the frozen clock: see frozen
         "print(hashlib.sha256(m.sim.x.tobytes()).hexdigest())\n")
     f = tmp_path / "run.py"
     f.write_text(code)
@@ -191,9 +204,18 @@ def test_seeded_noisy_runs_are_reproducible_across_processes(tmp_path):
                              text=True, check=True)
         return out.stdout.strip().splitlines()[-1]
 
-    a, b, c = digest(7), digest(7), digest(8)
-    assert a == b
-    assert a != c
+    def here(seed: int) -> str:  # the same run in this process
+        import hashlib
+
+        p = build_problem(scenario_from_data(SCENARIO, "<t>"))
+        r = ddp.solve(p)
+        r.name = "ddp"
+        m = run_mpc(p, r, MPCSettings(noise_q=1e-4, noise_qd=1e-3, seed=seed, fine_nodes=0))
+        return hashlib.sha256(m.sim.x.tobytes()).hexdigest()
+
+    a = digest(7)
+    assert here(7) == a
+    assert here(8) != a
 
 
 def test_gust_is_the_generalized_force_of_the_payload(planned):
@@ -757,3 +779,83 @@ def test_cable_length_estimate_plans_to_the_goal_for_the_measured_cable(planned)
     assert ctl.set_cable(length) and not np.array_equal(ctl.xg, xg)
     # the new goal state holds the payload at the goal with the new cable
     assert np.allclose(own.model.payload_position(ctl.xg[:10]), problem.scenario.task.goal.payload)
+
+
+#: SCENARIO with a second sphere walking a two-waypoint path: the structure of the planner's
+#: slot for a seen sphere, so the compiled code is test_seen_sphere_is_predicted's
+WALKER = {"name": "walker", "center": [1.0, 6.0, 6.0], "radius": 0.3,
+          "path": [{"t": 0.0, "at": [1.0, 6.0, 6.0]}, {"t": 1.5, "at": [2.5, 5.0, 6.3]}]}
+PATHED = {**SCENARIO, "name": "mpc_path",
+          "obstacles": {"spheres": [*SCENARIO["obstacles"]["spheres"], WALKER]}}
+
+
+def test_scenario_path_obstacle_is_planned_at_the_plans_own_time(planned):
+    """A scenario obstacle walking a ``path:``: measured at t = 0.5 s for a plan whose node 0
+    is at 0.6 s (a 0.1 s delay), the planner's rows see it at stage time tau where the path
+    has it at 0.6 + tau (not at 0.5 + tau, nor at tau)."""
+    from kbplan.ocp.constraints.shapes import NP
+
+    _, run = planned
+    prob = build_problem(scenario_from_data(PATHED, "<test>"))
+    ctl = Controller(prob, run, MPCSettings(**ZOH))
+    i = [o.name for o in prob.obstacles].index("walker")
+    shape, sl = prob.obstacles[i].shape, ctl.obs_slots[i]
+    w = ctl.obstacle_w(0.5, 0.6)
+    for tau in (0.0, 0.3, 0.9):
+        seen = np.asarray(shape.where(NP, w[sl], np.asarray(tau))).ravel()
+        true = np.asarray(shape.where(NP, prob.w[sl], np.asarray(0.6 + tau))).ravel()
+        np.testing.assert_allclose(seen, true, rtol=0, atol=1e-12)
+    # it moves 0.06 m per 0.1 s: the wrong time would be seen
+    a, b = (np.asarray(shape.where(NP, prob.w[sl], np.asarray(t))).ravel() for t in (0.5, 0.6))
+    assert np.linalg.norm(a - b) > 0.05
+
+
+def test_clearance_margin_tightens_every_planned_obstacle_row(planned):
+    """clearance_margin_m: every obstacle row the planner keeps (node and sub-samples) reads
+    the clearance minus the margin (rows in m / clearance_scale); no other row moves."""
+    problem, run = planned
+    g = problem.symbolic["g"]
+    rows = {}
+    for margin in (0.0, 0.3):
+        ctl = Controller(problem, run, MPCSettings(clearance_margin_m=margin, **ZOH))
+        rows[margin] = np.asarray(g(problem.z0, np.zeros(4), ctl.w, 0.0)).ravel()
+    diff = (rows[0.0] - rows[0.3]) * problem.scenario.barrier.clearance_scale
+    moved = np.abs(diff) > 1e-12
+    assert moved.sum() >= 2 * len(problem.obstacles)  # each obstacle, node and sub-sample
+    np.testing.assert_allclose(diff[moved], 0.3, rtol=0, atol=1e-12)
+
+
+def test_delay_prediction_is_the_plants_state_one_delay_ahead(planned):
+    """With a 0.1 s delay every cycle plans from the state predicted one delay ahead: on the
+    nominal crane without disturbances the plant's state at t + delay, to the difference of
+    the prediction's 10 ms RK4 steps from the plant's 1 ms ones (1e-6 measured); a plant
+    step short of it is 0.7 mm or more off (measured), far outside."""
+    problem, run = planned
+    s = MPCSettings(delay_s=0.1, **ZOH)
+    m = run_mpc(problem, run, s)
+    nP, nd = int(round(s.period / s.dt)), int(round(s.delay_s / s.dt))
+    X = m.sim.x
+    err, step = [], []
+    for c, cy in enumerate(m.cycles[1:], start=1):
+        i = c * nP + nd
+        err.append(np.abs(cy.x_start - X[i]).max())
+        step.append(np.abs(X[i] - X[i - 1]).max())
+    assert max(err) < 1e-4, max(err)
+    assert min(step) > 5e-4  # one plant step moves the state far more than that
+
+
+def test_a_gust_acts_on_the_plant_for_its_own_duration(planned):
+    """A 30 ms gust inside one control period (0.53 to 0.56 s): the plant feels it from its
+    start, between two measurements. Until 0.53 s the closed loop is the one without it, bit
+    for bit; the step after 0.53 s differs by the gust's impulse (velocity, not position,
+    first), and from the next plant sample on the states differ."""
+    problem, run = planned
+    s = MPCSettings(**ZOH)
+    calm = run_mpc(problem, run, s)
+    gust = run_mpc(problem, run, MPCSettings(gusts=[Gust(0.53, 0.03, (3000.0, 0.0, 0.0))],
+                                             **ZOH))
+    i = int(round(0.53 / s.dt))
+    np.testing.assert_array_equal(gust.sim.x[:i + 1], calm.sim.x[:i + 1])
+    dv = np.abs(gust.sim.x[i + 1, 10:] - calm.sim.x[i + 1, 10:]).max()
+    assert dv > 1e-4, dv  # 3 kN on the 1 t payload for 1 ms: of order 3e-3 m/s
+    assert np.abs(gust.sim.x[i + 30] - calm.sim.x[i + 30]).max() > 1e-3

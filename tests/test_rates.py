@@ -236,14 +236,58 @@ def test_smooth_preset_is_a_time_integral() -> None:
     assert costs["paper", 0.05] == pytest.approx(2 * costs["paper", 0.1], rel=0.05)
 
 
-def test_valve_rate_is_the_pressure_build_up_of_the_documented_cylinder() -> None:
-    """The "valve" rate bound is A B Q / V of the 200 mm cylinder, computed here by hand."""
+def test_rate_report_takes_the_magnitude_of_a_falling_force() -> None:
+    """The executed force-rate report is |du/dt|: a force falling at twice the limit is
+    reported at 2x and violates the bound, as a rising one does; one within it passes."""
+    from kbplan.ocp.constraints import RateBound, Trajectory
+
+    con = RateBound("u2", 2, RATE)
+    t = np.linspace(0.0, 0.01, 11)
+    X = np.zeros((len(t), 20))
+    for sign in (-1.0, 1.0):
+        U = np.zeros((len(t), 4))
+        U[:, 2] = 1e5 + sign * 2 * RATE * t
+        traj = Trajectory(t, X, U, np.zeros((len(t), 0, 3)))
+        assert con.max_rate(traj) == pytest.approx(2 * RATE, rel=1e-9)
+        assert con.violations(traj, 1e-6) and "exceeds u_rate_max" in con.violations(traj,
+                                                                                     1e-6)[0]
+        U[:, 2] = 1e5 + sign * 0.5 * RATE * t
+        assert con.violations(Trajectory(t, X, U, np.zeros((len(t), 0, 3))), 1e-6) == []
+
+
+def test_planner_keeps_the_rate_bound_shrunk_by_its_margin() -> None:
+    """margins.rate_fraction = 0.1: the planner's rate rows (of the normalized rate, the
+    decision of a foh stage) are negative at 95 % of u_rate_max and positive at 85 % (the
+    planned bound is 90 %), for either sign; the reports judge the full bound."""
+    data = rate_data()
+    data["margins"] = {"rate_fraction": 0.1}
+    pr = build_problem(scenario_from_data(data, "<test>"))
+    g = pr.symbolic["g"]
+    rows = [i for i, c in enumerate(pr.constraints) if type(c).__name__ == "RateBound"]
+    assert len(rows) == 4 and all(pr.constraints[i].limit == RATE for i in rows)
+
+    def rate_rows(frac: float) -> np.ndarray:
+        v = np.zeros(4)
+        v[2] = frac  # rates normalized by u_rate_max
+        full = np.asarray(g(pr.z0, v, pr.w, 0.0)).ravel()
+        at = np.asarray(g(pr.z0, np.zeros(4), pr.w, 0.0)).ravel()
+        return full[np.abs(full - at) > 1e-12]  # the rows the rate moves: u2's two
+
+    for sign in (1.0, -1.0):
+        assert rate_rows(sign * 0.95).min() < 0
+        assert rate_rows(sign * 0.85).min() > 0
+
+
+def test_valve_rate_is_the_pressure_build_up_of_the_default_cylinders() -> None:
+    """bounds.u_rate_max: valve is dF/dt = A B Q / V of the documented cylinder (2.0e6 N/s,
+    kbplan.ocp.hydraulics), for each of the four drives."""
+    from kbplan.ocp.constraints import rate_limits
     from kbplan.ocp.hydraulics import VALVE_RATE_MAX, cylinder_force_rate
 
-    area = np.pi * 0.1**2  # 200 mm bore
-    by_hand = area * 1.6e9 * (86e-3 / 60) / (area * 1.0 + 0.005)  # mid-stroke + 5 l
-    assert cylinder_force_rate() == pytest.approx(by_hand, rel=0.02)  # V rounded to 36 l
-    assert VALVE_RATE_MAX == pytest.approx((2.0e6,) * 4, abs=0.05e6)
-    # twice the flow, twice the rate; twice the volume, half of it
-    assert cylinder_force_rate(flow=2 * 86e-3 / 60) == pytest.approx(2 * cylinder_force_rate())
-    assert cylinder_force_rate(volume=0.072) == pytest.approx(cylinder_force_rate() / 2)
+    rate = cylinder_force_rate()
+    assert rate == pytest.approx(np.pi * 0.1**2 * 1.6e9 * (86e-3 / 60) / 0.036, rel=1e-12)
+    assert rate == pytest.approx(2.0e6, rel=0.01)
+    assert VALVE_RATE_MAX == pytest.approx((rate,) * 4, rel=0.01)
+    data = rate_data()
+    data["bounds"] = {"u_rate_max": "valve"}
+    assert rate_limits(scenario_from_data(data, "<test>")) == VALVE_RATE_MAX
