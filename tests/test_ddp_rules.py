@@ -338,7 +338,8 @@ def test_an_infeasible_direct_plan_is_retried_from_the_warm_start(
     assert retried.feasible and "retried from the payload-only warm start" in retried.message
     assert retried.iterations > direct.iterations
     assert len(retried.history["cost"]) == retried.iterations + 1  # one row per iteration, + 0
-    assert np.array_equal(retried.history["cost"][:3], direct.history["cost"])  # direct rows
+    n = len(direct.history["cost"])
+    assert np.array_equal(retried.history["cost"][:n], direct.history["cost"])  # direct rows
     assert retried.solve_time_s > direct.solve_time_s
 
 

@@ -218,8 +218,8 @@ def test_animate_draws_every_obstacle_shape_and_moves_the_moving_ones(
 
 def test_animate_top_view_draws_the_obstacles_at_x_y(result_file: Path, tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
-    """The top view (the second axes) shows each obstacle as a circle at its (x, y) with its
-    radius, and the payload path in (x, y); the 3D view's limits hold the obstacles."""
+    """The top view (the second axes) shows each sphere's outline about its (x, y) with its
+    radius, and the payload path in (x, y)."""
     from matplotlib.figure import Figure
 
     from kbplan.io import animate as anim
@@ -244,9 +244,15 @@ def test_animate_top_view_draws_the_obstacles_at_x_y(result_file: Path, tmp_path
     radii = np.asarray(res.obstacles["radius"], float).reshape(-1)
     balls = np.isfinite(radii)  # the spheres (a half-space has no radius)
     assert balls.any() and not np.allclose(centers[balls, 1], centers[balls, 2])  # y != z
-    circles = sorted((*p.center, p.radius) for p in top.patches if np.isfinite(p.radius))
-    want = sorted((c[0], c[1], r) for c, r in zip(centers[balls], radii[balls], strict=True))
-    np.testing.assert_allclose(np.array(circles), np.array(want), rtol=0, atol=1e-12)
+    # each sphere is drawn in the top view as mesh lines of its surface seen from above: lines
+    # wholly inside its circle about (x, y) that reach out to its radius
+    lines = [ln.get_xydata() for ln in top.lines if len(ln.get_xydata())]
+    for c, r in zip(centers[balls], radii[balls], strict=True):
+        inside = [xy for xy in lines
+                  if np.all(np.linalg.norm(xy - c[:2], axis=1) <= r * (1 + 1e-9))]
+        assert inside, f"no outline of the sphere at {c} in the top view"
+        reach = max(np.linalg.norm(xy - c[:2], axis=1).max() for xy in inside)
+        assert reach == pytest.approx(r, rel=0.05)
     path = [ln for ln in top.lines if ln.get_label() == "payload path"][0]
     np.testing.assert_allclose(path.get_xydata(), np.asarray(run.payload)[:, :2])
 

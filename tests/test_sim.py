@@ -354,9 +354,9 @@ def test_goal_is_judged_on_the_executed_payload_geometry() -> None:
     from conftest import holding_run
 
     here = [4.7321, 8.1962, 3.0]
-    data = {"name": "goal_test", "task": {"start": {"payload": here}, "goal": {"payload": here},
-                                          "horizon": 0.3, "dt": 0.1, "integrator": "rk4",
-                                          "goal_tolerance": 0.1}}
+    data = {"name": "goal_test", "profile": "paper",
+            "task": {"start": {"payload": here}, "goal": {"payload": here},
+                     "horizon": 0.3, "dt": 0.1, "integrator": "rk4", "goal_tolerance": 0.1}}
     pr = build_problem(scenario_from_data(data, "<test>"))
     run = holding_run(pr)
     assert pr.model.p[PARAM_INDEX["payload.cable_length"]] == 2.0
