@@ -494,9 +494,9 @@ def solve(
     set_: SetOpt = None,
     reference: RefOpt = None,
     quiet: QuietOpt = False,
-    horizon_search: Annotated[bool, typer.Option(
-        "--horizon-search/--no-horizon-search", help="When the plan or a verify case fails: "
-        "search the shortest horizon that verifies and report it.")] = True,
+    no_horizon_search: Annotated[bool, typer.Option(
+        "--no-horizon-search", help="When the plan or a verify case fails, do not search the "
+        "shortest horizon that verifies (searched by default).")] = False,
 ) -> None:
     """Plan one scenario with one backend; write the result file and figures."""
     from kbplan.io.result import make_result
@@ -541,7 +541,8 @@ def solve(
             raise typer.Exit(code=EXIT_INTERRUPTED) from None
         code = _finish(make_result(problem, [run]), out, plots, fmt, reference, asked, problem,
                        executed)
-        if code == EXIT_UNSOLVED and horizon_search and not sc._horizon_auto:
+        if (code == EXIT_UNSOLVED and not no_horizon_search and not sc._horizon_auto
+                and run.status != "interrupted"):  # Ctrl-C stops, it starts nothing new
             try:  # a fixed horizon that fails: is a longer one executable?
                 _horizon_search(sc, backend, quiet, failed=sc.task.horizon)
             except KeyboardInterrupt:

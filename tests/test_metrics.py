@@ -99,10 +99,22 @@ def hand_metrics(sc, prob, run) -> dict[str, float]:
     return out
 
 
+#: the KKT residual's figures: stationarity and complementarity are re-derived against finite
+#: differences of the barrier cost and the rows in tests/test_kkt.py; here their relations
+KKT = {"kkt_stationarity", "kkt_stationarity_rel", "kkt_complementarity", "kkt_primal",
+       "kkt_dual", "kkt_row_violation", "kkt_goal", "kkt_defect"}
+
+
 def test_every_metric_re_derived(planned) -> None:
     sc, prob, run, _ = planned
     hand = hand_metrics(sc, prob, run)
-    assert set(run.metrics) == set(hand), "a metric without a re-derivation here"
+    assert set(run.metrics) - KKT == set(hand), "a metric without a re-derivation here"
+    k = {name: run.metrics[name] for name in KKT}
+    assert all(math.isfinite(v) and v >= 0.0 for v in k.values()), k
+    assert k["kkt_goal"] == 0.0  # no goal constraint in this scenario
+    assert k["kkt_defect"] < 1e-9  # a plan is a rollout of the model's own step
+    assert k["kkt_primal"] == max(k["kkt_row_violation"], k["kkt_goal"], k["kkt_defect"])
+    assert k["kkt_stationarity_rel"] <= k["kkt_stationarity"] * (1 + 1e-12)
     for k, v in hand.items():
         if k.startswith("min_clearance_") and not k[len("min_clearance_")].isdigit():
             assert run.metrics[k] == pytest.approx(v, abs=1e-6), k  # coal's GJK against exact
