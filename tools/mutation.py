@@ -268,8 +268,8 @@ MUTANTS: list[Mutant] = [
       "one regression does not fail the run"),
     # --- CLI -------------------------------------------------------------------------------
     M("exit_any_run", "kbplan/cli.py",
-      "return EXIT_OK if all(verified(r, sims.get(r.name, [])) for r in result.runs) \\",
-      "return EXIT_OK if any(verified(r, sims.get(r.name, [])) for r in result.runs) \\",
+      "ok = all(verified(r, sims.get(r.name, [])) for r in result.runs)",
+      "ok = any(verified(r, sims.get(r.name, [])) for r in result.runs)",
       "compare exits 0 when one of several runs failed"),
     M("exit_regress", "kbplan/cli.py",
       "                            console=console)\n    except KbplanError as err:\n"
@@ -330,8 +330,8 @@ MUTANTS: list[Mutant] = [
       "the applied controls not clipped to the bounds",
       ("tests/test_sim.py::test_saturation_clips_to_the_bounds",)),
     M("sim_rate_clip", "kbplan/sim/execute.py",
-      "rate = np.clip(rate, -np.asarray(rmax), np.asarray(rmax))",
-      "rate = np.clip(rate, -2 * np.asarray(rmax), 2 * np.asarray(rmax))",
+      "clip = np.clip(rate, -np.asarray(rmax), np.asarray(rmax))",
+      "clip = np.clip(rate, -2 * np.asarray(rmax), 2 * np.asarray(rmax))",
       "rate feedback clipped at twice the rate bound",
       ("tests/test_rates.py::test_rate_feedback_keeps_the_rate_bound_and_prediction_undoes_the_delay",)),
     M("sim_foh_held", "kbplan/sim/execute.py",
@@ -439,11 +439,19 @@ MUTANTS: list[Mutant] = [
       "export's positions between samples miss dt",
       ("tests/test_export_animate.py",)),
     M("export_foh_controls", "kbplan/io/export.py",
-      "u = (1 - tt) * Uf[k] + tt * Uf[k + 1]", "u = Uf[k]",
+      "d11 * v1\n    if hold == \"foh\":\n"
+      "        Uf = U if len(U) == N + 1 else np.vstack([U[:N], U[N - 1]])\n"
+      "        u = (1 - tt) * Uf[k] + tt * Uf[k + 1]",
+      "d11 * v1\n    if hold == \"foh\":\n"
+      "        Uf = U if len(U) == N + 1 else np.vstack([U[:N], U[N - 1]])\n"
+      "        u = Uf[k]",
       "foh controls exported held between samples",
       ("tests/test_export_animate.py",)),
     M("animate_top_xz", "kbplan/io/animate.py",
-      "(c[0], c[1]), r, color=", "(c[0], c[2]), r, color=",
+      "out += top.plot(X.T, Y.T, color=col, lw=0.6, alpha=0.5)\n"
+      "        out += top.plot(X, Y, color=col",
+      "out += top.plot(X.T, Z.T, color=col, lw=0.6, alpha=0.5)\n"
+      "        out += top.plot(X, Z, color=col",
       "the top view draws obstacles at (x, z)",
       ("tests/test_export_animate.py::test_animate_top_view_draws_the_obstacles_at_x_y",)),
     M("animate_frames", "kbplan/io/animate.py",
