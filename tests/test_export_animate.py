@@ -140,6 +140,14 @@ def test_foh_export_accelerations_are_the_derivative_of_the_velocities() -> None
     np.testing.assert_allclose(r["u"][at_nodes], U, atol=1e-12)
     mid = at_nodes[:-1] + 500
     np.testing.assert_allclose(r["u"][mid], (U[:-1] + U[1:]) / 2, atol=1e-12)
+    # the positions are the cubic Hermite curve of (q, q') at the nodes: at mid-step
+    # (q0 + q1) / 2 + dt (v0 - v1) / 8, and the exported q' integrates to them
+    q = r["q"]
+    want = (X[:-1, :10] + X[1:, :10]) / 2 + dt * (X[:-1, 10:] - X[1:, 10:]) / 8
+    np.testing.assert_allclose(q[mid], want, atol=1e-9)
+    integ_q = q[0] + np.concatenate([np.zeros((1, 10)),
+                                     np.cumsum((qd[1:] + qd[:-1]) / 2 * h, axis=0)])
+    assert np.max(np.abs(integ_q - q)) < 1e-6
 
 
 def test_export_usage_errors(result_file: Path, tmp_path: Path) -> None:
