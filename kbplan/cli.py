@@ -652,9 +652,6 @@ def simulation_table(run: object, sims: list, obstacle_names: list[str],
     parts = next((cp.parts for cp in cps if cp is not None), ())
     for label, cells in _part_clearance_rows(kept or {}, parts, cps):
         rows.append((label, cells[0], cells[1:]))
-    if obstacle_names and not parts:  # an executed motion judged on the payload alone
-        rows.append(("min cable clearance [m]", fmt(pm.get("min_cable_clearance_m"), ".4f"),
-                     [fmt(s.metrics.get("min_cable_clearance_m"), ".4f") for s in sims]))
     for name in ("d4", "d6", "d8"):
         i = BOUNDED_STATES[name]
         lo, hi = getattr(bounds, name)

@@ -49,7 +49,6 @@ TOLERANCES: dict[str, Tol] = {
     "cost": Tol(rel=1e-3, abs=1e-6),
     "iterations": Tol(abs=2, rel=0.10),
     "min_clearance_m": Tol(abs=5e-3),
-    "min_cable_clearance_m": Tol(abs=5e-3),
     "max_sway_deg": Tol(abs=0.05),
     "max_phi_m": Tol(rel=0.25, abs=1e-9),
     "terminal_error_m": Tol(abs=2e-3),
@@ -153,7 +152,7 @@ def case_metrics(case: Case) -> dict:
     }
     # the clearances as the run reports them (computed once, in make_run)
     out.update({k: v for k, v in m.items()
-                if k.startswith("min_clearance_") or k == "min_cable_clearance_m"})
+                if k.startswith("min_clearance_")})
     out["_solve_time_s"] = run.solve_time_s
     return out
 

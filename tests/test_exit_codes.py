@@ -148,7 +148,7 @@ def test_regress_fails_without_a_baseline(fresh, tmp_path: Path) -> None:
 TEMPLATE = {"status": "converged", "feasible": True, "cost": 20.5, "iterations": 43,
             "max_sway_deg": 9.99, "max_phi_m": 0.0022, "terminal_error_m": 0.009,
             "min_clearance_1_m": 0.1, "min_clearance_2_m": 0.35,
-            "min_cable_clearance_m": -0.58}
+            "min_clearance_cable_m": -0.58}
 # (metric, a change a regression run must flag, a change it must let pass)
 CHANGES = [
     ("cost", lambda v: v * 1.01, lambda v: v * (1 + 1e-6)),
@@ -158,7 +158,7 @@ CHANGES = [
     ("terminal_error_m", lambda v: v + 0.01, lambda v: v + 1e-4),
     ("min_clearance_1_m", lambda v: v - 0.02, lambda v: v - 1e-4),
     ("min_clearance_2_m", lambda v: v + 0.02, lambda v: v + 1e-4),
-    ("min_cable_clearance_m", lambda v: v - 0.02, lambda v: v + 1e-4),
+    ("min_clearance_cable_m", lambda v: v - 0.02, lambda v: v + 1e-4),
     ("status", lambda v: "max_iter", lambda v: v),
     ("feasible", lambda v: not v, lambda v: v),
 ]

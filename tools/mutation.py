@@ -161,8 +161,8 @@ MUTANTS: list[Mutant] = [
       "if z.min() < self.lo - tol * max(1, abs(self.lo)) or \\",
       "if z.min() < self.lo - tol * max(1, abs(self.lo)) and \\",
       "control bound violated only if both bounds are"),
-    # (retargeted: its first snippet, evaluate.segment_clearance, is no longer called: the
-    # cable is a capsule of the coal verification, measured SURVIVED as dead code)
+    # (retargeted: its first snippet was in evaluate.segment_clearance, dead code since the
+    # cable became a capsule of the coal verification, and removed)
     M("cable_samples", "kbplan/ocp/verify.py",
       "return np.where(cap, L, 0.0), R, centre",
       "return np.where(cap, L / 2, 0.0), R, centre",

@@ -159,25 +159,3 @@ def hard_violations(problem: Problem, X: np.ndarray, U: np.ndarray,
     if not np.all(np.isfinite(X)) or not np.all(np.isfinite(U)):
         viol.append("the trajectory is not finite")
     return viol
-
-
-def cable_clearance(problem: Problem, X: np.ndarray, points: int = 41) -> float:
-    """The least distance, m, from any obstacle's surface to the straight cable (boom tip to
-    payload, ``points`` points) over the trajectory."""
-    m = problem.model
-    tip = np.array([m.tip_position(x[:10]) for x in X])
-    pay = np.array([m.payload_position(x[:10]) for x in X])
-    return segment_clearance(problem, tip, pay, points)
-
-
-def segment_clearance(problem: Problem, a: np.ndarray, b: np.ndarray, points: int = 41) -> float:
-    """The least distance, m, from any obstacle's surface to the segments a_k -> b_k (n, 3)
-    sampled at ``points`` points (NaN rows ignored), with the obstacles' clearance function."""
-    s = np.linspace(0.0, 1.0, points)[:, None]
-    worst = np.inf
-    for k0 in range(0, len(a), 2000):  # chunks bound the memory
-        ta, tb = a[k0:k0 + 2000], b[k0:k0 + 2000]
-        pts = ta[:, None, :] + (tb - ta)[:, None, :] * s[None]
-        for o in problem.obstacles:
-            worst = min(worst, float(np.nanmin(o.shape.clearance(pts))))
-    return worst
