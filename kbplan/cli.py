@@ -427,6 +427,8 @@ def _model_error_warnings(result: Result, problem: object) -> list[str]:
 ScenarioArg = Annotated[Path, typer.Argument(
     help="A scenario YAML file; a result file (.h5), to replan its stored scenario; or the "
     "name of a shipped scenario (see kbplan scenarios).", show_default=False, metavar="SCENARIO")]
+ResultArg = Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
+                                          show_default=False)]
 SetOpt = Annotated[list[str] | None, typer.Option(
     "--set", metavar="KEY=VALUE", help="Override a scenario field: key.path=value "
     "(repeatable).")]
@@ -681,8 +683,7 @@ def simulation_table(run: object, sims: list, obstacle_names: list[str],
 
 @app.command()
 def simulate(
-    result: Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
-                                           show_default=False)],
+    result: ResultArg,
     run: RunOpt = None,
     feedback: Annotated[str, typer.Option(
         "--feedback", metavar="LAW", help="track (TV-LQR with tracking weights: the law the "
@@ -989,8 +990,7 @@ def mpc(
 
 @app.command()
 def plot(
-    result: Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
-                                           show_default=False)],
+    result: ResultArg,
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="FOLDER", help="Folder for the figures; default: RESULT's "
         "<stem>_figures beside it.")] = None,
@@ -1034,8 +1034,7 @@ def _pick_run(res: Result, name: str | None):
 
 @app.command()
 def animate(
-    result: Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
-                                           show_default=False)],
+    result: ResultArg,
     run: RunOpt = None,
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="FILE", help="FILE.gif (Pillow) or FILE.mp4 (needs ffmpeg); default: "
@@ -1067,8 +1066,7 @@ def animate(
 
 @app.command()
 def export(
-    result: Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
-                                           show_default=False)],
+    result: ResultArg,
     rate: Annotated[float, typer.Option("--rate", metavar="HZ", help="Sample rate of the "
                                         "controller, Hz.")] = 100.0,
     run: RunOpt = None,
@@ -1103,8 +1101,7 @@ def export(
 
 @app.command()
 def report(
-    result: Annotated[Path, typer.Argument(help="Result file (.h5).", metavar="RESULT",
-                                           show_default=False)],
+    result: ResultArg,
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="FILE", help="FILE.html; default: RESULT's <stem>.html beside "
         "it.")] = None,

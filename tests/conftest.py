@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -79,3 +80,32 @@ def fd_jacobian(f, z: np.ndarray, eps: float) -> np.ndarray:
         e[i] = eps
         cols.append((np.asarray(f(z + e)).ravel() - np.asarray(f(z - e)).ravel()) / (2 * eps))
     return np.array(cols).T
+
+
+#: the paper's Sec. 4.3 comparison, shortened (tests of Ipopt and of the KKT residual)
+COMPARISON = Path(__file__).resolve().parents[1] / "scenarios" / "paper_ipopt_comparison.yaml"
+RADIUS = 9.4641  # the paper's payload radius about the slewing axis, m
+GOAL_DEG = 75.0  # a 15 deg slew from the paper's start at 60 deg
+# a sphere just above the straight slew, so the clearance constraint is active
+SPHERE = "[{name: obstacle, center: [3.81, 9.20, 3.3], radius: 0.5}]"
+
+
+def small_overrides(*extra: str) -> list[str]:
+    """The comparison scenario cut to a 2 s, 15 deg slew past one sphere (N = 20)."""
+    a = math.radians(GOAL_DEG)
+    return ["task.horizon=2.0",
+            # this short problem's optimum (a quadratic terminal cost, no hard goal) ends
+            # 0.2-0.7 m from the goal: not what these tests are about
+            "task.goal_tolerance=1.0",
+            f"task.goal.payload=[{RADIUS * math.cos(a):.4f}, {RADIUS * math.sin(a):.4f}, 3.0]",
+            f"obstacles.spheres={SPHERE}", *extra]
+
+
+#: one obstacle of every other shape beside a moving sphere (animation and report tests)
+EVERY_SHAPE = {"spheres": [{"name": "drone", "center": [2.0, 9.0, 5.0], "radius": 0.5,
+                            "velocity": [0.0, -0.5, 0.0]}],
+               "boxes": [{"name": "wall", "center": [0.0, 7.0, 1.0], "size": [0.4, 6.0, 2.0]}],
+               "cylinders": [{"name": "silo", "center": [-6.0, 3.0, 1.5], "radius": 0.8,
+                              "height": 3.0}],
+               "half_spaces": [{"name": "slope", "point": [0.0, 14.0, 0.0],
+                                "normal": [0.0, -1.0, 0.2]}]}

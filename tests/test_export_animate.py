@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import EVERY_SHAPE
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -190,15 +191,7 @@ def test_animate_draws_every_obstacle_shape_and_moves_the_moving_ones(
 
     res = read_result(result_file)
     data = yaml.safe_load(res.scenario_yaml)
-    data["obstacles"] = {
-        "ground": {"z": 0.0},
-        "spheres": [{"name": "drone", "center": [2.0, 9.0, 5.0], "radius": 0.5,
-                     "velocity": [0.0, -0.5, 0.0]}],
-        "boxes": [{"name": "wall", "center": [0.0, 7.0, 1.0], "size": [0.4, 6.0, 2.0]}],
-        "cylinders": [{"name": "silo", "center": [-6.0, 3.0, 1.5], "radius": 0.8,
-                       "height": 3.0}],
-        "half_spaces": [{"name": "slope", "point": [0.0, 14.0, 0.0],
-                         "normal": [0.0, -1.0, 0.2]}]}
+    data["obstacles"] = {"ground": {"z": 0.0}, **copy.deepcopy(EVERY_SHAPE)}
     res2 = copy.copy(res)
     res2.scenario_yaml = yaml.safe_dump(data, sort_keys=False)
     res2.obstacles = dict(res.obstacles, avoid=np.ones(5, dtype=bool))

@@ -9,12 +9,10 @@ discrete model, and the hand-assembled derivatives against CasADi's automatic di
 
 from __future__ import annotations
 
-import math
-from pathlib import Path
-
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import COMPARISON, small_overrides
 
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.scenario import load_scenario
@@ -22,21 +20,7 @@ from kbplan.solvers import ipopt as ib
 from kbplan.solvers import run_backend
 from kbplan.solvers.ddp import solve as run_ddp
 
-SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper_ipopt_comparison.yaml"
-RADIUS = 9.4641  # the paper's payload radius about the slewing axis, m
-GOAL_DEG = 75.0  # a 15 deg slew from the paper's start at 60 deg
-# a sphere just above the straight slew, so the clearance constraint is active
-SPHERE = "[{name: obstacle, center: [3.81, 9.20, 3.3], radius: 0.5}]"
-
-
-def small_overrides(*extra: str) -> list[str]:
-    a = math.radians(GOAL_DEG)
-    return ["task.horizon=2.0",  # N = 20
-            # this short problem's optimum (a quadratic terminal cost, no hard goal) ends
-            # 0.2-0.7 m from the goal: not what these tests are about
-            "task.goal_tolerance=1.0",
-            f"task.goal.payload=[{RADIUS * math.cos(a):.4f}, {RADIUS * math.sin(a):.4f}, 3.0]",
-            f"obstacles.spheres={SPHERE}", *extra]
+SCENARIO = COMPARISON
 
 
 @pytest.fixture(scope="module")

@@ -9,11 +9,9 @@ with Ipopt's on the same discrete model with hard constraints.
 
 from __future__ import annotations
 
-import math
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import COMPARISON, small_overrides
 
 from kbplan.ocp.kkt import kkt_residual
 from kbplan.ocp.problem import Problem, build_problem
@@ -21,17 +19,7 @@ from kbplan.ocp.scenario import load_scenario
 from kbplan.solvers import ddp as dd
 from kbplan.solvers import ipopt as ib
 
-SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper_ipopt_comparison.yaml"
-RADIUS = 9.4641  # the paper's payload radius about the slewing axis, m
-GOAL_DEG = 75.0  # a 15 deg slew from the paper's start at 60 deg
-SPHERE = "[{name: obstacle, center: [3.81, 9.20, 3.3], radius: 0.5}]"
-
-
-def small_overrides(*extra: str) -> list[str]:
-    a = math.radians(GOAL_DEG)
-    return ["task.horizon=2.0", "task.goal_tolerance=1.0",
-            f"task.goal.payload=[{RADIUS * math.cos(a):.4f}, {RADIUS * math.sin(a):.4f}, 3.0]",
-            f"obstacles.spheres={SPHERE}", *extra]
+SCENARIO = COMPARISON
 
 
 @pytest.fixture(scope="module")

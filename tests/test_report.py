@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import EVERY_SHAPE
 from typer.testing import CliRunner
 
 from kbplan import load_scenario, plan
@@ -25,13 +26,7 @@ runner = CliRunner()
 #: added to the stored scenario of a short paper plan: every other obstacle shape, a moving
 #: sphere among them (the scene draws the stored scenario's obstacles; the plan is the paper's,
 #: compiled once for the figure tests too)
-EXTRA = {"spheres": [{"name": "drone", "center": [2.0, 9.0, 5.0], "radius": 0.5,
-                      "velocity": [0.0, -0.5, 0.0]}],
-         "boxes": [{"name": "wall", "center": [0.0, 7.0, 1.0], "size": [0.4, 6.0, 2.0]}],
-         "cylinders": [{"name": "silo", "center": [-6.0, 3.0, 1.5], "radius": 0.8,
-                        "height": 3.0}],
-         "half_spaces": [{"name": "slope", "point": [0.0, 14.0, 0.0],
-                          "normal": [0.0, -1.0, 0.2]}]}
+EXTRA = EVERY_SHAPE
 
 
 def every_shape(res: Result) -> Result:

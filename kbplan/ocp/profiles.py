@@ -110,11 +110,13 @@ class Uncertainty(BaseModel):
         return out
 
 
-def _deep_merge(base: dict, over: dict) -> dict:
+def deep_merge(base: dict, over: dict) -> dict:
+    """``over`` laid on ``base`` key by key (nested mappings merged, anything else replaced);
+    neither is changed."""
     out = copy.deepcopy(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
+            out[k] = deep_merge(out[k], v)
         else:
             out[k] = copy.deepcopy(v)
     return out
@@ -129,7 +131,7 @@ def apply_profile(data: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
     if not isinstance(name, str) or name not in PROFILES:
         return data, [f"profile: unknown profile {name!r}; allowed: {', '.join(PROFILES)} "
                       f"(default {DEFAULT_PROFILE})"]
-    out = _deep_merge(PROFILES[name], data)
+    out = deep_merge(PROFILES[name], data)
     out["profile"] = name
     unc = out.get("uncertainty")
     if unc is None:

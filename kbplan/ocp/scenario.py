@@ -45,6 +45,7 @@ from kbplan.ocp.profiles import (
     DEFAULT_PROFILE,
     Uncertainty,
     apply_profile,
+    deep_merge,
     profile_note,
     take_auto_horizon,
 )
@@ -799,16 +800,6 @@ def apply_overrides(data: dict, sets: list[str], source: str = "--set") -> dict:
     return data
 
 
-def _deep_merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
 def _in_mapping(data: dict, key: str) -> bool:
     """Whether the field path ``key`` (``column.mass``, ``column.pivot[1]``) is set in
     ``data``."""
@@ -844,7 +835,7 @@ def _resolve_crane(ref: CraneRef, base_dir: Path, problems: list[str]) -> CraneP
             problems.append(f"crane.path ({p}): the file must hold a mapping")
             return None
         where = f"crane file {p}: "  # a key the overrides do not set is the file's own
-    data = _deep_merge(data, ref.overrides)
+    data = deep_merge(data, ref.overrides)
     try:
         crane = CraneParams.model_validate(data)
     except ValidationError as err:
