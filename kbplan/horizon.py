@@ -12,6 +12,7 @@ the time-optimal-like tasks here but is not guaranteed: the report lists every t
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ class Search:
     best: float | None = None  # the shortest horizon that verified, s
     longest_failed: float | None = None
     time_s: float = 0.0
+    floor_s: float = 0.0  # the sway-limited move time (kbplan/travel.py), s; 0: unknown
 
     def lines(self) -> list[str]:
         tried = ", ".join(f"{t.horizon_s:g} s {'ok' if t.ok else 'fails'}" for t in self.trials)
@@ -44,7 +46,12 @@ class Search:
         else:
             head = (f"shortest horizon that verifies: {self.best:g} s (to the planning step; "
                     f"found in {self.time_s:.1f} s, {len(self.trials)} trials)")
-        return [head, f"  tried: {tried}"]
+        out = [head, f"  tried: {tried}"]
+        if self.floor_s > 0:
+            out.append(f"  (no horizon under {self.floor_s:.1f} s can work: the sway bound "
+                       "limits how fast the payload can be moved; the search starts at "
+                       f"{FLOOR_FACTOR:g} x that or above)")
+        return out
 
 
 def _on_grid(h: float, dt: float) -> float:
@@ -73,15 +80,32 @@ def trial(scenario: Any, horizon_s: float, backend: str = "ddp") -> Trial:
     return Trial(horizon_s, ok, time.perf_counter() - t0, fs[0].text() if fs else "")
 
 
+#: the first trial is at least this times the sway-limited move time (kbplan/travel.py): no
+#: plan nearer that bound leaves its feedback room
+FLOOR_FACTOR = 1.2
+
+
+def _floor(scenario: Any) -> float:
+    """The sway-limited minimum move time of a loaded Scenario, s (0 for anything else)."""
+    if not hasattr(scenario, "bounds"):
+        return 0.0
+    from kbplan.ocp.problem import build_problem
+    from kbplan.travel import problem_travel_bound
+
+    return problem_travel_bound(build_problem(scenario)).time_s
+
+
 def search_horizon(scenario: Any, backend: str = "ddp", start: float | None = None,
                    failed: float | None = None, shortest: float = 1.0, longest: float = 30.0,
-                   max_trials: int = 12,
+                   max_trials: int = 12, floor: float | None = None,
                    log: Callable[[str], None] = lambda s: None) -> Search:
     """The shortest horizon (to ``task.dt``) whose plan of ``scenario`` verifies, starting
-    at ``start`` (default the scenario's horizon); ``failed``: a horizon already known to
-    fail (the search then only lengthens and bisects above it)."""
+    at ``start`` (default the scenario's horizon, but at least ``FLOOR_FACTOR`` x ``floor``);
+    ``failed``: a horizon already known to fail (the search then only lengthens and bisects
+    above it); ``floor``: the sway-limited move time (default: from the scenario)."""
     dt = scenario.task.dt
     s = Search()
+    s.floor_s = _floor(scenario) if floor is None else floor
     t0 = time.perf_counter()
     tried: dict[float, bool] = {}
 
@@ -98,6 +122,10 @@ def search_horizon(scenario: Any, backend: str = "ddp", start: float | None = No
     lo = _on_grid(failed, dt) if failed is not None else None  # fails
     hi = None  # verifies
     h = _on_grid(start if start is not None else scenario.task.horizon, dt)
+    if s.floor_s > 0 and h < FLOOR_FACTOR * s.floor_s:
+        if h < s.floor_s:  # below the bound no trial can verify: search above it
+            lo = max(lo or 0.0, _on_grid(math.floor(s.floor_s / dt) * dt, dt))
+        h = _on_grid(math.ceil(FLOOR_FACTOR * s.floor_s / dt) * dt, dt)
     if lo is not None and h <= lo:
         h = _on_grid(lo * 1.4, dt)
     while len(s.trials) < max_trials:
@@ -105,7 +133,7 @@ def search_horizon(scenario: Any, backend: str = "ddp", start: float | None = No
             hi = h
             if lo is not None or h <= shortest:
                 break
-            nxt = _on_grid(max(shortest, h * 0.7), dt)
+            nxt = _on_grid(max(shortest, h * 0.7, math.ceil(s.floor_s / dt) * dt), dt)
             if nxt >= h:
                 break
             h = nxt

@@ -184,14 +184,32 @@ def _next_horizon(h: float, factor: float) -> float:
     return math.ceil(h * factor / 0.5) * 0.5
 
 
+#: a horizon under this multiple of the sway-limited move time is called too short for the
+#: crane in the advice (kbplan/travel.py): its plan rides the sway bound and leaves the
+#: feedback no room
+TIGHT_RATIO = 1.25
+
+
+def _travel(problem: Any) -> Any:
+    """The sway-limited move time of a built Problem (None for anything else)."""
+    if not hasattr(problem, "model"):
+        return None
+    from kbplan.travel import problem_travel_bound
+
+    return problem_travel_bound(problem)
+
+
 def advice(problem: Any, fs: list[Finding]) -> list[str]:
     """What to change for these findings, most useful first (each said once)."""
     sc = problem.scenario
     h = sc.task.horizon
     # far off the goal: the motion is much too fast for the crane, else a little
     far = any(f.kind == "goal" and f.excess > 0.5 for f in fs)
-    longer = (f"a longer task.horizon: {h:g} s -> {_next_horizon(h, 2.0 if far else 1.3):g} s "
-              "(or task.horizon: auto)")
+    tb = _travel(problem)
+    to = _next_horizon(h, 2.0 if far else 1.3)
+    if tb is not None and tb.time_s > 0:
+        to = max(to, _next_horizon(tb.time_s, TIGHT_RATIO + 0.05))
+    longer = f"a longer task.horizon: {h:g} s -> {to:g} s (or task.horizon: auto)"
     mass = float(sc.crane_params.payload.mass)
     lighter = f"a lighter payload: {mass / 1e3:g} t -> {0.85 * mass / 1e3:.2g} t"
     kinds = {f.kind for f in fs}
@@ -202,6 +220,11 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
         if text not in out:
             out.append(text)
 
+    timing = {"goal", "final_sway", "sway", "rate", "solver", "stroke", "force", "diverged"}
+    if tb is not None and tb.time_s > 0 and tb.ratio(h) < TIGHT_RATIO and kinds & timing:
+        say(("the task is faster than the crane can move its payload: " if tb.ratio(h) < 1
+             else "the task is at the edge of how fast the crane can move its payload: ")
+            + tb.words(h) + f"; give it at least {TIGHT_RATIO:g} x that")
     edge = _goal_at_edge(problem)
     for f in fs:
         if f.kind == "stroke" and edge:

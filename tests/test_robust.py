@@ -84,6 +84,23 @@ def test_a_failing_case_widens_its_margins_a_bounded_number_of_times() -> None:
     assert len(seen) == 1  # rounds: 0 plans once
 
 
+def test_a_task_faster_than_the_sway_allows_is_not_replanned() -> None:
+    """A 2.5 rad slew at 9.5 m in 3 s: the payload moves 17.9 m, which the 10 deg sway bound
+    lets it do in no less than 5.4 s (kbplan/travel.py): the failing plan is not replanned
+    with wider margins, and the round says why."""
+    from kbplan.travel import problem_travel_bound
+
+    pb = problem([{"name": "nominal", "feedback": "track", "goal_tolerance": 0.001}],
+                 slew=2.5)
+    tb = problem_travel_bound(pb)
+    assert tb.ratio(3.0) < 1.0
+    solve, seen = holding()
+    run, planned, sims, rounds = plan_robust(pb, solve, 3)
+    assert len(seen) == 1 and len(rounds) == 1 and rounds[0].failed == ["nominal"]
+    assert f"under the {tb.time_s:.1f} s" in rounds[0].stop
+    assert "not replanned" in rounds[0].describe(0)
+
+
 def test_causes_name_the_margins_of_what_failed() -> None:
     class S:
         def __init__(self, v: list[str], sat: float = 0.0) -> None:

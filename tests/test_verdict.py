@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from types import SimpleNamespace
 
 import numpy as np
@@ -100,7 +101,12 @@ def test_too_short_a_horizon_exits_3_with_the_advice(tmp_path) -> None:
     assert "a longer task.horizon: 1.5 s ->" in out
     # and the horizon that is executable, searched above the failing one
     assert "task.horizon: 1.5 s is not executable" in out
-    assert "shortest horizon that verifies:" in out and "tried: 2.1 s fails" in out
+    assert "shortest horizon that verifies:" in out
+    # the sway bound's move time (9.46 m at 2.47 m/s^2: 3.9 s) named, and no trial below it
+    assert "the task is faster than the crane can move its payload" in out
+    assert "the move takes at least 3.9 s" in out and "no horizon under 3.9 s can work" in out
+    tried = re.findall(r"(\d+(?:\.\d+)?) s (?:ok|fails)", out.split("tried:")[1])
+    assert tried and min(map(float, tried)) >= 3.9
 
 
 def test_a_diverged_case_is_one_finding() -> None:

@@ -55,15 +55,17 @@ class RobustRound:
     widened: list[str] = field(default_factory=list)
     plan_ok: bool = True
     time_s: float = 0.0
+    stop: str = ""  # why the loop replanned no further, when not for the rounds or margins
 
     def describe(self, i: int) -> str:
         m = ", ".join(f"{k} {v:g}" for k, v in self.margins.items())
+        tail = f"; not replanned: {self.stop}" if self.stop else ""
         if not self.plan_ok:
-            return f"round {i}: margins {m}: the plan itself fails its constraints"
+            return f"round {i}: margins {m}: the plan itself fails its constraints{tail}"
         if not self.failed:
             return f"round {i}: margins {m}: every verify case kept"
         w = f"; widened {', '.join(self.widened)}" if self.widened else "; nothing to widen"
-        return f"round {i}: margins {m}: failed {', '.join(self.failed)}{w}"
+        return f"round {i}: margins {m}: failed {', '.join(self.failed)}{tail or w}"
 
 
 def violation_causes(v: str) -> set[str]:
@@ -127,6 +129,7 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
     best = None
     report: list[RobustRound] = []
     pb = problem
+    too_fast = _too_fast(problem)
     for i in range(rounds + 1):
         t0 = time.perf_counter()
         run = solve(pb)
@@ -139,7 +142,9 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
             best = (score, run, pb, sims)
         mend = not run.ok and run.violations and all(v.startswith(MENDABLE)
                                                       for v in run.violations)
-        if (not run.ok and not mend) or verified(run, sims) or i == rounds:
+        if too_fast and not verified(run, sims):
+            rd.stop = too_fast
+        if (not run.ok and not mend) or verified(run, sims) or i == rounds or too_fast:
             rd.time_s = time.perf_counter() - t0
             break
         want = causes([s for s in sims if not s.feasible])
@@ -154,6 +159,20 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
         return run, pb, sims, report
     _, run, pb, sims = best
     return run, pb, sims, report
+
+
+def _too_fast(problem: Problem) -> str:
+    """Why no margin can make the task executable when its horizon is under the sway-limited
+    move time (kbplan/travel.py): wider margins only slow a plan that is already too slow;
+    '' otherwise."""
+    from kbplan.travel import problem_travel_bound
+
+    h = problem.scenario.task.horizon
+    tb = problem_travel_bound(problem)
+    if tb.time_s <= 0 or tb.ratio(h) >= 1.0:
+        return ""
+    return (f"task.horizon {h:g} s is under the {tb.time_s:.1f} s the sway bound lets the "
+            "payload move in; wider margins cannot help")
 
 
 #: ``headroom``: the margins are the feedback's measured need times this
