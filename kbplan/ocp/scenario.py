@@ -341,6 +341,14 @@ class Barrier(_Strict):
         "decrease is below center_tol_final x omega_final")
     clearance_scale: Pos = Field(
         1.0, description="m; clearance is saturated as s(y) = y/sqrt(1+y^2)")
+    hold: bool = Field(
+        False, description="after the last stage, shrink delta alone (omega kept) by "
+        "hold_factor per stage while a row is below delta: a plan whose every row is at "
+        "least delta lies in the log region, where the relaxed barrier is the exact one, so "
+        "it keeps every planning bound (bounds less margins) strictly, not by the few mm the "
+        "relaxed barrier lets a plan ride past them")
+    hold_factor: Number(gt=0, lt=1) = Field(0.1, description="hold: delta's factor per stage")
+    hold_stages: int = Field(4, ge=0, le=20, description="hold: at most this many stages")
 
 
 Fraction = Number(gt=0, le=1)

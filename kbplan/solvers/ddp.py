@@ -79,6 +79,7 @@ class Iterate:
     X: np.ndarray
     V: np.ndarray
     metrics: tuple[float, ...]  # (cost, cost without barrier, max violation, max ||Phi||)
+    gmin: float = math.inf  # the least barrier row (normalized; < 0: a planning bound crossed)
 
     @property
     def cost(self) -> float:
@@ -515,6 +516,7 @@ class _State:
     trials: int = 0
     goal_prev: float = math.inf  # the goal rows' largest magnitude at the last stage's end
     stages: int = 0  # barrier stages and goal updates completed
+    holds: int = 0  # barrier.hold stages completed (delta shrunk alone)
 
 
 #: at most this many threads for a solve's stage derivatives in this process, whatever
@@ -582,10 +584,10 @@ class DDPSolver:
         Xn, Vn, info, ti = self._roll(X[0], X[:-1], V, Kf, d, np.array([alpha]), w,
                                       self.prob.step_c)
         cost = float(info[:, 0].sum() + ti[0])
-        metrics = (cost, float(info[:, 1].sum() + ti[1]),
-                   float(max(0.0, -min(info[:, 2].min(), ti[2]))),
+        gmin = float(min(info[:, 2].min(), ti[2]))
+        metrics = (cost, float(info[:, 1].sum() + ti[1]), float(max(0.0, -gmin)),
                    float(max(info[:, 3].max(), ti[3])))
-        return Iterate(np.vstack([X[0], Xn]), Vn.copy(), metrics)
+        return Iterate(np.vstack([X[0], Xn]), Vn.copy(), metrics, gmin)
 
     def open_loop(self, x0: np.ndarray, V: np.ndarray, w: np.ndarray) -> Iterate:
         """The trajectory of the controls V from x0, with its metrics under w."""
@@ -701,8 +703,13 @@ class DDPSolver:
             return None
         st.stages += 1
         goal_met = self._goal_step(st)
+        if last and goal_met and self._hold(st):
+            return None
         if last and goal_met:
             msg = "converged: cost change and expected decrease below tol"
+            if st.holds:
+                msg += (f", every row above delta = {self._delta(st.w):.3g} after {st.holds} "
+                        "hold stage(s)")
             if self.goal_rows:
                 msg += f", goal rows below solver.ddp.goal_tol = {s.goal_tol:g}"
             return "converged", msg
@@ -713,6 +720,21 @@ class DDPSolver:
             st.w[self.prob.layout.slots["delta"]] = delta
         st.cur = self.open_loop(self.prob.z0, st.cur.V, st.w)
         return None
+
+    def _hold(self, st: _State) -> bool:
+        """``barrier.hold``: while a row of the converged plan is below delta (the relaxed
+        region, where a plan may ride past a planning bound), shrink delta alone and go on
+        from the same controls; False when every row is at least delta (the plan is then a
+        point of the exact log barrier and keeps every planning bound) or no stage is left."""
+        b = self.barrier
+        delta = self._delta(st.w)
+        if not b.hold or st.holds >= b.hold_stages or st.cur.gmin >= delta:
+            return False
+        st.w = st.w.copy()
+        st.w[self.prob.layout.slots["delta"]] = delta * b.hold_factor
+        st.holds += 1
+        st.cur = self.open_loop(self.prob.z0, st.cur.V, st.w)
+        return True
 
     @property
     def goal_rows(self) -> bool:
