@@ -44,6 +44,10 @@ class TaskSpace:
     obstacles: tuple[int, int] = (0, 3)
     horizon_s: float = 5.0
     mixed_shapes: bool = True  # False: each task's obstacles are all of one shape
+    #: None: every task's horizon is horizon_s (as a user copies it from a shipped scenario);
+    #: F: F x the task's sway-limited move time (kbplan/travel.py), up to 0.5 s, at least
+    #: horizon_s (as a user who knows how fast the crane can move a load sizes it)
+    horizon_factor: float | None = None
 
 
 def _r(v: float, nd: int = 3) -> float:
@@ -73,12 +77,16 @@ def _draw_task(rng: np.random.Generator, i: int, space: TaskSpace) -> dict[str, 
     r0, r1 = rng.uniform(*space.radius_m, size=2)
     z0, z1 = rng.uniform(*space.height_m, size=2)
     mass = round(rng.uniform(*space.mass_kg) / 100.0) * 100.0
+    start, goal = _point(a0, r0, z0), _point(a0 + slew, r1, z1)
+    horizon = space.horizon_s
+    if space.horizon_factor is not None:
+        need = space.horizon_factor * move_time_s(start, goal)
+        horizon = max(horizon, math.ceil(need / 0.5) * 0.5)
     return {
         "name": f"workspace_{i:03d}",
         "crane": {"preset": "default", "overrides": {"payload": {"mass": mass}}},
-        "task": {"start": {"payload": _point(a0, r0, z0)},
-                 "goal": {"payload": _point(a0 + slew, r1, z1)},
-                 "horizon": space.horizon_s},
+        "task": {"start": {"payload": start}, "goal": {"payload": goal},
+                 "horizon": horizon},
         "obstacles": {},
         "_path": (a0, slew, r0, r1, z0, z1),
     }
@@ -150,6 +158,23 @@ def generate_tasks(seed: int = 2026, count: int = 60, space: TaskSpace | None = 
     return out
 
 
+def move_time_s(start: list[float], goal: list[float]) -> float:
+    """The sway-limited move time (kbplan/travel.py) of a payload move under the default
+    profile's sway bound, s."""
+    from kbplan.ocp.profiles import PROFILES
+    from kbplan.travel import travel_bound
+
+    phi = float(PROFILES["executable"]["bounds"]["phi_max_deg"])
+    return travel_bound(start, goal, phi).time_s
+
+
+def horizon_ratio(data: dict[str, Any]) -> float:
+    """A task's horizon over its sway-limited move time."""
+    t = data["task"]
+    need = move_time_s(t["start"]["payload"], t["goal"]["payload"])
+    return math.inf if need <= 0 else float(t["horizon"]) / need
+
+
 def task_slew_deg(data: dict[str, Any]) -> float:
     """The slew a task asks for (the short way, as the planner takes it), deg."""
     (x0, y0, _), (x1, y1, _) = data["task"]["start"]["payload"], data["task"]["goal"]["payload"]
@@ -218,6 +243,8 @@ class Summary:
     reasons: Counter
     cases_failing: Counter  # verify case name -> tasks where it failed
     cpu: list[float] = field(default_factory=list)  # the whole case's CPU time, s
+    #: horizon / sway-limited move time class -> [kept, tasks]
+    by_ratio: dict[str, list[int]] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
         med = statistics.median(self.times) if self.times else float("nan")
@@ -231,6 +258,9 @@ class Summary:
         if self.cpu:
             out.append(f"CPU per case [s], median / max     {statistics.median(self.cpu):.2f} / "
                        f"{max(self.cpu):.2f}")
+        if self.by_ratio:
+            out.append("kept, by horizon / sway-limited move time: " + ", ".join(
+                f"{k} {v[0]} of {v[1]}" for k, v in self.by_ratio.items() if v[1]))
         if self.cases_failing:
             out.append("verify cases failed (tasks): " + ", ".join(
                 f"{k} {v}" for k, v in self.cases_failing.most_common()))
@@ -247,6 +277,7 @@ def summarize(rows: list[dict[str, Any]], out: Path) -> Summary:
     cpu: list[float] = []
     reasons: Counter = Counter()
     failing: Counter = Counter()
+    by_ratio = {k: [0, 0] for k in RATIO_CLASSES}
     for r in rows:
         cls = r.get("exit_class")
         if cls in ("invalid", "error", "lost"):
@@ -256,6 +287,11 @@ def summarize(rows: list[dict[str, Any]], out: Path) -> Summary:
         if str(r.get("status")) == "converged" and _true(r.get("feasible")):
             planned += 1
         kept += cls == "solved"
+        q = _float(r.get("horizon_ratio"))
+        if not math.isnan(q):
+            c = by_ratio[ratio_class(q)]
+            c[0] += cls == "solved"
+            c[1] += 1
         t = _float(r.get("backend_time_s")) + _float(r.get("execute_time_s"))
         if math.isfinite(t):
             times.append(t)
@@ -266,7 +302,17 @@ def summarize(rows: list[dict[str, Any]], out: Path) -> Summary:
                 failing[k[5:-9]] += 1
         if cls != "solved" and r.get("file"):
             reasons.update(set(_reasons(out / str(r["file"]))))
-    return Summary(len(rows), planned, kept, invalid, times, reasons, failing, cpu)
+    return Summary(len(rows), planned, kept, invalid, times, reasons, failing, cpu,
+                   {k: v for k, v in by_ratio.items() if v[1]})
+
+
+#: the classes of horizon / sway-limited move time the summary counts
+RATIO_CLASSES = ("< 1", "1 - 1.25", "1.25 - 1.5", ">= 1.5")
+
+
+def ratio_class(q: float) -> str:
+    """The class of a task's horizon / sway-limited move time."""
+    return RATIO_CLASSES[int(np.searchsorted([1.0, 1.25, 1.5], q, side="right"))]
 
 
 def _true(v: Any) -> bool:
@@ -301,14 +347,16 @@ def run_workspace(seed: int, count: int, workers: int | None, out: Path,
         n_obs = sum(len(v) for v in t["obstacles"].values())
         cases.append(Case(i, {"slew_deg": _r(task_slew_deg(t), 1),
                               "mass_t": t["crane"]["overrides"]["payload"]["mass"] / 1e3,
-                              "obstacles": n_obs}, [], text, scenario_hash(text)))
+                              "obstacles": n_obs, "horizon_s": float(t["task"]["horizon"]),
+                              "horizon_ratio": _r(horizon_ratio(t), 3)},
+                          [], text, scenario_hash(text)))
     spec = out / "workspace.yaml"
     spec.write_text(yaml.safe_dump({"seed": seed, "count": count, "backend": backend,
                                     "space": {k: list(v) if isinstance(v, tuple) else v
                                               for k, v in space.__dict__.items()}},
                                    sort_keys=False))
     sweep = Sweep(f"workspace_{seed}", spec, paths[0], [backend],
-                  ["slew_deg", "mass_t", "obstacles"], cases)
+                  ["slew_deg", "mass_t", "obstacles", "horizon_s", "horizon_ratio"], cases)
     import kbplan.sweep.runner as runner
     from kbplan import codegen
 
@@ -340,12 +388,19 @@ def main(argv: list[str] | None = None) -> int:
                    help="each task's obstacles all of one shape (fewer kinds of compiled "
                    "library)")
     p.add_argument("--backend", default="ddp", help="ddp (default) or ipopt")
+    p.add_argument("--horizon-factor", type=float, default=None, metavar="F",
+                   help="each task's horizon F x its sway-limited move time (at least 5 s); "
+                   "default: 5 s for every task")
     a = p.parse_args(argv)
     if a.count < 1:
         p.error(f"--count {a.count}: at least 1")
-    out = a.out or Path("results") / "workspace" / f"seed{a.seed}_n{a.count}"
+    if a.horizon_factor is not None and not a.horizon_factor > 0:
+        p.error(f"--horizon-factor {a.horizon_factor:g}: a positive number")
+    tail = "" if a.horizon_factor is None else f"_h{a.horizon_factor:g}"
+    out = a.out or Path("results") / "workspace" / f"seed{a.seed}_n{a.count}{tail}"
     s = run_workspace(a.seed, a.count, a.workers, out,
-                      TaskSpace(mixed_shapes=not a.one_shape), a.backend)
+                      TaskSpace(mixed_shapes=not a.one_shape,
+                                horizon_factor=a.horizon_factor), a.backend)
     print("\n".join(s.lines()))
     return 0 if s.kept == s.total else 3
 

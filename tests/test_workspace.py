@@ -5,12 +5,22 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from kbplan.ocp.scenario import crane_model, scenario_from_data, task_states
-from kbplan.workspace import TaskSpace, generate_tasks, summarize, task_slew_deg, write_tasks
+from kbplan.workspace import (
+    TaskSpace,
+    generate_tasks,
+    horizon_ratio,
+    move_time_s,
+    ratio_class,
+    summarize,
+    task_slew_deg,
+    write_tasks,
+)
 
 SPACE = TaskSpace()
 
@@ -72,3 +82,26 @@ def test_summary_counts_and_reasons(tmp_path) -> None:
     assert s.times == [1.5, 3.0] and s.cases_failing == Counter({"mass1.1": 1})
     text = "\n".join(s.lines())
     assert "1 of 3 (33 %)" in text and "2.25 / 3.00" in text and s.cpu == [2.0]
+
+
+def test_horizon_factor_sizes_each_horizon_from_the_move_time() -> None:
+    """With a horizon factor the tasks are the same moves, each horizon F x its sway-limited
+    move time up to 0.5 s (at least 5 s); the ratio classes count them."""
+    plain = generate_tasks(7, 6)
+    sized = generate_tasks(7, 6, TaskSpace(horizon_factor=1.5))
+    for a, b in zip(plain, sized, strict=True):
+        assert a["task"]["start"] == b["task"]["start"] and a["task"]["goal"] == b["task"]["goal"]
+        assert a["task"]["horizon"] == 5.0
+        need = 1.5 * move_time_s(b["task"]["start"]["payload"], b["task"]["goal"]["payload"])
+        h = b["task"]["horizon"]
+        assert h >= 5.0 and h >= need - 1e-9 and (h == 5.0 or h - need < 0.5)
+        assert horizon_ratio(b) >= 1.5 - 1e-9 or h == 5.0
+    assert ratio_class(0.99) == "< 1" and ratio_class(1.0) == "1 - 1.25"
+    assert ratio_class(1.3) == "1.25 - 1.5" and ratio_class(math.inf) == ">= 1.5"
+    rows = [{"exit_class": "solved", "horizon_ratio": "1.6"},
+            {"exit_class": "unsolved", "horizon_ratio": "0.9"},
+            {"exit_class": "solved", "horizon_ratio": "0.95"}]
+    s = summarize(rows, Path("."))
+    assert s.by_ratio == {"< 1": [1, 2], ">= 1.5": [1, 1]}
+    assert "< 1 1 of 2, >= 1.5 1 of 1" in "\n".join(s.lines())
+
