@@ -11,7 +11,8 @@ import pytest
 from kbplan import codegen
 from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import load_scenario
-from kbplan.solvers.ddp import DDPSolver, _rollout_step_library
+from kbplan.solvers.compiled import rollout_step_library
+from kbplan.solvers.ddp import DDPSolver
 from kbplan.solvers.ddp import solve as ddp_solve
 
 STATIC = "scenarios/paper_static_obstacles.yaml"
@@ -49,7 +50,7 @@ def test_same_structure_shares_functions_and_gives_fresh_numbers() -> None:
     # nothing built or generated for the second problem: the same objects
     assert codegen.stats["memo_misses"] == misses and codegen.stats["codegen_s"] == dumped
     assert b.compiled is a.compiled and b.symbolic is a.symbolic
-    assert _rollout_step_library(b) is _rollout_step_library(a)
+    assert rollout_step_library(b) is rollout_step_library(a)
     run_shared = ddp_solve(b)
     vals_shared = values(b, np.random.default_rng(1))
     fresh()  # the same problem built from nothing

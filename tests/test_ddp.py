@@ -9,10 +9,10 @@ import pytest
 
 from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import load_scenario
+from kbplan.solvers.backward import backward_step_function
 from kbplan.solvers.ddp import (
     DDPSolver,
     Derivatives,
-    _backward_step_function,
     backward_pass,
 )
 from kbplan.solvers.ddp import solve as run_ddp
@@ -164,7 +164,7 @@ def test_one_backward_pass_solves_lq_problem_exactly():
     np.testing.assert_allclose(K[0], du0, rtol=1e-5, atol=1e-7)
 
     # the compiled backward step gives the same gains
-    bw = _backward_step_function().mapaccum("bw", N, 2)
+    bw = backward_step_function().mapaccum("bw", N, 2)
     rev = lambda a: np.hstack(a[::-1]) if a.ndim == 3 else a[::-1].T  # noqa: E731
     _, _, Kc, dc, _ = bw(D.lfx, D.lfxx, rev(A), rev(B), np.ones(nu), rev(D.lx), rev(D.lu),
                          rev(Q), rev(R), rev(S), 0.0)

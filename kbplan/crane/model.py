@@ -31,6 +31,17 @@ def _dynamics() -> sym.Dynamics:
     return sym.build_dynamics()
 
 
+def dynamics() -> sym.Dynamics:
+    """The crane's symbolic dynamics (built once per process)."""
+    return _dynamics()
+
+
+def basic_functions() -> dict[str, ca.Function]:
+    """The crane's compiled-once basic functions (points, constraint residual, ...) by
+    name."""
+    return _basic_functions()
+
+
 @cache
 def _basic_functions() -> dict[str, ca.Function]:
     d = _dynamics()

@@ -1,32 +1,15 @@
-"""Gauss-Newton DDP (iLQR) with a relaxed log barrier (paper Sec. 3.3).
+"""Gauss-Newton DDP (iLQR) with a relaxed log barrier (paper Sec. 3.3): the solver and the
+``ddp`` backend.
 
 Problem: minimize  sum_{k<N} l(x_k, v_k) + l_f(x_N)  subject to  x_{k+1} = f(x_k, v_k),
 with v the controls normalized by their bounds and l, l_f holding the barrier terms.
 
-Backward pass (Gauss-Newton: no second derivatives of f), for k = N-1 .. 0::
-
-    Q_x  = l_x  + A^T V'_x            Q_u  = l_u  + B^T V'_x
-    Q_xx = l_xx + A^T V'_xx A         Q_uu = l_uu + B^T V'_xx B            Q_ux = l_ux + B^T V'_xx A
-    K = -(Q_uu + mu I)^-1 Q_ux        d = -(Q_uu + mu I)^-1 Q_u
-    V_x  = Q_x + K^T Q_uu d + K^T Q_u + Q_ux^T d
-    V_xx = Q_xx + K^T Q_uu K + K^T Q_ux + Q_ux^T K        (symmetrized)
-
-The rules of the iteration are small pure functions (each tested on its own):
-``reg_increase`` / ``reg_after_step`` (the Levenberg-Marquardt schedule of mu: 0 while Q_uu is
-positive definite, the paper's eps = ``reg_init`` at the first failure, times 10 on every further
-failure; after an accepted step divided by 10, or, when the step was short (alpha <
-``short_step``: the quadratic model overreached), raised to at least ``reg_step``; clamped to
-[reg_min, reg_max]), ``stage_converged`` and ``undamp`` (a stage converges only on a step taken
-with mu <= eps), ``step_accepted`` (the line search's acceptance, Armijo on the expected
-decrease), ``extrapolate`` (an accepted full step whose decrease beat the model's is doubled
-while the cost falls, up to ``max_alpha``: the Gauss-Newton model can be too curved along d) and
-``last_stage`` / ``shrink_barrier`` (the barrier schedule; stages before the last converge to
-``tol_stage``; the ``interior`` schedule drives omega to ``omega_final``, each stage ending on
-``centered``: its plan meets the KKT conditions of the hard-constrained problem, measured by
-``kbplan.ocp.kkt``) and ``goal_update`` (the augmented Lagrangian of the goal rows of
-``task.goal_constraint``, updated at each stage's end). Every option comes from
-the scenario schema (``DDPSettings``, ``Barrier``). Forward pass:
-v_k = v_bar_k + K_k (x_k - x_bar_k) + alpha d_k, rolled out in one compiled call per alpha.
+The pieces are modules of their own: the backward pass (``kbplan.solvers.backward``), the
+compiled horizon functions (``kbplan.solvers.compiled``), the rules of the iteration (the
+regularization and convergence in ``kbplan.solvers.rules``, the line search in
+``kbplan.solvers.line_search``, the barrier schedule in ``kbplan.solvers.barrier``) and the
+receding-horizon iteration of a replanning caller (``kbplan.solvers.iterate``). Every option
+comes from the scenario schema (``DDPSettings``, ``Barrier``).
 
 Arrays: X (N+1, 20), V (N, 4), A (N, 20, 20), B (N, 20, 4), K (N, 4, 20), d (N, 4).
 """
@@ -37,21 +20,54 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
 
-import casadi as ca
 import numpy as np
 
-from kbplan.codegen import compiled_once, remembered
 from kbplan.crane import symbolic as sym
-from kbplan.crane.model import _dynamics
 from kbplan.ocp.evaluate import Run, make_run
 from kbplan.ocp.kkt import kkt_residual
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.scenario import Barrier, DDPSettings
+from kbplan.solvers.backward import (  # noqa: F401  (re-exported: the solver's public names)
+    Derivatives,
+    backward_pass,
+    backward_step,
+    stack_blocks,
+)
+from kbplan.solvers.barrier import (  # noqa: F401
+    centered,
+    goal_update,
+    last_stage,
+    shrink_barrier,
+)
+from kbplan.solvers.buffered import Buffered
+from kbplan.solvers.compiled import iteration_function, rollout_function
+from kbplan.solvers.iterate import (  # noqa: F401
+    Budget,
+    Iterate,
+    Iteration,
+    NotPositiveDefinite,
+    Step,
+    receding,
+)
+from kbplan.solvers.line_search import (  # noqa: F401
+    BACKTRACK_ALPHAS,
+    Trial,
+    extrapolate,
+    lengthen,
+    search,
+    step_accepted,
+)
+from kbplan.solvers.rules import (  # noqa: F401
+    reg_after_step,
+    reg_increase,
+    stage_converged,
+    undamp,
+)
 
-PAPER_ALPHAS = (1.0, 0.05, 0.0025)
-BACKTRACK_ALPHAS = tuple(0.5**i for i in range(10))  # 1 .. 2^-9
+#: the former name of ``Buffered`` (kbplan.bench uses it)
+_Buffered = Buffered
+
 HISTORY_KEYS = ("cost", "cost_no_barrier", "max_violation", "max_phi", "alpha", "trials", "reg",
                 "omega", "time_s")
 
@@ -70,22 +86,6 @@ def rollout_diverged_message(prob: Problem) -> str:
     return msg
 
 
-class NotPositiveDefinite(Exception):
-    """Q_uu is not positive definite (or not finite) at some step."""
-
-
-@dataclass
-class Iterate:
-    X: np.ndarray
-    V: np.ndarray
-    metrics: tuple[float, ...]  # (cost, cost without barrier, max violation, max ||Phi||)
-
-    @property
-    def cost(self) -> float:
-        """The cost with barrier terms."""
-        return self.metrics[0]
-
-
 @dataclass
 class DDPResult:
     X: np.ndarray
@@ -97,411 +97,6 @@ class DDPResult:
     solve_time_s: float
     history: dict[str, list[float]] = field(default_factory=dict)
     w: np.ndarray | None = None  # the runtime parameters of the last stage (barrier, goal rows)
-
-
-@dataclass
-class Derivatives:
-    A: np.ndarray
-    B: np.ndarray
-    lx: np.ndarray
-    lu: np.ndarray
-    lxx: np.ndarray
-    luu: np.ndarray
-    lux: np.ndarray
-    lfx: np.ndarray
-    lfxx: np.ndarray
-    scale: np.ndarray  # B is in physical units; B * scale acts on normalized controls
-
-
-def _stack(M: ca.DM, rows: int, n: int) -> np.ndarray:
-    """Horizontally concatenated (rows x cols*n) -> (n, rows, cols)."""
-    a = np.asarray(M.full() if isinstance(M, ca.DM) else M)
-    return a.reshape(rows, n, -1).transpose(1, 0, 2)
-
-
-def backward_pass(D: Derivatives, mu: float) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Gains K (N, 4, 20), d (N, 4) and the expected-decrease terms (sum d^T Q_u,
-    sum d^T Q_uu d / 2). Raises NotPositiveDefinite."""
-    N = D.A.shape[0]
-    nu = D.B.shape[2]
-    K = np.empty((N, nu, D.A.shape[1]))
-    d = np.empty((N, nu))
-    Vx, Vxx = D.lfx.copy(), D.lfxx.copy()
-    dv1 = dv2 = 0.0
-    eye = mu * np.eye(nu)
-    for k in range(N - 1, -1, -1):
-        A, B = D.A[k], D.B[k] * D.scale[None, :]
-        VxxA = Vxx @ A
-        Qx = D.lx[k] + A.T @ Vx
-        Qu = D.lu[k] + B.T @ Vx
-        Qxx = D.lxx[k] + A.T @ VxxA
-        Qux = D.lux[k] + B.T @ VxxA
-        Quu = D.luu[k] + B.T @ Vxx @ B
-        try:
-            Lc = np.linalg.cholesky(Quu + eye)
-        except np.linalg.LinAlgError:
-            raise NotPositiveDefinite(f"Q_uu not positive definite at k = {k}") from None
-        rhs = np.column_stack([Qu, Qux])
-        sol = np.linalg.solve(Lc.T, np.linalg.solve(Lc, rhs))
-        dk, Kk = -sol[:, 0], -sol[:, 1:]
-        if not (np.all(np.isfinite(Kk)) and np.all(np.isfinite(dk))):
-            raise NotPositiveDefinite(f"non-finite gains at k = {k}")
-        K[k], d[k] = Kk, dk
-        Vx = Qx + Kk.T @ Quu @ dk + Kk.T @ Qu + Qux.T @ dk
-        Vxx = Qxx + Kk.T @ Quu @ Kk + Kk.T @ Qux + Qux.T @ Kk
-        Vxx = 0.5 * (Vxx + Vxx.T)
-        dv1 += float(dk @ Qu)
-        dv2 += 0.5 * float(dk @ Quu @ dk)
-    return K, d, dv1, dv2
-
-
-def _backward_step_function(patterns: dict[str, ca.Sparsity] | None = None,
-                            nx: int = sym.NX, nu: int = sym.NU) -> ca.Function:
-    """One backward step as an SX function (inputs from k+1, outputs for k), for mapaccum.
-
-    ``patterns`` gives the sparsity of A, B, lxx, luu, lux (default dense): structural zeros
-    (e.g. the identity blocks of an Euler step) then cost no arithmetic. The Cholesky factor of
-    Q_uu is written out; its smallest pivot is returned so the caller can detect a Q_uu that is
-    not positive definite. ``nx``, ``nu``: the sizes of state and decision.
-    """
-    pat = {"A": ca.Sparsity.dense(nx, nx), "B": ca.Sparsity.dense(nx, nu),
-           "lxx": ca.Sparsity.dense(nx, nx), "luu": ca.Sparsity.dense(nu, nu),
-           "lux": ca.Sparsity.dense(nu, nx), **(patterns or {})}
-    Vx = ca.SX.sym("Vx", nx)
-    Vxx = ca.SX.sym("Vxx", nx, nx)
-    A = ca.SX.sym("A", pat["A"])
-    Bp = ca.SX.sym("B", pat["B"])
-    scale = ca.SX.sym("scale", nu)
-    lx, lu = ca.SX.sym("lx", nx), ca.SX.sym("lu", nu)
-    lxx, luu, lux = (ca.SX.sym(n, pat[n]) for n in ("lxx", "luu", "lux"))
-    mu = ca.SX.sym("mu")
-    B = Bp @ ca.diag(scale)
-    VxxA = Vxx @ A
-    Qx = lx + A.T @ Vx
-    Qu = lu + B.T @ Vx
-    Qux = lux + B.T @ VxxA
-    Quu = luu + B.T @ Vxx @ B
-    Quu = 0.5 * (Quu + Quu.T)
-    Qr = Quu + mu * ca.SX.eye(nu)  # regularized: for the gains only
-    # Cholesky of the regularized Q_uu with the pivots kept
-    Lc = [[0] * nu for _ in range(nu)]
-    pivots = []
-    for j in range(nu):
-        s = Qr[j, j] - sum(Lc[j][k] ** 2 for k in range(j))
-        pivots.append(s)
-        Lc[j][j] = ca.sqrt(ca.fmax(s, 1e-300))
-        for i in range(j + 1, nu):
-            Lc[i][j] = (Qr[i, j] - sum(Lc[i][k] * Lc[j][k] for k in range(j))) / Lc[j][j]
-    L = ca.SX.zeros(nu, nu)
-    for i in range(nu):
-        for j in range(i + 1):
-            L[i, j] = Lc[i][j]
-    sol = -ca.solve(L.T, ca.solve(L, ca.horzcat(Qu, Qux)))  # triangular: exact elimination
-    d, K = sol[:, 0], sol[:, 1:]
-    Vx_n = Qx + K.T @ Quu @ d + K.T @ Qu + Qux.T @ d
-    # Q_xx and V_xx are symmetric: only the lower triangle is computed, then mirrored
-    QuuK = Quu @ K
-    KtQux = K.T @ Qux
-    Vxx_n = ca.SX.zeros(nx, nx)
-    for i in range(nx):
-        for j in range(i + 1):
-            v = (lxx[i, j] + ca.dot(A[:, i], VxxA[:, j]) + ca.dot(K[:, i], QuuK[:, j])
-                 + KtQux[i, j] + KtQux[j, i])
-            Vxx_n[i, j] = v
-            Vxx_n[j, i] = v
-    dv = ca.vertcat(ca.dot(d, Qu), 0.5 * ca.dot(d, Quu @ d), ca.mmin(ca.vertcat(*pivots)))
-    return ca.Function("ddp_backward_step",
-                       [Vx, Vxx, A, Bp, scale, lx, lu, lxx, luu, lux, mu],
-                       [Vx_n, Vxx_n, K, d, dv])
-
-
-class _Buffered:
-    """Calls a CasADi Function on numpy arrays through its zero-copy buffer interface.
-
-    A dense r x c CasADi matrix is column-major, i.e. the memory of a C-contiguous numpy array
-    of shape (c, r): inputs are passed, and outputs returned, in that transposed layout.
-    Outputs are views of buffers reused on the next call.
-    """
-
-    def __init__(self, f: ca.Function) -> None:
-        self.f = f
-        self.buf, self._eval = f.buffer()
-        self.out = [np.zeros((f.size2_out(i), f.size1_out(i))) for i in range(f.n_out())]
-        for i, a in enumerate(self.out):
-            assert f.sparsity_out(i).is_dense(), f"{f.name()}: output {i} must be dense"
-            self.buf.set_res(i, memoryview(a))
-        self._keep: list[np.ndarray] = [np.empty(0)] * f.n_in()
-
-    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
-        for i, a in enumerate(args):
-            a = np.ascontiguousarray(a, dtype=float)
-            if a.size != self.f.nnz_in(i):
-                raise ValueError(f"{self.f.name()}: input {i} has {a.size} values, "
-                                 f"needs {self.f.nnz_in(i)}")
-            self._keep[i] = a
-            self.buf.set_arg(i, memoryview(a))
-        self._eval()
-        return [o[0] if self.f.size2_out(i) == 1 else o for i, o in enumerate(self.out)]
-
-
-# --- the rules of the iteration: pure functions of numbers and the options ---------------
-
-def reg_increase(mu: float, s: DDPSettings) -> float:
-    """The regularization after a failure (Q_uu not positive definite, or no step found):
-    times 10, at least ``reg_init`` and ``reg_min``. The caller gives up above ``reg_max``."""
-    return max(mu * 10, s.reg_init, s.reg_min)
-
-
-def reg_after_step(mu: float, alpha: float, s: DDPSettings) -> float:
-    """The regularization after an accepted step of length ``alpha``: a short step (the
-    quadratic model overreached) raises it to at least ``reg_step`` (at most ``reg_max``); a
-    full one lowers it tenfold, to 0 below ``reg_min``."""
-    if alpha < s.short_step:
-        return min(max(mu * 10, s.reg_step), s.reg_max)
-    return mu / 10 if mu / 10 >= s.reg_min else 0.0
-
-
-def stage_converged(expected: float, cost: float, rel_change: float | None,
-                    s: DDPSettings, last: bool = True) -> bool:
-    """A barrier stage is done when the first-order expected change ``expected`` (sum d^T Q_u,
-    <= 0) is below the tolerance relative to the cost (at least 1), or the relative cost
-    change of an accepted step (None: no step) is below it. The tolerance is ``tol`` for the
-    last stage (``last``), ``tol_stage`` (when set) for the stages before it: their solution
-    is only the next stage's start."""
-    tol = s.tol if last or s.tol_stage is None else s.tol_stage
-    return -expected < tol * max(1.0, abs(cost)) or (
-        rel_change is not None and rel_change < tol)
-
-
-def undamp(mu_used: float, s: DDPSettings) -> float | None:
-    """A converged-looking step taken with mu above ``reg_init`` proves nothing (a damped
-    model takes small steps anywhere): the lower regularization to judge again with, or None
-    when the step was undamped enough to count."""
-    return mu_used / 10 if mu_used > s.reg_init else None
-
-
-LineSearch = Literal["backtracking", "paper"]
-
-
-def step_accepted(actual: float, alpha: float, dv1: float, dv2: float, rule: LineSearch,
-                  armijo: float) -> bool:
-    """Does a finite trial with cost decrease ``actual`` pass? ``paper``: any decrease.
-    ``backtracking`` (Armijo): at least ``armijo`` times the decrease the quadratic model
-    expects for ``alpha``, -(alpha dv1 + alpha^2 dv2)."""
-    if rule == "paper":
-        return actual > 0
-    return actual >= 0 and actual >= armijo * -(alpha * dv1 + alpha * alpha * dv2)
-
-
-def extrapolate(alpha: float, actual: float, dv1: float, dv2: float,
-                s: DDPSettings) -> float | None:
-    """The longer step to try after an accepted one of length ``alpha`` >= 1 whose cost
-    decrease ``actual`` beat the quadratic model's, -(alpha dv1 + alpha^2 dv2), by more than
-    ``extrapolate`` times (the Gauss-Newton model's curvature is too high along d: the step
-    stops short): 2 alpha, up to ``max_alpha``; None when no longer step is tried."""
-    if alpha < 1.0 or 2 * alpha > s.max_alpha * (1 + 1e-12):
-        return None
-    expected = -(alpha * dv1 + alpha * alpha * dv2)
-    return 2 * alpha if expected > 0 and actual > s.extrapolate * expected else None
-
-
-def last_stage(omega: float, b: Barrier) -> bool:
-    """True when no further barrier stage follows one at ``omega``: always for the fixed
-    (paper) schedule; for ``shrink`` when the next omega would fall below ``omega_min``; for
-    ``interior`` once omega has reached ``omega_final``."""
-    if b.schedule == "interior":
-        return omega <= b.omega_final * (1 + 1e-9)
-    return b.schedule != "shrink" or omega * b.shrink_factor < b.omega_min * (1 - 1e-9)
-
-
-def centered(expected: float, omega: float, b: Barrier, last: bool = False) -> bool:
-    """An interior stage is done when the plan is near the central path of its omega: the
-    Newton decrement of the barrier problem scaled by 1 / omega, -dv1 / omega (``expected``
-    = dv1 = sum d^T Q_u), is below ``center_tol`` (``center_tol_final`` for the ``last``
-    stage, whose plan is the result). Stopping on a cost change instead leaves the plan far from the
-    path, and the next, smaller omega then crawls (ill-conditioned)."""
-    return -expected <= (b.center_tol_final if last else b.center_tol) * omega
-
-
-def shrink_barrier(omega: float, delta: float, b: Barrier) -> tuple[float, float]:
-    """(omega, delta) of the next stage. ``shrink``: both times ``shrink_factor`` (delta at
-    least 1e-6). ``interior``: the monotone rule omega <- max(omega_final, k omega) with
-    k = ``shrink_factor``, delta in proportion (so the relaxed region, where a row's dual
-    estimate would exceed 2 omega / delta, shrinks with omega: the barrier tends to the exact
-    log barrier). Ipopt's superlinear min(k omega, omega^1.5) took 116 iterations on the
-    executable scenario against 69 (a primal barrier recentres slowly after a large cut)."""
-    if b.schedule == "interior":
-        nxt = max(b.omega_final, omega * b.shrink_factor)
-        return nxt, max(delta * nxt / omega, 1e-300)
-    return omega * b.shrink_factor, max(delta * b.shrink_factor, 1e-6)
-
-
-def goal_update(lam: np.ndarray, rho: float, c: np.ndarray, prev: float,
-                s: DDPSettings) -> tuple[np.ndarray, float]:
-    """The augmented Lagrangian's update after a stage whose goal rows are ``c`` (the last
-    stage's were ``prev`` in the max norm): lam <- lam + rho c (the first-order multiplier
-    update), and rho times ``goal_rho_factor`` (at most ``goal_rho_max``) when |c| fell by
-    less than ``goal_decrease`` times ``prev``."""
-    lam = lam + rho * c
-    if float(np.max(np.abs(c))) > s.goal_decrease * prev:
-        rho = min(rho * s.goal_rho_factor, s.goal_rho_max)
-    return lam, rho
-
-
-# --- compiled pieces ---------------------------------------------------------------------
-
-def _wrapper_key(prob: Problem, kind: str, threads: int = 1) -> tuple:
-    """Everything a horizon wrapper depends on: the generated code's key, the integrator, the
-    horizon and its dt, and the numbers it holds as constants (the step's constants, the
-    decision scale). The crane's parameters are not among them: both wrappers take them from
-    w."""
-    f = lambda a: tuple(np.asarray(a, dtype=float).ravel().tolist())  # noqa: E731
-    return (kind, prob.code_key, prob.dynamics_tag, prob.N, prob.dt, threads,
-            f(prob.step_c), f(prob.v_scale))
-
-
-def _wrapped(prob: Problem, kind: str, threads: int,
-             build: Callable[[], ca.Function]) -> _Buffered:
-    """A solver's own buffers around the process's wrapper for ``prob`` (an MX function around
-    the compiled pieces, built once per :func:`_wrapper_key`: building one, a mapaccum over N,
-    costs more than a short solve)."""
-    return _Buffered(remembered("ddp_wrapper", _wrapper_key(prob, kind, threads), build))
-
-
-def backward_step(prob: Problem) -> ca.Function:
-    """The compiled backward step of ``prob``'s planner (independent of N: kept in its step
-    cache, shared by horizon copies). Only the dynamics' structural zeros are used: the cost
-    Hessians stay dense, so one compiled step serves every cost (obstacle count, bounds) of an
-    integrator and hold."""
-    if "backward" not in prob.step_cache:
-        nx, nu = prob.nx, prob.nv
-        sj = prob.step_jac_function
-        patterns = {"A": sj.sparsity_out(1), "B": sj.sparsity_out(2)}
-        tag = "kbplan_ddp_backward" + ("" if nx == sym.NX else f"_nx{nx}")
-        prob.step_cache["backward"] = compiled_once(
-            tag, (prob.dynamics_tag, nx, nu),
-            lambda: [_backward_step_function(patterns, nx, nu)])
-    return prob.step_cache["backward"]["ddp_backward_step"]
-
-
-def _iteration_function(prob: Problem, threads: int = 1) -> _Buffered:
-    """``_iteration_casadi`` in its own buffers (the function built once per wrapper key)."""
-    return _wrapped(prob, "iteration", threads, lambda: _iteration_casadi(prob, threads))
-
-
-def _iteration_casadi(prob: Problem, threads: int = 1) -> ca.Function:
-    """Derivatives of the whole horizon and the backward pass, fused into one call:
-    (Xr, Vr, xN, w, mu) -> (K, d, info). The inputs come in reverse time order
-    (x_{N-1} .. x_0), so the backward recursion needs no reordering; K (4 x 20N) and d (4 x N)
-    come back in reverse time order too, each 4x20 block 80 contiguous numbers. The stages'
-    derivatives are evaluated on ``threads`` threads (each stage on its own: the same numbers
-    on any count)."""
-    N, c = prob.N, prob.compiled
-    nx, nu = prob.nx, prob.nv
-    scale = ca.DM(prob.v_scale)
-    sj, sd = prob.step_jac_function, c["stage_derivs"]
-    assert all(sd.sparsity_out(i).is_dense() for i in (3, 4, 5))
-    bw = backward_step(prob).mapaccum("backward", N, 2)
-    Xr = ca.MX.sym("Xr", nx, N)
-    Vr = ca.MX.sym("Vr", nu, N)
-    xN = ca.MX.sym("xN", nx)
-    w = ca.MX.sym("w", prob.layout.n)
-    mu = ca.MX.sym("mu")
-    threads = min(threads, N)
-
-    def over_stages(f: ca.Function) -> ca.Function:  # the same numbers on any thread count
-        return f.map(N, "thread", threads) if threads > 1 else f.map(N)
-
-    # the crane's parameters from w, as the rollout takes them: a changed estimate (the
-    # closed loop's payload mass) reaches the step Jacobians and the rollouts alike
-    _, A, B = over_stages(sj)(Xr, Vr * ca.repmat(scale, 1, N), prob.layout.sym(w, "p"),
-                              ca.DM(prob.step_c))
-    times = prob.stage_times()
-    Tr = ca.DM(times[N - 1::-1]).T  # stage times in the same reverse order
-    _, lx, lu, lxx, luu, lux = over_stages(sd)(Xr, Vr, w, Tr)
-    _, lfx, lfxx = c["terminal_derivs"](xN, w, times[N])
-    _, _, K, d, dv = bw(lfx, lfxx, A, B, scale, lx, lu, lxx, luu, lux, mu)
-    info = ca.vertcat(ca.sum2(dv[0, :]), ca.sum2(dv[1, :]), ca.mmin(dv[2, :]))
-    return ca.Function("ddp_iteration", [Xr, Vr, xN, w, mu], [K, d, info])
-
-
-def _rollout_step_library(prob: Problem) -> dict[str, ca.Function]:
-    """The compiled feedback step and terminal info of ``_rollout_function`` (independent of
-    N: built once per problem structure, ``code_key``, and shared by its horizon copies)."""
-    return compiled_once(prob.cache_tag(f"kbplan_roll_{prob.dynamics_tag}", base=True),
-                         (prob.base_key, prob.dynamics_tag, len(prob.step_c)),
-                         lambda: _rollout_step_functions(prob))
-
-
-def _rollout_step_functions(prob: Problem) -> list[ca.Function]:
-    nx, nu = prob.nx, prob.nv
-    dyn = _dynamics()
-    sg = prob.base_symbolic  # the obstacles' terms are added by _rollout_casadi
-    step_sx = prob.step_functions_sx[0]
-    x = ca.SX.sym("x", nx)
-    xb = ca.SX.sym("xb", nx)
-    vb = ca.SX.sym("vb", nu)
-    Kk = ca.SX.sym("K", nu * nx)
-    dk = ca.SX.sym("d", nu)
-    alpha = ca.SX.sym("alpha")
-    ws = ca.SX.sym("w", prob.base_layout.n)
-    ts = ca.SX.sym("t")
-    cs = ca.SX.sym("c", len(prob.step_c))
-    ps = prob.base_layout.sym(ws, "p")
-    phi_norm = ca.Function("phi_norm", [dyn.q, dyn.p], [ca.norm_2(dyn.phi)])
-    vv = vb + ca.reshape(Kk, nu, nx) @ (x - xb) + alpha * dk
-    vscale = prob.base_layout.sym(ws, "u_scale") if not prob.foh else ca.DM(prob.v_scale)
-    xn = step_sx(x, vv * vscale, ps, cs)
-    lk, lnb = sg["stage"](x, vv, ws, ts)
-    q = prob.full_state_sx(x, ps)[:10]  # x[:10] unless in reduced coordinates
-    info_k = ca.vertcat(lk, lnb, ca.mmin(sg["g"](x, vv, ws, ts)), phi_norm(q, ps))
-    fb = ca.Function("ddp_feedback_step", [x, xb, vb, Kk, dk, alpha, ws, ts, cs],
-                     [xn, vv, info_k])
-    lf, lfnb = sg["terminal"](x, ws, ts)
-    tinfo = ca.Function("ddp_terminal_info", [x, ws, ts], [
-        ca.vertcat(lf, lfnb, ca.mmin(sg["g_state"](x, ws, ts)), phi_norm(q, ps))])
-    return [fb, tinfo]
-
-
-def _rollout_function(prob: Problem) -> _Buffered:
-    """``_rollout_casadi`` in its own buffers (the function built once per wrapper key)."""
-    return _wrapped(prob, "rollout", 1, lambda: _rollout_casadi(prob))
-
-
-def _rollout_casadi(prob: Problem) -> ca.Function:
-    """The feedback rollout with everything the iteration log needs: one compiled C function
-    per step (dynamics inlined), mapped over the horizon, one call per trial:
-    (x0, Xb, Vb, K, d, alpha, w, c) -> (X_1..N, V, per-step info, terminal info)."""
-    N = prob.N
-    nx, nu = prob.nx, prob.nv
-    if "rollout" not in prob.step_cache:
-        prob.step_cache["rollout"] = _rollout_step_library(prob)
-    lib = prob.step_cache["rollout"]
-    roll = lib["ddp_feedback_step"].mapaccum("roll", N)
-    x0 = ca.MX.sym("x0", nx)
-    Xb = ca.MX.sym("Xb", nx, N)
-    Vb = ca.MX.sym("Vb", nu, N)
-    Km = ca.MX.sym("K", nu * nx, N)
-    dm = ca.MX.sym("d", nu, N)
-    am = ca.MX.sym("alpha")
-    cm = ca.MX.sym("c", len(prob.step_c))
-    w = ca.MX.sym("w", prob.layout.n)
-    times = prob.stage_times()
-    wb = w[:prob.base_layout.n]
-    Xn, Vn, info = roll(x0, Xb, Vb, Km, dm, ca.repmat(am, 1, N), ca.repmat(wb, 1, N),
-                        ca.DM(times[:N]).T, ca.repmat(cm, 1, N))
-    terms = prob.obstacle_terms()
-    if terms:  # each obstacle's barrier and least row at the stages' states x_0..x_N-1
-        Xs = ca.horzcat(x0, Xn[:, :N - 1])
-        sh = prob.shared_sym(w)
-        rows = [info[i, :] for i in range(info.shape[0])]
-        for fs, sl in terms:
-            lo, go = fs["obst_value"].map(N)(Xs, sh, w[sl], ca.DM(times[:N]).T)
-            rows[0] = rows[0] + lo
-            rows[2] = ca.fmin(rows[2], go)
-        info = ca.vertcat(*rows)
-    ti = lib["ddp_terminal_info"](Xn[:, N - 1], wb, times[N])
-    return ca.Function("ddp_rollout", [x0, Xb, Vb, Km, dm, am, w, cm], [Xn, Vn, info, ti])
 
 
 @dataclass
@@ -539,8 +134,8 @@ class DDPSolver:
         self._scale = prob.v_scale
         self.threads = self.settings.threads if MAX_THREADS is None else min(
             self.settings.threads, MAX_THREADS)
-        self._backward = _iteration_function(prob, self.threads)
-        self._roll = _rollout_function(prob)
+        self._backward = iteration_function(prob, self.threads)
+        self._roll = rollout_function(prob)
 
     # ----------------------------------------------------------------------------------------
     def derivatives(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> Derivatives:
@@ -553,10 +148,10 @@ class DDPSolver:
         times = self.prob.stage_times()
         out = c["stage_derivs"].map(N)(X[:-1].T, V.T, w, times[None, :-1])
         _, lfx, lfxx = c["terminal_derivs"](X[-1], w, times[-1])
-        return Derivatives(_stack(A, nx, N), _stack(B, nx, N),
+        return Derivatives(stack_blocks(A, nx, N), stack_blocks(B, nx, N),
                            np.asarray(out[1].full()).T, np.asarray(out[2].full()).T,
-                           _stack(out[3], nx, N), _stack(out[4], sym.NU, N),
-                           _stack(out[5], sym.NU, N), np.asarray(lfx.full()).ravel(),
+                           stack_blocks(out[3], nx, N), stack_blocks(out[4], sym.NU, N),
+                           stack_blocks(out[5], sym.NU, N), np.asarray(lfx.full()).ravel(),
                            np.asarray(lfxx.full()), self._scale)
 
     def backward(self, X: np.ndarray, V: np.ndarray, w: np.ndarray,
@@ -664,18 +259,14 @@ class DDPSolver:
     def _iterate(self, st: _State, log: Callable[[float], None]) -> tuple[str, str] | None:
         """One backward pass and line search, updating ``st``; (status, message) at the end."""
         s = self.settings
-        try:
-            K, d, dv1, dv2 = self.backward(st.cur.X, st.cur.V, st.w, st.mu)
-        except NotPositiveDefinite:
+        one = self.step(st.cur, st.w, st.mu)
+        if one.K is None:
             st.mu = reg_increase(st.mu, s)
             if st.mu > s.reg_max:
                 return "failed", "Q_uu stays indefinite up to reg_max"
             return None
         cost = st.cur.cost
-        alpha, trial, st.trials = self.line_search(st.cur, K, d, dv1, dv2, st.w)
-        if trial is not None and s.max_alpha > 1:
-            alpha, trial, more = self.lengthen(st.cur, K, d, dv1, dv2, st.w, alpha, trial)
-            st.trials += more
+        alpha, trial, st.trials, dv1 = one.alpha, one.trial, one.trials, one.dv1
         mu_used = st.mu
         rel = None
         if trial is not None:
@@ -742,33 +333,56 @@ class DDPSolver:
         st.w[L["goal_lam"]], st.w[L["goal_rho"]] = lam, rho
         return False
 
+    def line_search(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
+                    w: np.ndarray) -> tuple[float, Iterate | None, int]:
+        """``kbplan.solvers.line_search.search`` on this solver's rollouts under ``w``."""
+        return search(self._trial(w), cur, K, d, dv1, dv2, self.settings)
+
     def lengthen(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
                  w: np.ndarray, alpha: float, trial: Iterate) -> tuple[float, Iterate, int]:
-        """(alpha, trial, extra rollouts): the accepted step lengthened while ``extrapolate``
-        asks for a longer one and its rollout is finite with a lower cost."""
-        n = 0
-        while (a := extrapolate(alpha, cur.cost - trial.cost, dv1, dv2, self.settings)):
-            longer = self.rollout(cur.X, cur.V, K, d, a, w)
-            n += 1
-            if not longer.cost < trial.cost:  # also not finite
-                break
-            alpha, trial = a, longer
-        return alpha, trial, n
+        """``kbplan.solvers.line_search.lengthen`` on this solver's rollouts under ``w``."""
+        return lengthen(self._trial(w), cur, K, d, dv1, dv2, self.settings, alpha, trial)
 
-    def line_search(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
-                     w: np.ndarray) -> tuple[float, Iterate | None, int]:
-        """(alpha, the accepted trial or None, rollouts made): the first alpha whose rollout
-        is finite and passes ``step_accepted``. ``paper``: alpha of (1, 0.05, 0.0025);
-        ``backtracking``: alpha = 1, 1/2, 1/4, ... down to 2^-9."""
-        s = self.settings
-        alphas = PAPER_ALPHAS if s.line_search == "paper" else BACKTRACK_ALPHAS
-        for n, a in enumerate(alphas, start=1):
-            trial = self.rollout(cur.X, cur.V, K, d, a, w)
-            if not np.isfinite(trial.cost):
-                continue
-            if step_accepted(cur.cost - trial.cost, a, dv1, dv2, s.line_search, s.armijo):
-                return a, trial, n
-        return 0.0, None, len(alphas)
+    def _trial(self, w: np.ndarray) -> Trial:
+        return lambda cur, K, d, a: self.rollout(cur.X, cur.V, K, d, a, w)
+
+    # -- the public iteration API (a caller that replans: kbplan.sim.mpc) ------------------
+    def step(self, cur: Iterate, w: np.ndarray, mu: float, extend: bool = True) -> Step:
+        """One backward pass at regularization ``mu`` and the line search from ``cur`` under
+        ``w`` (with ``extend`` and ``max_alpha`` > 1 an accepted step is lengthened)."""
+        try:
+            K, d, dv1, dv2 = self.backward(cur.X, cur.V, w, mu)
+        except NotPositiveDefinite:
+            return Step(None)
+        alpha, trial, trials = self.line_search(cur, K, d, dv1, dv2, w)
+        if extend and trial is not None and self.settings.max_alpha > 1:
+            alpha, trial, more = self.lengthen(cur, K, d, dv1, dv2, w, alpha, trial)
+            trials += more
+        return Step(K, d, dv1, dv2, alpha, trial, trials)
+
+    def iterate(self, cur: Iterate, K: np.ndarray, w: np.ndarray, mu: float,
+                budget: Budget) -> Iteration:
+        """DDP iterations from ``cur`` (gains ``K``) under the fixed ``w`` within ``budget``
+        (``kbplan.solvers.iterate.receding``; the line search's step as it is, not
+        lengthened): the receding-horizon iteration of a controller that replans."""
+        return receding(lambda c, m: self.step(c, w, m, extend=False), cur, K, mu,
+                        self.settings, budget)
+
+    def follow(self, X: np.ndarray, V: np.ndarray, K: np.ndarray, w: np.ndarray) -> Iterate:
+        """The plan (X, V) rolled out from X[0] with its feedback gains ``K`` (no step)."""
+        return self.rollout(X, V, K, np.zeros((len(V), sym.NU)), 0.0, w)
+
+    def warm_start(self, x0: np.ndarray, X: np.ndarray, V: np.ndarray, K: np.ndarray,
+                   w: np.ndarray) -> Iterate:
+        """The warm start of a (shifted) plan from the new start ``x0``: its controls rolled
+        out with its gains (v = v_bar + K (x - x_bar)), or open loop when the gains do not
+        hold it (the rollout not finite)."""
+        X = X.copy()
+        X[0] = x0
+        cur = self.follow(X, V, K, w)
+        if not np.isfinite(cur.cost):
+            cur = self.open_loop(x0, V, w)
+        return cur
 
 
 def solve(problem: Problem, variant: str | None = None,
