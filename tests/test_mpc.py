@@ -173,12 +173,12 @@ def test_zero_disturbance_mpc_reproduces_the_offline_plans_execution(planned):
     assert m.sim.metrics["terminal_error_m"] < sim.metrics["terminal_error_m"] + 0.005
     # the closed loop is judged like every executed motion: with a goal tolerance below its
     # terminal error the same motion is not solved, and the violation says why
-    from kbplan.sim.mpc import _judge_whole_crane
+    from kbplan.sim.mpc import judge_whole_crane
 
     err = m.sim.metrics["terminal_error_m"]
     tight = build_problem(scenario_from_data(
         {**SCENARIO, "task": {**SCENARIO["task"], "goal_tolerance": err / 2}}, "<test>"))
-    _judge_whole_crane(tight, m.sim, m.sim.t, m.sim.x)
+    judge_whole_crane(tight, m.sim, m.sim.t, m.sim.x)
     assert not m.sim.feasible
     assert any(v.startswith("goal missed") for v in m.sim.violations), m.sim.violations
 
@@ -443,7 +443,7 @@ def test_hold_goal_is_rest_where_the_crane_is():
 def test_prediction_chain_equals_step_by_step(planned):
     """The delay prediction and the mass fit chain the compiled step in one call: the same
     state as RK4 steps one by one (zoh: runs of equal commands; foh: a ramp)."""
-    from kbplan.sim.mpc import PREDICT_STEP, _predict
+    from kbplan.sim.mpc import PREDICT_STEP, predict
 
     problem, _ = planned
     step = plant_step()
@@ -458,20 +458,20 @@ def test_prediction_chain_equals_step_by_step(planned):
         n = int(np.ceil((b - a) * h / PREDICT_STEP - 1e-9))
         for _ in range(n):
             x = np.asarray(step(x, cmds[a], cmds[a], p, np.r_[(b - a) * h / n, xi])).ravel()
-    np.testing.assert_array_equal(_predict(x0, cmds, h, step, p, xi), x)
+    np.testing.assert_array_equal(predict(x0, cmds, h, step, p, xi), x)
     ramp = u[None, :] * (1 + 0.001 * np.arange(51)[:, None])
     x = x0
     for j in range(0, 50, 10):
         x = np.asarray(step(x, ramp[j], ramp[j + 10], p, np.r_[10 * h, xi])).ravel()
-    np.testing.assert_array_equal(_predict(x0, ramp, h, step, p, xi, foh=True), x)
+    np.testing.assert_array_equal(predict(x0, ramp, h, step, p, xi, foh=True), x)
     # the mass fit's two predictions in one mapped call: each bit for bit its own call
-    from kbplan.sim.mpc import _predict_many
+    from kbplan.sim.mpc import predict, predict_many
 
     q = np.array(p, dtype=float)
     q[PARAM_INDEX["payload.mass"]] *= 1.01
     for c, foh in ((cmds, False), (ramp, True)):
-        both = _predict_many(x0, c, h, step, [p, q], xi, foh)
-        one = [_predict(x0, c, h, step, v, xi, foh) for v in (p, q)]
+        both = predict_many(x0, c, h, step, [p, q], xi, foh)
+        one = [predict(x0, c, h, step, v, xi, foh) for v in (p, q)]
         assert not np.array_equal(one[0], one[1])  # the mass changes the motion
         for x_many, x_one in zip(both, one, strict=True):
             np.testing.assert_array_equal(x_many, x_one)

@@ -54,6 +54,7 @@ from kbplan.ocp.constraints import (
     build_constraints,
     rate_limits,
 )
+from kbplan.ocp.parameters import ParameterEdits
 from kbplan.ocp.scenario import Scenario, crane_model, task_states
 
 __all__ = ["BOUNDED_STATES", "Problem", "build_problem"]
@@ -117,8 +118,9 @@ class _Params:
 
 
 @dataclass
-class Problem:
-    """Everything a backend needs: model, start, goal, horizon, cost, constraints."""
+class Problem(ParameterEdits):
+    """Everything a backend needs: model, start, goal, horizon, cost, constraints; the
+    setters of its parameter vector w are ``ParameterEdits``'s (kbplan.ocp.parameters)."""
 
     scenario: Scenario
     model: CraneModel

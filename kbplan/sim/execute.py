@@ -24,15 +24,10 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from functools import cache
 
-import casadi as ca
 import numpy as np
 
-from kbplan.codegen import accumulated, compile_functions, mapped
 from kbplan.crane import symbolic as sym
-from kbplan.crane.model import _basic_functions, _dynamics
-from kbplan.crane.params import PARAM_INDEX
 from kbplan.errors import KbplanError
 from kbplan.ocp.constraints import RateBound, Trajectory, rate_limits
 from kbplan.ocp.evaluate import FEAS_TOL, Run, hard_violations, verify_run
@@ -40,6 +35,15 @@ from kbplan.ocp.problem import BOUNDED_STATES, Problem
 from kbplan.ocp.scenario import plant_steps
 from kbplan.ocp.verify import PartClearance
 from kbplan.sim.lqr import ACTUATED, tracking_law, tvlqr_gains
+from kbplan.sim.plant import (  # noqa: F401  (re-exported: the plant's former home)
+    Plant,
+    plant_intervals,
+    plant_parameters,
+    plant_run,
+    plant_step,
+    plant_step_forced,
+    points,
+)
 
 FEEDBACK = ("none", "gains", "lqr", "track")
 HOLDS = ("zoh", "foh")
@@ -123,83 +127,6 @@ class Simulation:
         return a
 
 
-def _rk4_step(ode: ca.Function, name: str, extra: list[ca.SX],
-              extra_names: list[str]) -> ca.Function:
-    """One RK4 step ``name(x, ua, ub, p, c, *extra) -> x+`` of ``ode(x, u, p, xi, *extra)``
-    with the control linear over the step from ua to ub; c = (h, xi1, xi2)."""
-    xs, ps, c = ca.SX.sym("x", sym.NX), ca.SX.sym("p", sym.NP), ca.SX.sym("c", 3)
-    ua, ub = ca.SX.sym("ua", sym.NU), ca.SX.sym("ub", sym.NU)
-    h, xi = c[0], c[1:]
-    um = (ua + ub) / 2
-    k1 = ode(xs, ua, ps, xi, *extra)
-    k2 = ode(xs + h / 2 * k1, um, ps, xi, *extra)
-    k3 = ode(xs + h / 2 * k2, um, ps, xi, *extra)
-    k4 = ode(xs + h * k3, ub, ps, xi, *extra)
-    xn = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function(name, [xs, ua, ub, ps, c, *extra], [xn],
-                       ["x", "ua", "ub", "p", "c", *extra_names], ["xnext"])
-
-
-@cache
-def plant_step() -> ca.Function:
-    """Compiled RK4 step ``plant_step(x, ua, ub, p, c) -> x+`` of the Baumgarte ODE with the
-    control linear over the step from ua to ub; c = (h, xi1, xi2)."""
-    d = _dynamics()
-    x = ca.vertcat(d.q, d.qd)
-    ode = ca.Function("ode", [x, d.u, d.p, d.xi], [ca.vertcat(d.qd, d.qdd)])
-    f = _rk4_step(ode, "plant_step", [], [])
-    return compile_functions("kbplan_plant", [f])["plant_step"]
-
-
-@cache
-def plant_step_forced() -> ca.Function:
-    """``plant_step`` with an external force f (3, N, world frame) on the payload:
-    ``plant_step_forced(x, ua, ub, p, c, f) -> x+``. The force enters as the generalized force
-    J_p^T f (J_p the payload position's Jacobian in q) beside B u in the same Baumgarte KKT
-    system; by linearity its acceleration is added to that of the controls."""
-    d = _dynamics()
-    x = ca.vertcat(d.q, d.qd)
-    f = ca.SX.sym("f", 3)
-    Jp = ca.jacobian(d.kin.payload, d.q)
-    acc_f, _ = sym.KKTSolver(d.M, d.phi_q).solve(Jp.T @ f, ca.SX.zeros(sym.NC))
-    ode = ca.Function("ode_f", [x, d.u, d.p, d.xi, f], [ca.vertcat(d.qd, d.qdd + acc_f)])
-    fn = _rk4_step(ode, "plant_step_forced", [f], ["f"])
-    return compile_functions("kbplan_plant_forced", [fn])["plant_step_forced"]
-
-
-def plant_run(x: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarray,
-              c: np.ndarray) -> np.ndarray:
-    """The states (m, 20) after each of m = len(Ua) plant steps from x, step i with the
-    control linear from Ua[i] to Ub[i] (m, 4): bit for bit the states of m calls of
-    ``plant_step``."""
-    run = accumulated(plant_step(), len(Ua))
-    out = run(x, np.asarray(Ua, dtype=float).T, np.asarray(Ub, dtype=float).T, p, c)
-    return np.asarray(out).T
-
-
-def plant_intervals(X0: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarray,
-                    c: np.ndarray) -> np.ndarray:
-    """From each start X0[k] (K, 20), the states after each of the m plant steps of its
-    interval, step i with the control linear from Ua[k, i] to Ub[k, i] (K, m, 4): (K, m, 20),
-    bit for bit those of ``plant_step`` called step by step."""
-    K, m = Ua.shape[:2]
-    f = mapped(accumulated(plant_step(), m), K)  # K runs of m chained steps
-    out = f(np.asarray(X0, dtype=float).T, np.asarray(Ua, dtype=float).reshape(K * m, -1).T,
-            np.asarray(Ub, dtype=float).reshape(K * m, -1).T, p, c)
-    return np.asarray(out).T.reshape(K, m, -1)
-
-
-def plant_parameters(problem: Problem, mass_scale: float = 1.0,
-                     cable_scale: float = 1.0) -> np.ndarray:
-    """The crane parameter vector of the perturbed plant."""
-    p = problem.model.p.copy()
-    p[PARAM_INDEX["payload.mass"]] *= mass_scale
-    p[PARAM_INDEX["payload.cable_length"]] *= cable_scale
-    return p
-
-
-def _points(name: str, Q: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return np.asarray(mapped(_basic_functions()[name], len(Q))(Q.T, p)).T
 
 
 def first_stroke_out(problem: Problem, X: np.ndarray) -> tuple[int, str] | None:
@@ -259,10 +186,8 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     elif s.feedback in ("gains", "lqr"):
         K, gains_source = tvlqr_gains(problem, Xp, Uref if hold == "foh" else Uref[:N]), "tvlqr"
 
-    p = plant_parameters(problem, s.mass_scale, s.cable_scale)
-    c = np.array([s.dt, *problem.model.xi])
-    lo = np.asarray(problem.scenario.bounds.u_min, dtype=float)
-    hi = np.asarray(problem.scenario.bounds.u_max, dtype=float)
+    plant = Plant(problem, s.dt, s.mass_scale, s.cable_scale, s.saturate)
+    p, c, lo, hi = plant.p, plant.c, plant.lo, plant.hi
     u_before = np.asarray(problem.u_hold, dtype=float)
     rate_mode = K is not None and K.shape[2] > sym.NX  # foh gains act on the rates
     rmax = rate_limits(problem.scenario) if rate_mode and s.saturate else None
@@ -334,7 +259,7 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
             ca_, cb_ = np.clip(ua, lo, hi), np.clip(ub_, lo, hi)
             hit = np.any(ca_ != ua, axis=1)
             ua, ub_ = ca_, cb_
-        Xs = plant_run(X[i], ua, ub_, p, c)
+        Xs = plant.run(X[i], ua, ub_)
         bad = ~np.all(np.isfinite(Xs), axis=1)
         m = int(np.argmax(bad)) + 1 if bad.any() else j - i  # the steps that count
         out = first_stroke_out(problem, Xs[:m]) if s.stop else None
@@ -361,7 +286,7 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     Uapp[M] = ub if np.all(np.isfinite(Uapp[M - 1])) else np.nan
 
     t = np.arange(M + 1) * s.dt
-    sim = _judge(problem, run, X, Uapp, t, p, n, goal_tolerance=s.goal_tolerance,
+    sim = judge(problem, run, X, Uapp, t, p, n, goal_tolerance=s.goal_tolerance,
                  stopped=stopped)
     sim.name = s.name or s.default_name()
     sim.run_name = run.name
@@ -373,7 +298,7 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     return sim
 
 
-def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarray,
+def judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarray,
            p: np.ndarray, n: int, clearance: np.ndarray | None = None,
            task_end: bool | None = None, goal_tolerance: float | None = None,
            stopped: str = "") -> Simulation:
@@ -390,10 +315,10 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
     with ``stopped`` (or that it diverged, and when) as its first violation, and the task's end
     not judged: it never got there."""
     finite = np.all(np.isfinite(X), axis=1)
-    Q = np.where(finite[:, None], X[:, :10], 0.0)
-    payload = _points("payload", Q, p)
+    Q = np.where(finite[:, None], X[:, sym.Q_PART], 0.0)
+    payload = points("payload", Q, p)
     payload[~finite] = np.nan
-    phi = np.linalg.norm(_points("phi", Q, p), axis=1)
+    phi = np.linalg.norm(points("phi", Q, p), axis=1)
     phi[~finite] = np.nan
     parts = None
     if task_end is None:
@@ -416,7 +341,7 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
             viol += hard_violations(problem, X[:m], Uf, clearance[:m], t[:m], parts,
                                     task_end=False)
     sway_idx = [BOUNDED_STATES["phi1"], BOUNDED_STATES["phi2"]]
-    goal = np.asarray(problem.model.payload_position(problem.xg[:10]))
+    goal = np.asarray(problem.model.payload_position(problem.xg[sym.Q_PART]))
     dev = np.linalg.norm(payload[::n] - run.payload, axis=1)
     sway = np.abs(X[:, sway_idx])
     metrics = {  # over the finite part of a diverging motion

@@ -13,9 +13,9 @@ from kbplan.ocp.problem import Problem
 from kbplan.sim.execute import (
     SimSettings,
     Simulation,
-    _points,
     plant_intervals,
     plant_parameters,
+    points,
 )
 
 
@@ -72,5 +72,5 @@ def model_error(problem: Problem, run: Run, dt: float | None = None) -> np.ndarr
     Ua = ua + (ub - ua) * i / n
     Ub = ua + (ub - ua) * (i + 1) / n
     ends = plant_intervals(run.x[:N], Ua, Ub, p, c)[:, -1]
-    pay = _points("payload", ends[:, :10], p)
+    pay = points("payload", ends[:, :10], p)
     return np.linalg.norm(pay - run.payload[1:], axis=1)
