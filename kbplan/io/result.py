@@ -497,19 +497,6 @@ def write_mpc(path: str | Path, result: Result, mpc: MPCRun) -> Path:
     return dst
 
 
-def read_mpc(path: str | Path, run: str, name: str) -> dict[str, object]:
-    """A stored closed-loop run: {attrs, metrics, and every dataset by name}."""
-    with h5py.File(path, "r") as f:
-        g = f[run]["mpc"][name]
-        a = dict(g.attrs)
-        out: dict[str, object] = {
-            "attrs": {k: v for k, v in a.items() if not k.startswith("metric_")},
-            "metrics": {k[7:]: float(v) for k, v in a.items() if k.startswith("metric_")}}
-        for k in g:
-            out[k] = g[k][()]
-    return out
-
-
 def write_simulations(path: str | Path, sims: list[Simulation],
                       out: str | Path | None = None) -> Path:
     """Add simulations (groups ``<run>/simulations/<name>``, replacing one of the same name) to

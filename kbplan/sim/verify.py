@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from kbplan.crane import symbolic as sym
 from kbplan.ocp.evaluate import Run
 from kbplan.ocp.problem import Problem
 from kbplan.sim.execute import (
@@ -72,5 +73,5 @@ def model_error(problem: Problem, run: Run, dt: float | None = None) -> np.ndarr
     Ua = ua + (ub - ua) * i / n
     Ub = ua + (ub - ua) * (i + 1) / n
     ends = plant_intervals(run.x[:N], Ua, Ub, p, c)[:, -1]
-    pay = points("payload", ends[:, :10], p)
+    pay = points("payload", ends[:, sym.Q_PART], p)
     return np.linalg.norm(pay - run.payload[1:], axis=1)

@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 
 from kbplan.codegen import compiled_once, remembered
+from kbplan.crane import symbolic as sym
 from kbplan.crane.model import dynamics
 from kbplan.ocp.problem import Problem
 from kbplan.solvers.backward import backward_step
@@ -104,7 +105,7 @@ def rollout_step_functions(prob: Problem) -> list[ca.Function]:
     vscale = prob.base_layout.sym(ws, "u_scale") if not prob.foh else ca.DM(prob.v_scale)
     xn = step_sx(x, vv * vscale, ps, cs)
     lk, lnb = sg["stage"](x, vv, ws, ts)
-    q = prob.full_state_sx(x, ps)[:10]  # x[:10] unless in reduced coordinates
+    q = prob.full_state_sx(x, ps)[sym.Q_PART]  # x[Q_PART] unless in reduced coordinates
     info_k = ca.vertcat(lk, lnb, ca.mmin(sg["g"](x, vv, ws, ts)), phi_norm(q, ps))
     fb = ca.Function("ddp_feedback_step", [x, xb, vb, Kk, dk, alpha, ws, ts, cs],
                      [xn, vv, info_k])
