@@ -283,9 +283,10 @@ MUTANTS: list[Mutant] = [
       "validate exits 0 on a bad file"),
     # === second set (issue 20): simulation, MPC, verification, rates, shapes, foh, reduced
     # coordinates, export, animation, sweeps, status. Each names the direct tests judging it
-    # --- MPC (kbplan/sim/mpc/) -------------------------------------------------------------
+    # --- MPC (kbplan/sim/mpc/) ----------------------------------------------------------
     M("mpc_path_time", "kbplan/sim/mpc/controller.py",
-      "prob.set_obstacle(w, i, times=m.times - t_plan)", "prob.set_obstacle(w, i, times=m.times - t)",
+      "prob.set_obstacle(w, i, times=m.times - t_plan)",
+      "prob.set_obstacle(w, i, times=m.times - t)",
       "a scenario obstacle's path seen at the measurement's time, not the plan's",
       ("tests/test_mpc.py::test_scenario_path_obstacle_is_planned_at_the_plans_own_time",)),
     M("mpc_margin_rows", "kbplan/ocp/parameters.py",
@@ -331,8 +332,8 @@ MUTANTS: list[Mutant] = [
       "the applied controls not clipped to the bounds",
       ("tests/test_sim.py::test_saturation_clips_to_the_bounds",)),
     M("sim_rate_clip", "kbplan/sim/execute.py",
-      "clip = np.clip(rate, -np.asarray(rmax), np.asarray(rmax))",
-      "clip = np.clip(rate, -2 * np.asarray(rmax), 2 * np.asarray(rmax))",
+      "clip = np.clip(rate, -np.asarray(self.rmax), np.asarray(self.rmax))",
+      "clip = np.clip(rate, -2 * np.asarray(self.rmax), 2 * np.asarray(self.rmax))",
       "rate feedback clipped at twice the rate bound",
       ("tests/test_rates.py::test_rate_feedback_keeps_the_rate_bound_and_prediction_undoes_the_delay",)),
     M("sim_foh_held", "kbplan/sim/execute.py",

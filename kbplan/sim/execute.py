@@ -177,89 +177,143 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     if len(Xp) != N + 1 or len(Uref) < N:
         raise KbplanError(f"run {run.name}: {len(Xp)} states and {len(run.u)} controls do not "
                           f"match the scenario's N = {N}")
-    K = KI = None
-    gains_source = "none"
-    if s.feedback == "gains" and run.gains is not None:
-        K, gains_source = np.asarray(run.gains, dtype=float), "ddp"
-    elif s.feedback == "track":
-        (K, KI), gains_source = tracking_law(problem, Xp, Uref), "track"
-    elif s.feedback in ("gains", "lqr"):
-        K, gains_source = tvlqr_gains(problem, Xp, Uref if hold == "foh" else Uref[:N]), "tvlqr"
-
+    K, KI, gains_source = _feedback(run, problem, s, Xp, Uref, hold)
     plant = Plant(problem, s.dt, s.mass_scale, s.cable_scale, s.saturate)
-    p, c, lo, hi = plant.p, plant.c, plant.lo, plant.hi
-    u_before = np.asarray(problem.u_hold, dtype=float)
-    rate_mode = K is not None and K.shape[2] > sym.NX  # foh gains act on the rates
-    rmax = rate_limits(problem.scenario) if rate_mode and s.saturate else None
+    ex = _Execution(problem, s, plant, Xp, Uref, K, KI, hold, n, nd)
+    ex.run()
+    t = np.arange(ex.M + 1) * s.dt
+    sim = judge(problem, run, ex.X, ex.U, t, plant.p, n, goal_tolerance=s.goal_tolerance,
+                stopped=ex.stopped)
+    sim.name = s.name or s.default_name()
+    sim.run_name = run.name
+    sim.settings = s
+    sim.hold = hold
+    sim.gains_source = gains_source
+    sim.metrics["saturated_fraction"] = ex.clipped / ex.M
+    sim.wall_time_s = time.perf_counter() - t_start
+    return sim
 
-    M = N * n
-    X = np.empty((M + 1, sym.NX))
-    X[0] = problem.x0
-    Uapp = np.empty((M + 1, sym.NU))
-    # the command signal in plant time: control at the start and end of each fine step
-    cmd_a = np.tile(u_before, (M, 1))
-    cmd_b = cmd_a.copy()
-    shift = 0 if s.predict else nd  # plant index where interval k's command starts, - k n
-    decide = [max(k * n - nd, 0) if s.predict else k * n for k in range(N)]
-    u_cmd = Uref[0].copy()  # rate mode: the controller's force command, continuous
-    xi = np.zeros(len(ACTUATED))  # the integral of the actuated coordinates' error
-    clipped = 0
-    nominal = problem.model.p
 
-    def measured(k: int, i: int) -> np.ndarray:
+def _feedback(run: Run, problem: Problem, s: SimSettings, Xp: np.ndarray, Uref: np.ndarray,
+              hold: str) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """The feedback law of the settings: (gains K, integral gains KI, their source)."""
+    if s.feedback == "gains" and run.gains is not None:
+        return np.asarray(run.gains, dtype=float), None, "ddp"
+    if s.feedback == "track":
+        K, KI = tracking_law(problem, Xp, Uref)
+        return K, KI, "track"
+    if s.feedback in ("gains", "lqr"):
+        return tvlqr_gains(problem, Xp, Uref if hold == "foh" else Uref[:problem.N]), None, \
+            "tvlqr"
+    return None, None, "none"
+
+
+class _Execution:
+    """The command signal and the plant's motion of one execution on the plant's grid: the
+    controller decides interval k's command at plant index ``decide[k]`` (k n, or nd earlier
+    with ``predict``) from the plant's state there (or, predicting, the nominal model run on
+    to k n under the committed commands); the plant runs the steps up to the next decision
+    in one call."""
+
+    def __init__(self, problem: Problem, s: SimSettings, plant: Plant, Xp: np.ndarray,
+                 Uref: np.ndarray, K: np.ndarray | None, KI: np.ndarray | None, hold: str,
+                 n: int, nd: int) -> None:
+        self.problem, self.s, self.plant = problem, s, plant
+        self.Xp, self.Uref, self.K, self.KI, self.hold, self.n = Xp, Uref, K, KI, hold, n
+        N = self.N = problem.N
+        self.M = M = N * n
+        self.X = np.empty((M + 1, sym.NX))
+        self.X[0] = problem.x0
+        self.U = np.empty((M + 1, sym.NU))
+        u_before = np.asarray(problem.u_hold, dtype=float)
+        # the command signal in plant time: control at the start and end of each fine step
+        self.cmd_a = np.tile(u_before, (M, 1))
+        self.cmd_b = self.cmd_a.copy()
+        self.shift = 0 if s.predict else nd  # plant index where interval k's command starts
+        self.decide = [max(k * n - nd, 0) if s.predict else k * n for k in range(N)]
+        self.u_cmd = Uref[0].copy()  # rate mode: the controller's force command, continuous
+        self.xi = np.zeros(len(ACTUATED))  # the integral of the actuated coordinates' error
+        self.rate_mode = K is not None and K.shape[2] > sym.NX  # foh gains act on the rates
+        self.rmax = rate_limits(problem.scenario) if self.rate_mode and s.saturate else None
+        self.u_last = u_before
+        self.clipped = 0
+        self.stopped = ""
+
+    def measured(self, k: int, i: int) -> np.ndarray:
         """The controller's state estimate for node k, from the plant state at index i: the
         measurement, or (predict) the nominal model run on to k n under the committed
         commands."""
+        n = self.n
         if i >= k * n:
-            return X[i]
-        return plant_run(X[i], cmd_a[i:k * n], cmd_b[i:k * n], nominal, c)[-1]
+            return self.X[i]
+        return plant_run(self.X[i], self.cmd_a[i:k * n], self.cmd_b[i:k * n],
+                         self.problem.model.p, self.plant.c)[-1]
 
-    def commit(k: int, xk: np.ndarray) -> None:
-        nonlocal u_cmd, xi
+    def commit(self, k: int, xk: np.ndarray) -> None:
+        """Interval k's command signal from the state estimate ``xk``."""
+        n, Uref = self.n, self.Uref
         frac = np.arange(n + 1)[:, None] / n
-        if rate_mode:
-            zk = np.concatenate([xk, u_cmd]) - np.concatenate([Xp[k], Uref[k]])
-            rate = (Uref[k + 1] - Uref[k]) / dt_plan + K[k] @ zk
-            if KI is not None:
-                rate = rate + KI[k] @ xi
-            free = np.ones(sym.NU, dtype=bool)
-            if rmax is not None:
-                clip = np.clip(rate, -np.asarray(rmax), np.asarray(rmax))
-                free, rate = clip == rate, clip
-            if KI is not None and free.all():  # no windup: held while a rate is clipped
-                xi = xi + dt_plan * zk[list(ACTUATED)]
-            seg = u_cmd[None] + frac * dt_plan * rate[None]
-            u_cmd = seg[-1].copy()
-            if s.saturate:
-                u_cmd = np.clip(u_cmd, lo, hi)
+        if self.rate_mode:
+            seg = self._rate_segment(k, xk, frac)
         else:
-            corr = K[k] @ (xk - Xp[k]) if K is not None else 0.0
+            corr = self.K[k] @ (xk - self.Xp[k]) if self.K is not None else 0.0
             seg = Uref[k][None] + corr
-            if hold == "foh":
+            if self.hold == "foh":
                 seg = seg + frac * (Uref[k + 1] - Uref[k])[None]
             else:
                 seg = np.repeat(seg, n + 1, axis=0)
-        i0 = k * n + shift
-        a0, a1 = max(i0, 0), min(i0 + n, M)
+        i0 = k * n + self.shift
+        a0, a1 = max(i0, 0), min(i0 + n, self.M)
         if a1 > a0:
-            cmd_a[a0:a1], cmd_b[a0:a1] = seg[a0 - i0:a1 - i0], seg[a0 - i0 + 1:a1 - i0 + 1]
+            self.cmd_a[a0:a1] = seg[a0 - i0:a1 - i0]
+            self.cmd_b[a0:a1] = seg[a0 - i0 + 1:a1 - i0 + 1]
 
-    ub = u_before
-    k_next = 0
-    i = 0
-    stopped = ""
-    while i < M:
-        while k_next < N and decide[k_next] == i:
-            commit(k_next, measured(k_next, i) if s.predict else X[i])
-            k_next += 1
-        # the steps up to the next decision in one call: their commands are all committed
-        j = decide[k_next] if k_next < N else M
-        ua, ub_ = cmd_a[i:j], cmd_b[i:j]
+    def _rate_segment(self, k: int, xk: np.ndarray, frac: np.ndarray) -> np.ndarray:
+        """Rate feedback (foh gains): the force command over interval k, its rate the
+        plan's plus K_k z_k (and KI_k xi, without windup: held while a rate is clipped)."""
+        s, K, KI, Uref, dt_plan = self.s, self.K, self.KI, self.Uref, self.problem.dt
+        zk = np.concatenate([xk, self.u_cmd]) - np.concatenate([self.Xp[k], Uref[k]])
+        rate = (Uref[k + 1] - Uref[k]) / dt_plan + K[k] @ zk
+        if KI is not None:
+            rate = rate + KI[k] @ self.xi
+        free = np.ones(sym.NU, dtype=bool)
+        if self.rmax is not None:
+            clip = np.clip(rate, -np.asarray(self.rmax), np.asarray(self.rmax))
+            free, rate = clip == rate, clip
+        if KI is not None and free.all():  # no windup: held while a rate is clipped
+            self.xi = self.xi + dt_plan * zk[list(ACTUATED)]
+        seg = self.u_cmd[None] + frac * dt_plan * rate[None]
+        self.u_cmd = seg[-1].copy()
+        if s.saturate:
+            self.u_cmd = np.clip(self.u_cmd, self.plant.lo, self.plant.hi)
+        return seg
+
+    def run(self) -> None:
+        """The whole motion: decisions and plant steps, until the end, an end stop or a
+        divergence (nothing after it is a state: NaN)."""
+        s, N, M, decide = self.s, self.N, self.M, self.decide
+        k_next, i = 0, 0
+        while i < M:
+            while k_next < N and decide[k_next] == i:
+                self.commit(k_next, self.measured(k_next, i) if s.predict else self.X[i])
+                k_next += 1
+            # the steps up to the next decision in one call: their commands are all committed
+            j = decide[k_next] if k_next < N else M
+            if not self._steps(i, j):
+                break
+            i = j
+        self.U[M] = self.u_last if np.all(np.isfinite(self.U[M - 1])) else np.nan
+
+    def _steps(self, i: int, j: int) -> bool:
+        """The plant from index i to j; False when it stopped at an end stop or diverged."""
+        s, X, U, problem = self.s, self.X, self.U, self.problem
+        ua, ub_ = self.cmd_a[i:j], self.cmd_b[i:j]
+        lo, hi = self.plant.lo, self.plant.hi
         if s.saturate:
             ca_, cb_ = np.clip(ua, lo, hi), np.clip(ub_, lo, hi)
             hit = np.any(ca_ != ua, axis=1)
             ua, ub_ = ca_, cb_
-        Xs = plant.run(X[i], ua, ub_)
+        Xs = self.plant.run(X[i], ua, ub_)
         bad = ~np.all(np.isfinite(Xs), axis=1)
         m = int(np.argmax(bad)) + 1 if bad.any() else j - i  # the steps that count
         out = first_stroke_out(problem, Xs[:m]) if s.stop else None
@@ -267,35 +321,22 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
             m = out[0] + 1
             bad = np.zeros(m, dtype=bool)
             bad[-1] = True
-            stopped = _stop_text(problem, out[1], float(Xs[out[0], BOUNDED_STATES[out[1]]]),
-                                 (i + m) * s.dt)
+            self.stopped = _stop_text(problem, out[1],
+                                      float(Xs[out[0], BOUNDED_STATES[out[1]]]), (i + m) * s.dt)
         if s.saturate:
-            clipped += int(hit[:m].sum())
-        Uapp[i:i + m] = ua[:m]
+            self.clipped += int(hit[:m].sum())
+        U[i:i + m] = ua[:m]
         X[i + 1:i + m + 1] = Xs[:m]
-        ub = ub_[m - 1]
-        if stopped:  # X[i + m] is the state past the end stop; nothing after it is simulated
+        self.u_last = ub_[m - 1]
+        if self.stopped:  # X[i + m] is the state past the end stop; nothing after it
             X[i + m + 1:] = np.nan
-            Uapp[i + m:] = np.nan
-            break
+            U[i + m:] = np.nan
+            return False
         if bad.any():  # diverged at step i + m - 1: nothing after it is a state
             X[i + m:] = np.nan
-            Uapp[i + m:] = np.nan
-            break
-        i = j
-    Uapp[M] = ub if np.all(np.isfinite(Uapp[M - 1])) else np.nan
-
-    t = np.arange(M + 1) * s.dt
-    sim = judge(problem, run, X, Uapp, t, p, n, goal_tolerance=s.goal_tolerance,
-                 stopped=stopped)
-    sim.name = s.name or s.default_name()
-    sim.run_name = run.name
-    sim.settings = s
-    sim.hold = hold
-    sim.gains_source = gains_source
-    sim.metrics["saturated_fraction"] = clipped / M
-    sim.wall_time_s = time.perf_counter() - t_start
-    return sim
+            U[i + m:] = np.nan
+            return False
+        return True
 
 
 def judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarray,
@@ -327,19 +368,8 @@ def judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarra
         clearance = problem.clearance(payload, t)
         m = len(t) if finite.all() else int(np.argmin(finite))
         parts = verify_run(problem, t[:m], X[:m], p) if m else None
-    if finite.all():
-        viol = hard_violations(problem, X, U, clearance, t, parts, task_end=task_end,
-                               payload_end=payload[-1], goal_tolerance=goal_tolerance)
-    else:  # the finite part (the controls up to the last finite state)
-        m = int(np.argmin(finite))
-        viol = [stopped or f"the motion diverged (not finite) at t = {t[m]:.3f} s"]
-        if m:
-            Uf = U[:m].copy()
-            for r in range(1, m):  # the last sample's controls: held (none applied after it)
-                if not np.all(np.isfinite(Uf[r])):
-                    Uf[r] = Uf[r - 1]
-            viol += hard_violations(problem, X[:m], Uf, clearance[:m], t[:m], parts,
-                                    task_end=False)
+    viol = _violations(problem, X, U, clearance, t, parts, payload, task_end, goal_tolerance,
+                       stopped)
     sway_idx = [BOUNDED_STATES["phi1"], BOUNDED_STATES["phi2"]]
     goal = np.asarray(problem.model.payload_position(problem.xg[sym.Q_PART]))
     dev = np.linalg.norm(payload[::n] - run.payload, axis=1)
@@ -368,3 +398,24 @@ def judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarra
     sim.clearance_parts = parts
     sim.stopped = stopped
     return sim
+
+
+def _violations(problem: Problem, X: np.ndarray, U: np.ndarray, clearance: np.ndarray,
+                t: np.ndarray, parts: PartClearance | None, payload: np.ndarray,
+                task_end: bool, goal_tolerance: float | None, stopped: str) -> list[str]:
+    """``judge``'s violated hard constraints: of the whole motion, or of its finite part
+    (the controls up to the last finite state) after why it ended."""
+    finite = np.all(np.isfinite(X), axis=1)
+    if finite.all():
+        return hard_violations(problem, X, U, clearance, t, parts, task_end=task_end,
+                               payload_end=payload[-1], goal_tolerance=goal_tolerance)
+    m = int(np.argmin(finite))
+    viol = [stopped or f"the motion diverged (not finite) at t = {t[m]:.3f} s"]
+    if m:
+        Uf = U[:m].copy()
+        for r in range(1, m):  # the last sample's controls: held (none applied after it)
+            if not np.all(np.isfinite(Uf[r])):
+                Uf[r] = Uf[r - 1]
+        viol += hard_violations(problem, X[:m], Uf, clearance[:m], t[:m], parts,
+                                task_end=False)
+    return viol
