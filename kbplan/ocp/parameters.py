@@ -37,6 +37,26 @@ class ParameterEdits:
         w[self._slot("omega")] = omega
         w[self._slot("delta")] = delta
 
+    def barrier(self, w: np.ndarray) -> tuple[float, float]:
+        """(omega, delta) of w."""
+        return float(w[self._slot("omega")][0]), float(w[self._slot("delta")][0])
+
+    def crane_params(self, w: np.ndarray) -> np.ndarray:
+        """The crane's parameters in w (a view)."""
+        return w[self._slot("p")]
+
+    def goal_multipliers(self, w: np.ndarray) -> tuple[np.ndarray, float]:
+        """(lam, rho) of the augmented Lagrangian of the goal rows (``task.goal_constraint``)."""
+        return w[self._slot("goal_lam")].copy(), float(w[self._slot("goal_rho")][0])
+
+    def set_goal_multipliers(self, w: np.ndarray, lam: np.ndarray | None = None,
+                             rho: float | None = None) -> None:
+        """The goal rows' multipliers ``lam`` and penalty ``rho`` (those given)."""
+        if lam is not None:
+            w[self._slot("goal_lam")] = lam
+        if rho is not None:
+            w[self._slot("goal_rho")] = rho
+
     def set_param(self, w: np.ndarray, name: str, value: float) -> None:
         """The crane parameter ``name`` (``kbplan.crane.params.PARAM_INDEX``) set to ``value``
         in the problem's model (what its holding forces are computed with) and in w (what

@@ -317,8 +317,7 @@ class Problem(ParameterEdits):
 
     def with_barrier(self, omega: float, delta: float) -> np.ndarray:
         w = self.w.copy()
-        w[self.layout.slots["omega"]] = omega
-        w[self.layout.slots["delta"]] = delta
+        self.set_barrier(w, omega, delta)
         return w
 
     def with_horizon(self, N: int) -> Problem:

@@ -141,7 +141,7 @@ class DDPSolver:
     def derivatives(self, X: np.ndarray, V: np.ndarray, w: np.ndarray) -> Derivatives:
         """All derivatives along a trajectory as numpy arrays (for tests and inspection)."""
         N, c = self.N, self.prob.compiled
-        p = w[self.prob.layout.slots["p"]]  # the crane's parameters from w, as the solver's
+        p = self.prob.crane_params(w)  # the crane's parameters from w, as the solver's
         _, A, B = self.prob.step_jac_function.map(N)(X[:-1].T, (V * self._scale).T, p,
                                                      self.prob.step_c)
         nx = self.prob.nx
@@ -194,10 +194,10 @@ class DDPSolver:
         return self.open_loop(X[0], V, w).metrics
 
     def _omega(self, w: np.ndarray) -> float:
-        return float(w[self.prob.layout.slots["omega"]][0])
+        return self.prob.barrier(w)[0]
 
     def _delta(self, w: np.ndarray) -> float:
-        return float(w[self.prob.layout.slots["delta"]][0])
+        return self.prob.barrier(w)[1]
 
     # ----------------------------------------------------------------------------------------
     def solve(
@@ -217,7 +217,7 @@ class DDPSolver:
             V0 = prob.start_controls()
         w = prob.with_barrier(self.barrier.omega, self.barrier.delta)
         if self.goal_rows:
-            w[prob.layout.slots["goal_rho"]] = s.goal_rho
+            prob.set_goal_multipliers(w, rho=s.goal_rho)
         hist: dict[str, list[float]] = {k: [] for k in HISTORY_KEYS}
         st = _State(self.open_loop(prob.z0, V0, w), w)
         if not np.isfinite(st.cur.cost):
@@ -300,15 +300,14 @@ class DDPSolver:
         if not last:
             omega, delta = shrink_barrier(self._omega(st.w), self._delta(st.w), self.barrier)
             st.w = st.w.copy()
-            st.w[self.prob.layout.slots["omega"]] = omega
-            st.w[self.prob.layout.slots["delta"]] = delta
+            self.prob.set_barrier(st.w, omega, delta)
         st.cur = self.open_loop(self.prob.z0, st.cur.V, st.w)
         return None
 
     @property
     def goal_rows(self) -> bool:
         """Does the problem carry the goal as constraint rows (``task.goal_constraint``)?"""
-        return "goal_lam" in self.prob.layout.slots
+        return self.prob.has_slot("goal_lam")
 
     def goal_residual(self, X: np.ndarray, w: np.ndarray) -> np.ndarray:
         """The goal rows c(x_N) of a trajectory (empty without ``task.goal_constraint``)."""
@@ -321,16 +320,15 @@ class DDPSolver:
         Lagrangian's multiplier (and penalty) update of ``goal_update`` in ``st.w``."""
         if not self.goal_rows:
             return True
-        s, L = self.settings, self.prob.layout.slots
+        s = self.settings
         c = self.goal_residual(st.cur.X, st.w)
         size = float(np.max(np.abs(c)))
         if size <= s.goal_tol:
             return True
-        lam, rho = goal_update(st.w[L["goal_lam"]], float(st.w[L["goal_rho"]][0]), c,
-                               st.goal_prev, s)
+        lam, rho = goal_update(*self.prob.goal_multipliers(st.w), c, st.goal_prev, s)
         st.goal_prev = size
         st.w = st.w.copy()
-        st.w[L["goal_lam"]], st.w[L["goal_rho"]] = lam, rho
+        self.prob.set_goal_multipliers(st.w, lam, rho)
         return False
 
     def line_search(self, cur: Iterate, K: np.ndarray, d: np.ndarray, dv1: float, dv2: float,
