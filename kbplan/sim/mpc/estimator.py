@@ -170,7 +170,7 @@ def predict_many(x: np.ndarray, cmds: np.ndarray, h: float, step, ps: list[np.nd
 
 def chain(step, n: int, k: int) -> Buffered:  # noqa: ANN001  (a CasADi Function)
     """``step`` chained n times and mapped over k parameter vectors, in zero-copy buffers
-    (a generic CasADi call converts every argument: 0.35 of 0.68 ms for 2 x 10 RK4 steps),
+    (a generic CasADi call converts every argument on every call),
     built once per step function, n and k in this process (the entry holds the step, so its
     id is not reused while it lives)."""
     return remembered("mpc_chain", (id(step), n, k),

@@ -53,9 +53,8 @@ class MPCSettings:
     budget_s: float | None = None  # converge: time budget per cycle (default: 0.8 x period)
     threads: int = 1  # threads for the stages' derivatives in a cycle (the same numbers on
     # any count): one, whatever the scenario's solver.ddp.threads. Between two cycles the
-    # plant runs on one core and the other goes idle; waking it costs more than it saves:
-    # on static_obstacles_executable, median cycle 4.2-4.4 ms with one thread, 4.6-5.5 ms
-    # with two (docs/speed.md)
+    # plant runs on one core and the other goes idle; waking it costs more than it saves
+    # (measured: docs/speed.md)
     max_iter: int = 50  # converge: at most this many iterations per cycle
     mass_scale: float = 1.0
     cable_scale: float = 1.0
