@@ -38,8 +38,8 @@ from kbplan.codegen import compiled_once, mapped, remembered
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import (
     CraneModel,
-    _dynamics,
     compiled_steps,
+    dynamics,
     dynamics_tag,
     foh_step_functions,
     reduced_full_state,
@@ -569,7 +569,7 @@ def stage_contexts(x: ca.SX, v: ca.SX | None, u: ca.SX | None, t: ca.SX,
     """The contexts of one stage's rows: the node, then each sub-sample (``SUBSAMPLES``) on
     q(tau) = q_k + tau dt q'_k; ``x`` the full state (its first 20 entries the crane's),
     ``W`` the named slots of w (``p``, ``dt`` and whatever the rows read)."""
-    d = _dynamics()
+    d = dynamics()
     kin_payload = ca.Function("pay", [d.q, d.p], [d.kin.payload, d.kin.tip])
     pay, tip = kin_payload(x[:10], W("p"))
     kin_points = ca.Function("points", [d.q, d.p], list(d.kin.points.values()))
@@ -650,7 +650,7 @@ def _build_symbolic(prob: Problem, layout: _Params | None = None,
 
     # the goal rows: payload at the goal, sway and independent rates zero (the crane at rest)
     xd = W("xd")
-    dyn = _dynamics()
+    dyn = dynamics()
     pay_d = ca.Function("pay", [dyn.q, dyn.p], [dyn.kin.payload])(xd[:10], W("p"))
     pay = ctxs[0].point("payload")
     vel = [sym.NQ + i for i in sym.Q_INDEPENDENT]

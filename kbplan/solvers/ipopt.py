@@ -60,7 +60,7 @@ import casadi as ca
 import numpy as np
 
 from kbplan.crane import symbolic as sym
-from kbplan.crane.model import _basic_functions
+from kbplan.crane.model import basic_functions
 from kbplan.errors import KbplanError
 from kbplan.ocp.evaluate import Run, make_run
 from kbplan.ocp.problem import Problem
@@ -163,7 +163,7 @@ def check(scenario: Scenario, variant: str | None = None) -> None:
 def _interval_function(prob: Problem, formulation: str) -> ca.Function:
     """Per-interval equality residuals r(x_k, x_{k+1}, v_k, ell_k) = 0 (SX)."""
     m = prob.model
-    f = _basic_functions()
+    f = basic_functions()
     p = ca.DM(m.p)
     dt = prob.dt
     x, xn = ca.SX.sym("x", prob.nx), ca.SX.sym("xn", prob.nx)
@@ -198,7 +198,7 @@ def _blocks(prob: Problem, formulation: str) -> tuple[list[_Block], int]:
     nl = 0 if formulation == "baumgarte" else nc
     s = nu + nl + nx
     p = ca.DM(prob.model.p)
-    f = _basic_functions()
+    f = basic_functions()
     l, lf, g, gf = _problem_functions(prob)
     interval = _interval_function(prob, formulation)
     n_eq = interval.size1_out(0)
