@@ -197,7 +197,7 @@ def describe(name: str) -> str:
     import re
 
     m = re.match(r"kbplan_obst_(sphere|box|cylinder|halfspace)(v|p\d+)?_", name)
-    if m:  # kbplan.ocp.problem.compiled_obstacle: the shape, then the motion
+    if m:  # kbplan.ocp.obstacle_code.compiled_obstacle: the shape, then the motion
         shape = {"halfspace": "half-space"}.get(m.group(1), m.group(1))
         motion = m.group(2) or ""
         how = (" moving at a constant velocity" if motion == "v" else

@@ -48,6 +48,7 @@ Q_PART = slice(0, NQ)
 QD_PART = slice(NQ, NX)
 #: the sway angles (phi1, phi2) in q, and their rates in x
 SWAY = (Q_NAMES.index("phi1"), Q_NAMES.index("phi2"))
+SWAY_ANGLES = slice(SWAY[0], SWAY[1] + 1)
 SWAY_RATES = slice(NQ + SWAY[0], NQ + SWAY[1] + 1)
 #: the coordinate each control acts on (B is a selection matrix)
 U_COORD = (0, 3, 5, 7)

@@ -26,8 +26,8 @@ obstacles of known kinds compiles nothing.
 from __future__ import annotations
 
 import copy
+import hashlib
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -39,83 +39,40 @@ from kbplan.crane import symbolic as sym
 from kbplan.crane.model import (
     CraneModel,
     compiled_steps,
-    dynamics,
     dynamics_tag,
     foh_step_functions,
     reduced_full_state,
     reduced_state,
     state_size,
 )
+from kbplan.ocp.barrier_terms import (  # noqa: F401  (their former home)
+    barrier_curvature,
+    barrier_slope,
+    barrier_terms,
+    gauss_newton_curvature,
+    relaxed_log_barrier,
+)
+from kbplan.ocp.build import SUBSAMPLES, build_symbolic, code_key, stage_contexts  # noqa: F401
 from kbplan.ocp.constraints import (
     BOUNDED_STATES,
     Constraint,
     Obstacle,
-    SymContext,
     build_constraints,
     rate_limits,
+)
+from kbplan.ocp.layout import GOAL_ROWS, Layout, fill_w, problem_layout  # noqa: F401
+from kbplan.ocp.obstacle_code import (  # noqa: F401
+    OBSTACLE_SHARED,
+    assemble,
+    compiled_obstacle,
+    obstacle_functions,
+    obstacle_key,
+    obstacle_tag,
 )
 from kbplan.ocp.parameters import ParameterEdits
 from kbplan.ocp.scenario import Scenario, crane_model, task_states
 
 __all__ = ["BOUNDED_STATES", "Problem", "build_problem"]
-
-def relaxed_log_barrier(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
-    """Relaxed log barrier (16)-(17): -omega ln g for g >= delta, a C1 quadratic below."""
-    quad = omega / 2 * (((g - 2 * delta) / delta) ** 2 - 1) - omega * ca.log(delta)
-    return ca.if_else(g >= delta, -omega * ca.log(ca.fmax(g, delta)), quad)
-
-
-def barrier_slope(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
-    """b'(g): -omega / g above delta, omega (g - 2 delta) / delta^2 below (always negative
-    below 2 delta): minus the dual estimate of the row."""
-    return ca.if_else(g >= delta, -omega / ca.fmax(g, delta), omega * (g - 2 * delta) / delta**2)
-
-
-#: the goal rows of ``task.goal_constraint``: the payload's position error (3), the sway
-#: angles (2) and the rates of the independent coordinates (6), m, rad, rad/s and m/s
-GOAL_ROWS = 3 + 2 + len(sym.Q_INDEPENDENT)
-
-
-def barrier_curvature(g: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
-    """b''(g): omega / g^2 above delta, omega / delta^2 below (always positive)."""
-    return ca.if_else(g >= delta, omega / ca.fmax(g, delta) ** 2, omega / delta**2)
-
-
-def barrier_terms(rows: list[ca.SX], sat: list[bool], omega: ca.SX, delta: ca.SX
-                  ) -> tuple[ca.SX, ca.SX]:
-    """The sum of the barriers of the rows, and the rows with the saturated ones saturated
-    (those are what the Gauss-Newton Hessian differentiates)."""
-    total = 0
-    gs = []
-    for gj, s in zip(rows, sat, strict=True):
-        if s:
-            gj = gj / ca.sqrt(1 + gj**2)
-        total += relaxed_log_barrier(gj, omega, delta)
-        gs.append(gj)
-    return total, ca.vertcat(*gs)
-
-
-def gauss_newton_curvature(gs: ca.SX, vars_: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
-    """The barriers' Gauss-Newton Hessian sum_j b''(g_j) grad g_j grad g_j^T."""
-    Jg = ca.jacobian(gs, vars_)
-    curv = ca.vertcat(*[barrier_curvature(gs[j], omega, delta) for j in range(gs.shape[0])])
-    return Jg.T @ (curv * Jg)
-
-
-class _Params:
-    """Named slots of the runtime parameter vector w."""
-
-    def __init__(self) -> None:
-        self.slots: dict[str, slice] = {}
-        self.n = 0
-
-    def add(self, name: str, size: int) -> None:
-        self.slots[name] = slice(self.n, self.n + size)
-        self.n += size
-
-    def sym(self, w: ca.SX, name: str) -> ca.SX:
-        return w[self.slots[name]]
-
 
 @dataclass
 class Problem(ParameterEdits):
@@ -131,7 +88,7 @@ class Problem(ParameterEdits):
     N: int
     dt: float
     w: np.ndarray
-    layout: _Params
+    layout: Layout
     constraints: list[Constraint]
     setup_time_s: float = 0.0
     hold: str = "zoh"  # "foh": the state is z = (x, u / u_scale), the decisions the rates
@@ -355,20 +312,20 @@ class Problem(ParameterEdits):
         sub-samples, and the one scenario number baked into the graphs, the rate scale of
         first-order hold. Two problems with equal keys share their built functions
         (``symbolic``); every other number is an input (w)."""
-        return _code_key(self, self.constraints, self.layout)
+        return code_key(self, self.constraints, self.layout)
 
     @cached_property
     def symbolic(self) -> dict[str, ca.Function]:
         """The stage and terminal functions with every constraint's rows in one SX graph
         each (Ipopt's transcription; DDP evaluates the same terms as ``compiled``)."""
         # built once per problem structure in this process
-        return remembered("symbolic", self.code_key, lambda: _build_symbolic(self))
+        return remembered("symbolic", self.code_key, lambda: build_symbolic(self))
 
     @cached_property
-    def base_layout(self) -> _Params:
+    def base_layout(self) -> Layout:
         """The layout of w without the obstacles' slots: a prefix of ``layout`` (the
         obstacles are the last constraints)."""
-        base = _Params()
+        base = Layout()
         for name, s in self.layout.slots.items():
             if name not in self._obstacle_slots:
                 assert s.start == base.n, "the obstacles' slots must end w"
@@ -383,14 +340,14 @@ class Problem(ParameterEdits):
     def base_key(self) -> tuple:
         """``code_key`` of the problem without its obstacles: what the compiled cost and
         bound code (``base_symbolic``) depends on. Equal for any mix of obstacles."""
-        return _code_key(self, [c for c in self.constraints if not isinstance(c, Obstacle)],
+        return code_key(self, [c for c in self.constraints if not isinstance(c, Obstacle)],
                          self.base_layout)
 
     @cached_property
     def base_symbolic(self) -> dict[str, ca.Function]:
         """``symbolic`` without the obstacles' rows, on w of ``base_layout``."""
         return remembered("symbolic_base", self.base_key,
-                          lambda: _build_symbolic(self, self.base_layout, obstacles=False))
+                          lambda: build_symbolic(self, self.base_layout, obstacles=False))
 
     @cached_property
     def library_key(self) -> tuple:
@@ -415,7 +372,7 @@ class Problem(ParameterEdits):
         terms = self.obstacle_terms()
         # the pieces are remembered objects: their ids name them while the memo holds them
         key = (self.code_key, id(base), tuple(id(fs) for fs, _ in terms))
-        return remembered("assembled", key, lambda: _assemble(self, base, terms))
+        return remembered("assembled", key, lambda: assemble(self, base, terms))
 
     def obstacle_terms(self) -> list[tuple[dict[str, ca.Function], slice]]:
         """(compiled obstacle functions, the obstacle's slice of w) of every planned
@@ -433,8 +390,6 @@ class Problem(ParameterEdits):
     def cache_tag(self, prefix: str, base: bool = False) -> str:
         """A readable file name for compiled code of this problem's structure (``base``:
         without its obstacles) (the cache is keyed by the code itself; this only names it)."""
-        import hashlib
-
         if base:
             planned = [c.structure() for c in self.constraints
                        if c.planned and not isinstance(c, Obstacle)]
@@ -486,333 +441,10 @@ def build_problem(scenario: Scenario, payload_only: bool = False) -> Problem:
     rate_scale = None
     if hold == "foh":  # rates normalized by their bound, or by the force range per second
         rate_scale = np.asarray(rates, dtype=float) if rates is not None else u_scale.copy()
-
-    L = _Params()
-    for name, size in (("p", sym.NP), ("xd", sym.NX), ("Q", sym.NX), ("Qf", sym.NX),
-                       ("R", sym.NU), ("u_scale", sym.NU), ("omega", 1), ("delta", 1),
-                       ("d_safe", 1), ("clr_scale", 1), ("dt", 1), ("d_plan", 1)):
-        L.add(name, size)
-    extended = hold == "foh" or scenario.weights.preset != "paper"
-    if extended:  # the slots of the smooth preset and of the rates (absent: the paper's code)
-        for name, size in (("R_rate", sym.NU), ("v_ref", sym.NU), ("cost_dt", 1),
-                           ("Qf_u", 1), ("u_goal", sym.NU)):
-            L.add(name, size)
-    if scenario.task.goal_constraint:  # the augmented Lagrangian of the goal rows
-        L.add("goal_lam", GOAL_ROWS)
-        L.add("goal_rho", 1)
-    for i, c in enumerate(constraints):
-        L.add(f"c{i}", c.params().size)
-    w = np.zeros(L.n)
-
-    def put(name: str, val: object) -> None:
-        w[L.slots[name]] = np.broadcast_to(np.asarray(val, dtype=float), (L.slots[name].stop
-                                                                          - L.slots[name].start,))
-
-    put("p", model.p)
-    put("xd", xg)
-    put("Q", scenario.weights.Q)
-    put("Qf", scenario.weights.Qf)
-    put("R", scenario.weights.R)
-    put("u_scale", u_scale)
-    put("omega", scenario.barrier.omega)
-    put("delta", scenario.barrier.delta)
-    put("d_safe", scenario.obstacles.d_safe + scenario.margins.clearance_m)  # planned rows
-    put("clr_scale", scenario.barrier.clearance_scale)
-    put("dt", scenario.task.dt)
-    put("d_plan", scenario.obstacles.d_safe + scenario.obstacles.plan_margin
-        + scenario.margins.clearance_m)
-    if extended:
-        smooth = scenario.weights.preset == "smooth"
-        put("R_rate", scenario.weights.R_rate)
-        # smooth: effort is the force above what holds the payload at the goal
-        put("v_ref", model.holding_controls(xg) / u_scale if smooth else 0.0)
-        put("cost_dt", scenario.task.dt if smooth else 1.0)
-        put("Qf_u", scenario.weights.Qf_u if hold == "foh" else 0.0)
-        put("u_goal", model.holding_controls(xg) / u_scale)
-    for i, c in enumerate(constraints):
-        put(f"c{i}", c.params())
+    L = problem_layout(scenario, constraints)
+    w = fill_w(L, scenario, model, xg, u_scale, constraints)
     prob = Problem(scenario, model, x0, xg, u_hold, u_scale, scenario.task.N, scenario.task.dt,
                    w, L, constraints, hold=hold, rate_scale=rate_scale,
                    coordinates=scenario.task.coordinates)
     prob.setup_time_s = time.perf_counter() - t0
     return prob
-
-
-#: where within a stage [t_k, t_k + dt] the rows of sub-sampled constraints (obstacles) are
-#: also imposed, as fractions of dt: on q(tau) = q_k + tau dt q'_k, the very path of explicit
-#: Euler between the nodes (the motion the verification resamples)
-SUBSAMPLES = (0.0, 0.5)
-
-
-def _constraint_rows(prob: Problem, ctxs: list[SymContext], w: ca.SX, terminal: bool,
-                     layout: _Params, obstacles: bool = True
-                     ) -> tuple[list[ca.SX], list[bool]]:
-    """The planned rows of every constraint (``obstacles`` False: but the obstacles) at one
-    stage (or the terminal one), in order, and whether the barrier saturates each; ``ctxs``
-    the stage's node and its sub-samples, ``w`` of ``layout``."""
-    rows: list[ca.SX] = []
-    sat: list[bool] = []
-    for i, c in enumerate(prob.constraints):
-        if not c.planned or (terminal and not c.terminal):
-            continue
-        if not obstacles and isinstance(c, Obstacle):
-            continue
-        for ctx in (ctxs if c.subsampled and not terminal else ctxs[:1]):
-            r = c.rows(ctx, layout.sym(w, f"c{i}"))
-            rows += r
-            sat += [c.saturate] * len(r)
-    return rows, sat
-
-
-def stage_contexts(x: ca.SX, v: ca.SX | None, u: ca.SX | None, t: ca.SX,
-                   W: Callable[[str], ca.SX], rate: ca.SX | None = None) -> list[SymContext]:
-    """The contexts of one stage's rows: the node, then each sub-sample (``SUBSAMPLES``) on
-    q(tau) = q_k + tau dt q'_k; ``x`` the full state (its first 20 entries the crane's),
-    ``W`` the named slots of w (``p``, ``dt`` and whatever the rows read)."""
-    d = dynamics()
-    kin_payload = ca.Function("pay", [d.q, d.p], [d.kin.payload, d.kin.tip])
-    pay, tip = kin_payload(x[:10], W("p"))
-    kin_points = ca.Function("points", [d.q, d.p], list(d.kin.points.values()))
-
-    def points_at(q: ca.SX, known: dict[str, ca.SX]) -> Callable[[str], ca.SX]:
-        cache: dict[str, ca.SX] = {}
-
-        def point(name: str) -> ca.SX:
-            if name in known:
-                return known[name]
-            if not cache:
-                cache.update(zip(d.kin.points, kin_points(q, W("p")), strict=True))
-            return cache[name]
-        return point
-
-    ctxs = [SymContext(x, v, u, t, W, points_at(x[:10], {"payload": pay, "tip": tip}), rate)]
-    for tau in SUBSAMPLES[1:]:
-        q_tau = x[:10] + tau * W("dt") * x[10:20]
-        ctxs.append(SymContext(x, v, u, t + tau * W("dt"), W, points_at(q_tau, {}), rate))
-    return ctxs
-
-
-def _build_symbolic(prob: Problem, layout: _Params | None = None,
-                    obstacles: bool = True) -> dict[str, ca.Function]:
-    """The stage and terminal functions of ``prob`` on w of ``layout`` (default the
-    problem's); ``obstacles`` False: without the obstacles' rows (the base the obstacle
-    terms of ``kbplan.ocp.obstacle_terms`` are added to)."""
-    L = prob.layout if layout is None else layout
-    zp = ca.SX.sym("x", prob.nx)  # the planner's state, with foh also the normalized controls
-    v = ca.SX.sym("v", sym.NU)  # normalized controls (foh: rates): every backend's decision
-    w = ca.SX.sym("w", L.n)
-    t = ca.SX.sym("t")  # the stage time k dt, s
-    W = lambda n: L.sym(w, n)  # noqa: E731
-    # every term on the full state (x = zp unless in reduced coordinates: then x = E(x_r)),
-    # differentiated with respect to the planner's state zp
-    x = prob.full_state_sx(zp, W("p"))
-    rate = None
-    if prob.foh:
-        vu = x[sym.NX:]  # the normalized controls at the node
-        u = vu * W("u_scale")
-        rate = v * ca.DM(prob.v_scale)
-    else:
-        vu = v
-        u = v * W("u_scale")
-
-    ex = x[:sym.NX] - W("xd")
-    cost_x = ca.dot(W("Q") * ex, ex)
-    cost_f = ca.dot(W("Qf") * ex, ex)
-    if "cost_dt" in L.slots:  # the smooth preset and the rates: a time integral (dt) or not (1)
-        eu = vu - W("v_ref")
-        cost_x = W("cost_dt") * (cost_x + ca.dot(W("R") * eu, eu) + ca.dot(W("R_rate") * v, v))
-        cost_u = 0
-        if prob.foh:  # the forces at the end hold the payload at the goal
-            eg = x[sym.NX:] - W("u_goal")
-            cost_f = cost_f + W("Qf_u") * ca.dot(eg, eg)
-    else:
-        cost_u = ca.dot(W("R") * v, v)
-
-    ctxs = stage_contexts(x, v, u, t, W, rate)
-    g_rows, g_sat = _constraint_rows(prob, ctxs, w, False, L, obstacles)
-    gf_rows, gf_sat = _constraint_rows(prob, [SymContext(
-        x, None, u if prob.foh else None, t, W, ctxs[0].point)], w, True, L, obstacles)
-    g_all = ca.vertcat(*g_rows)
-    g_state = ca.vertcat(*gf_rows)
-    omega, delta = W("omega"), W("delta")
-
-    b_stage, gsat = barrier_terms(g_rows, g_sat, omega, delta)
-    b_term, gsat_f = barrier_terms(gf_rows, gf_sat, omega, delta)
-
-    def duals(rows: list[ca.SX], sat: list[bool]) -> ca.SX:
-        """The barrier's dual estimate of each (unsaturated) row: -b'(s(g)) s'(g)."""
-        lam = []
-        for gj, s in zip(rows, sat, strict=True):
-            gs_j = gj / ca.sqrt(1 + gj**2) if s else gj
-            ds = (1 + gj**2) ** -1.5 if s else 1
-            lam.append(-barrier_slope(gs_j, omega, delta) * ds)
-        return ca.vertcat(*lam)
-
-    # the goal rows: payload at the goal, sway and independent rates zero (the crane at rest)
-    xd = W("xd")
-    dyn = dynamics()
-    pay_d = ca.Function("pay", [dyn.q, dyn.p], [dyn.kin.payload])(xd[:10], W("p"))
-    pay = ctxs[0].point("payload")
-    vel = [sym.NQ + i for i in sym.Q_INDEPENDENT]
-    goal_c = ca.vertcat(pay - pay_d, x[8:10] - xd[8:10], x[vel] - xd[vel])
-    assert goal_c.shape[0] == GOAL_ROWS
-
-    def gn_derivs(base: ca.SX, bsum: ca.SX, gs: ca.SX, vars_: ca.SX):
-        """Gradient and Gauss-Newton Hessian: exact for the quadratic part, b'' g_z g_z^T."""
-        val = base + bsum
-        grad = ca.gradient(val, vars_)
-        H = ca.hessian(base, vars_)[0] + gauss_newton_curvature(gs, vars_, omega, delta)
-        return val, grad, H
-
-    z = ca.vertcat(zp, v)
-    lval, lgrad, lH = gn_derivs(cost_x + cost_u, b_stage, gsat, z)
-    nx = prob.nx
-    stage_derivs = ca.Function(
-        "stage_derivs", [zp, v, w, t],
-        [ca.densify(e) for e in (lval, lgrad[:nx], lgrad[nx:], lH[:nx, :nx], lH[nx:, nx:],
-                                 lH[nx:, :nx])],
-        ["x", "v", "w", "t"], ["l", "lx", "lu", "lxx", "luu", "lux"])
-    fval, fgrad, fH = gn_derivs(cost_f, b_term, gsat_f, zp)
-    if "goal_lam" in L.slots:  # lam^T c + rho / 2 |c|^2, Gauss-Newton Hessian rho J^T J
-        lam, rho = W("goal_lam"), W("goal_rho")
-        al = ca.dot(lam, goal_c) + rho / 2 * ca.dot(goal_c, goal_c)
-        Jc = ca.jacobian(goal_c, zp)
-        fval, fgrad, fH = fval + al, fgrad + ca.gradient(al, zp), fH + rho * (Jc.T @ Jc)
-    terminal_derivs = ca.Function("terminal_derivs", [zp, w, t], [fval, fgrad, ca.densify(fH)],
-                                  ["x", "w", "t"], ["lf", "lfx", "lfxx"])
-    stage = ca.Function("stage", [zp, v, w, t], [lval, cost_x + cost_u], ["x", "v", "w", "t"],
-                        ["l", "l_nobarrier"])
-    terminal = ca.Function("terminal", [zp, w, t], [fval, cost_f], ["x", "w", "t"],
-                           ["lf", "lf_nobarrier"])
-    g = ca.Function("g", [zp, v, w, t], [g_all], ["x", "v", "w", "t"], ["g"])
-    g_x = ca.Function("g_state", [zp, w, t], [g_state], ["x", "w", "t"], ["g"])
-    # for the KKT residual (kbplan.ocp.kkt): every row with its dual estimate
-    g_lam = ca.Function("g_lam", [zp, v, w, t], [g_all, duals(g_rows, g_sat)],
-                        ["x", "v", "w", "t"], ["g", "lam"])
-    g_state_lam = ca.Function("g_state_lam", [zp, w, t], [g_state, duals(gf_rows, gf_sat)],
-                              ["x", "w", "t"], ["g", "lam"])
-    goal = ca.Function("goal", [zp, w], [goal_c], ["x", "w"], ["c"])
-    for f in (stage_derivs, terminal_derivs, stage, terminal, g, g_x, g_lam, g_state_lam, goal):
-        assert not f.has_free()
-    return {"stage_derivs": stage_derivs, "terminal_derivs": terminal_derivs, "stage": stage,
-            "terminal": terminal, "g": g, "g_state": g_x, "g_lam": g_lam,
-            "g_state_lam": g_state_lam, "goal": goal}
-
-
-def _constraint_key(c: Constraint) -> tuple:
-    """What the generated code of one constraint's rows depends on."""
-    k: tuple = (type(c).__name__, c.structure(), c.planned, c.terminal, c.subsampled,
-                c.saturate, c.params().size)
-    if isinstance(c, Obstacle):
-        k += (type(c.shape).__name__, c.shape.structure(), tuple(c.kept),
-              tuple((c.parts[n].a, c.parts[n].b, c.pieces[n]) for n in c.kept))
-    return k
-
-
-def _code_key(prob: Problem, constraints: list[Constraint], layout: _Params) -> tuple:
-    cons = tuple(_constraint_key(c) for c in constraints)
-    slots = tuple((n, s.start, s.stop) for n, s in layout.slots.items())
-    rate = tuple(np.asarray(prob.v_scale, dtype=float).tolist()) if prob.foh else None
-    key = (prob.hold, prob.nx, slots, cons, SUBSAMPLES, rate)
-    return key + (("reduced",) if prob.reduced else ())
-
-
-# --- obstacles: one compiled function per kind, the obstacle's numbers an input ------------
-#: the slots of w every obstacle's rows read, in the order of the obstacle functions' input
-OBSTACLE_SHARED = (("p", sym.NP), ("dt", 1), ("d_plan", 1), ("clr_scale", 1), ("omega", 1),
-                   ("delta", 1))
-
-
-def obstacle_key(prob: Problem, ob: Obstacle) -> tuple:
-    """What an obstacle's compiled functions depend on: its kind (shape, motion), kept parts
-    and their sampling, the planner's state (size, coordinates), the sub-samples. Not its
-    numbers (place, size, radii: inputs), nor its name or place in the list."""
-    return (_constraint_key(ob), prob.nx, prob.coordinates, SUBSAMPLES)
-
-
-def obstacle_functions(prob: Problem, ob: Obstacle) -> list[ca.Function]:
-    """The barrier terms of one obstacle at one stage, on (z, shared, prm, t): z the
-    planner's state, ``shared`` the numbers of ``OBSTACLE_SHARED``, ``prm`` the obstacle's
-    ``params()``, t the stage time:
-
-    * ``obst_derivs`` -> (l, l_z, l_zz): the sum of the barriers of its saturated rows, its
-      gradient and the Gauss-Newton Hessian of the barriers (the rows do not depend on the
-      decisions);
-    * ``obst_value`` -> (l, min of the rows) for the rollout's log;
-    * ``obst_g`` -> the unsaturated rows (Ipopt's and the reports' g)."""
-    z = ca.SX.sym("x", prob.nx)
-    L = _Params()
-    for name, size in OBSTACLE_SHARED:
-        L.add(name, size)
-    sh = ca.SX.sym("shared", L.n)
-    prm = ca.SX.sym("prm", ob.params().size)
-    t = ca.SX.sym("t")
-    W = lambda n: L.sym(sh, n)  # noqa: E731
-    x = prob.full_state_sx(z, W("p"))
-    rows: list[ca.SX] = []
-    for ctx in stage_contexts(x, None, None, t, W):
-        rows += ob.rows(ctx, prm)
-    b, gs = barrier_terms(rows, [ob.saturate] * len(rows), W("omega"), W("delta"))
-    g = ca.vertcat(*rows)
-    grad = ca.gradient(b, z)
-    H = gauss_newton_curvature(gs, z, W("omega"), W("delta"))
-    names = ["x", "shared", "prm", "t"]
-    return [ca.Function("obst_derivs", [z, sh, prm, t], [b, grad, ca.densify(H)], names,
-                        ["l", "lx", "lxx"]),
-            ca.Function("obst_value", [z, sh, prm, t], [b, ca.mmin(g)], names,
-                        ["l", "gmin"]),
-            ca.Function("obst_g", [z, sh, prm, t], [g], names, ["g"])]
-
-
-def obstacle_tag(prob: Problem, ob: Obstacle) -> str:
-    """The readable name of an obstacle kind's library: shape and motion, hold, coordinates
-    and a digest of ``obstacle_key`` (``kbplan.codegen.describe`` reads the first two)."""
-    import hashlib
-
-    digest = hashlib.sha1(repr(obstacle_key(prob, ob)).encode()).hexdigest()[:8]
-    return f"kbplan_obst_{ob.shape.structure()}_{prob.hold}_{prob.coordinates}_{digest}"
-
-
-def compiled_obstacle(prob: Problem, ob: Obstacle) -> dict[str, ca.Function]:
-    """:func:`obstacle_functions` of an obstacle's kind, compiled once (any obstacle of the
-    same kind, anywhere, of any size, in any task, shares the library)."""
-    return compiled_once(obstacle_tag(prob, ob), obstacle_key(prob, ob),
-                         lambda: obstacle_functions(prob, ob))
-
-
-def _assemble(prob: Problem, base: dict[str, ca.Function],
-              terms: list[tuple[dict[str, ca.Function], slice]]) -> dict[str, ca.Function]:
-    """The stage and terminal functions of ``prob`` (signatures of ``_build_symbolic``'s)
-    from the compiled base (on the prefix of w of ``base_layout``) and obstacle terms."""
-    if not terms and prob.base_layout.n == prob.layout.n:
-        return {k: base[k] for k in ("stage_derivs", "terminal_derivs", "stage", "terminal",
-                                     "g", "g_state")}
-    nb = prob.base_layout.n
-    z = ca.MX.sym("x", prob.nx)
-    v = ca.MX.sym("v", sym.NU)
-    w = ca.MX.sym("w", prob.layout.n)
-    t = ca.MX.sym("t")
-    wb = w[:nb]
-    sh = prob.shared_sym(w)
-    l, lx, lu, lxx, luu, lux = base["stage_derivs"](z, v, wb, t)
-    lv, lnb = base["stage"](z, v, wb, t)
-    g = [base["g"](z, v, wb, t)]
-    for fs, sl in terms:
-        prm = w[sl]
-        ol, olx, olxx = fs["obst_derivs"](z, sh, prm, t)
-        l, lx, lxx = l + ol, lx + olx, lxx + olxx
-        lv = lv + fs["obst_value"](z, sh, prm, t)[0]
-        g.append(fs["obst_g"](z, sh, prm, t))
-    stage_derivs = ca.Function("stage_derivs", [z, v, w, t], [l, lx, lu, lxx, luu, lux],
-                               ["x", "v", "w", "t"], ["l", "lx", "lu", "lxx", "luu", "lux"])
-    stage = ca.Function("stage", [z, v, w, t], [lv, lnb], ["x", "v", "w", "t"],
-                        ["l", "l_nobarrier"])
-    gf = ca.Function("g", [z, v, w, t], [ca.vertcat(*g)], ["x", "v", "w", "t"], ["g"])
-    out = {"stage_derivs": stage_derivs, "stage": stage, "g": gf}
-    for name, ins, outs in (("terminal_derivs", ["x", "w", "t"], ["lf", "lfx", "lfxx"]),
-                            ("terminal", ["x", "w", "t"], ["lf", "lf_nobarrier"]),
-                            ("g_state", ["x", "w", "t"], ["g"])):
-        res = base[name](z, wb, t)
-        res = list(res) if isinstance(res, (list, tuple)) else [res]
-        out[name] = ca.Function(name, [z, w, t], res, ins, outs)
-    return out

@@ -74,7 +74,7 @@ class Constraint(ABC):
     saturate: bool = False
     #: rows enter the planner (False: only reported, e.g. an obstacle with avoid: false)
     planned: bool = True
-    #: rows also between the nodes (``kbplan.ocp.problem.SUBSAMPLES``): obstacles
+    #: rows also between the nodes (``kbplan.ocp.build.SUBSAMPLES``): obstacles
     subsampled: bool = False
 
     def params(self) -> np.ndarray:
