@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kbplan.crane import symbolic as sym
 from kbplan.crane.model import POINT_NAMES
 from kbplan.ocp.constraints import BOUNDED_STATES, Obstacle, RateBound, Trajectory
 from kbplan.ocp.problem import Problem
@@ -68,12 +69,12 @@ def make_run(problem: Problem, backend: str, formulation: str, X: np.ndarray, U:
     N = problem.N
     t = np.arange(N + 1) * problem.dt
     # every node at once (the same functions, mapped), each norm one row at a time as before
-    points = m.crane_points_many(X[:, :10])
+    points = m.crane_points_many(X[:, sym.Q_PART])
     payload = points[:, POINT_NAMES.index("payload")]
-    phi = np.array([np.linalg.norm(r) for r in m.constraints_many(X[:, :10])])
+    phi = np.array([np.linalg.norm(r) for r in m.constraints_many(X[:, sym.Q_PART])])
     clearance = problem.clearance(payload, t)
     cost = problem.cost_without_barrier(X, U)
-    goal = np.asarray(m.payload_position(problem.xg[:10]))
+    goal = np.asarray(m.payload_position(problem.xg[sym.Q_PART]))
     sway_idx = [BOUNDED_STATES["phi1"], BOUNDED_STATES["phi2"]]
     sway = np.abs(X[:, sway_idx]).max()
     parts = verify_run(problem, t, X)
@@ -110,7 +111,7 @@ def verify_run(problem: Problem, t: np.ndarray, X: np.ndarray,
     obs = problem.obstacles
     if not obs or not np.all(np.isfinite(X)):
         return None
-    return verify(obs[0].parts, obs, problem.model, t, X[:, :10], p=p)
+    return verify(obs[0].parts, obs, problem.model, t, X[:, sym.Q_PART], p=p)
 
 
 def hard_violations(problem: Problem, X: np.ndarray, U: np.ndarray,
@@ -144,8 +145,8 @@ def hard_violations(problem: Problem, X: np.ndarray, U: np.ndarray,
     task = problem.scenario.task
     m = problem.model
     if task_end and np.all(np.isfinite(X[-1])):
-        goal = np.asarray(m.payload_position(problem.xg[:10]))
-        end = m.payload_position(X[-1, :10]) if payload_end is None else payload_end
+        goal = np.asarray(m.payload_position(problem.xg[sym.Q_PART]))
+        end = m.payload_position(X[-1, sym.Q_PART]) if payload_end is None else payload_end
         err = float(np.linalg.norm(end - goal))
         tol, key = ((task.goal_tolerance, "task.goal_tolerance") if goal_tolerance is None
                     else (goal_tolerance, "the case's goal_tolerance"))
