@@ -70,14 +70,26 @@ from kbplan.ocp.obstacle_code import (  # noqa: F401
     obstacle_tag,
 )
 from kbplan.ocp.parameters import ParameterEdits
-from kbplan.ocp.scenario import Scenario, crane_model, task_states
+from kbplan.ocp.scenario import (
+    Barrier,
+    Bounds,
+    DDPSettings,
+    IpoptSettings,
+    Scenario,
+    crane_model,
+    task_states,
+)
 
 __all__ = ["BOUNDED_STATES", "Problem", "build_problem"]
+
 
 @dataclass
 class Problem(ParameterEdits):
     """Everything a backend needs: model, start, goal, horizon, cost, constraints; the
-    setters of its parameter vector w are ``ParameterEdits``'s (kbplan.ocp.parameters)."""
+    setters of its parameter vector w are ``ParameterEdits``'s (kbplan.ocp.parameters).
+    The scenario is resolved once, by ``build_problem``: the bounds, the rate limits and the
+    solvers' settings are fields of their own, which the solvers and the executions read
+    instead of the scenario."""
 
     scenario: Scenario
     model: CraneModel
@@ -90,6 +102,12 @@ class Problem(ParameterEdits):
     w: np.ndarray
     layout: Layout
     constraints: list[Constraint]
+    # the scenario resolved once: what the solvers and the executions read of it
+    bounds: Bounds  # the planning bounds (strokes, controls, sway), as validated
+    rate_limits: tuple[float, ...] | None  # bounds.u_rate_max as numbers, N/s (N m/s)
+    ddp_settings: DDPSettings  # solver.ddp
+    barrier_settings: Barrier  # the barrier and its schedule
+    ipopt_settings: IpoptSettings  # solver.ipopt
     setup_time_s: float = 0.0
     hold: str = "zoh"  # "foh": the state is z = (x, u / u_scale), the decisions the rates
     rate_scale: np.ndarray | None = None  # foh: rates are normalized by this, N/s (N m/s)
@@ -444,7 +462,9 @@ def build_problem(scenario: Scenario, payload_only: bool = False) -> Problem:
     L = problem_layout(scenario, constraints)
     w = fill_w(L, scenario, model, xg, u_scale, constraints)
     prob = Problem(scenario, model, x0, xg, u_hold, u_scale, scenario.task.N, scenario.task.dt,
-                   w, L, constraints, hold=hold, rate_scale=rate_scale,
-                   coordinates=scenario.task.coordinates)
+                   w, L, constraints, bounds=b, rate_limits=rates,
+                   ddp_settings=scenario.solver.ddp, barrier_settings=scenario.barrier,
+                   ipopt_settings=scenario.solver.ipopt,
+                   hold=hold, rate_scale=rate_scale, coordinates=scenario.task.coordinates)
     prob.setup_time_s = time.perf_counter() - t0
     return prob

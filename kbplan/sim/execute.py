@@ -29,7 +29,7 @@ import numpy as np
 
 from kbplan.crane import symbolic as sym
 from kbplan.errors import KbplanError
-from kbplan.ocp.constraints import RateBound, Trajectory, rate_limits
+from kbplan.ocp.constraints import RateBound, Trajectory
 from kbplan.ocp.evaluate import FEAS_TOL, Run, hard_violations, verify_run
 from kbplan.ocp.problem import BOUNDED_STATES, Problem
 from kbplan.ocp.scenario import plant_steps
@@ -133,7 +133,7 @@ def first_stroke_out(problem: Problem, X: np.ndarray) -> tuple[int, str] | None:
     """The first sample of X (m, 20) where a stroke (d4, d6, d8) leaves its range
     ``bounds`` (beyond ``FEAS_TOL``, as the judge counts it) and which one: (index, name), or
     None. The plant has no end stops: past its stroke a cylinder's motion is not the crane's."""
-    b = problem.scenario.bounds
+    b = problem.bounds
     first = None
     for name in ("d4", "d6", "d8"):
         lo, hi = getattr(b, name)
@@ -145,7 +145,7 @@ def first_stroke_out(problem: Problem, X: np.ndarray) -> tuple[int, str] | None:
 
 
 def _stop_text(problem: Problem, name: str, value: float, t: float) -> str:
-    lo, hi = getattr(problem.scenario.bounds, name)
+    lo, hi = getattr(problem.bounds, name)
     return (f"stopped: stroke {name} left [{lo:g}, {hi:g}] m at t = {t:.3f} s ({name} = "
             f"{value:.5f} m; the plant has no end stops, the motion after it is not simulated)")
 
@@ -234,7 +234,7 @@ class _Execution:
         self.u_cmd = Uref[0].copy()  # rate mode: the controller's force command, continuous
         self.xi = np.zeros(len(ACTUATED))  # the integral of the actuated coordinates' error
         self.rate_mode = K is not None and K.shape[2] > sym.NX  # foh gains act on the rates
-        self.rmax = rate_limits(problem.scenario) if self.rate_mode and s.saturate else None
+        self.rmax = problem.rate_limits if self.rate_mode and s.saturate else None
         self.u_last = u_before
         self.clipped = 0
         self.stopped = ""

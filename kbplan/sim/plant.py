@@ -107,8 +107,8 @@ class Plant:
                  cable_scale: float = 1.0, saturate: bool = True) -> None:
         self.p = plant_parameters(problem, mass_scale, cable_scale)
         self.c = np.array([dt, *problem.model.xi])  # (h, xi1, xi2)
-        self.lo = np.asarray(problem.scenario.bounds.u_min, dtype=float)
-        self.hi = np.asarray(problem.scenario.bounds.u_max, dtype=float)
+        self.lo = np.asarray(problem.bounds.u_min, dtype=float)
+        self.hi = np.asarray(problem.bounds.u_max, dtype=float)
         self.saturate = saturate
 
     def clip(self, u: np.ndarray) -> np.ndarray:

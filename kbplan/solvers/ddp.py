@@ -120,16 +120,17 @@ MAX_THREADS: int | None = None
 class DDPSolver:
     """DDP on one Problem. Holds compiled, horizon-mapped functions; no per-solve state.
 
-    ``settings`` and ``barrier`` are the scenario's schema objects (default: the problem's
-    scenario's). Each iteration makes one call for all derivatives and the backward pass and
-    one call per line-search trial, so no per-step Python work remains.
+    ``settings`` and ``barrier`` are the scenario's schema objects (default: the problem's,
+    ``ddp_settings`` and ``barrier_settings``). Each iteration makes one call for all
+    derivatives and the backward pass and one call per line-search trial, so no per-step
+    Python work remains.
     """
 
     def __init__(self, prob: Problem, settings: DDPSettings | None = None,
                  barrier: Barrier | None = None) -> None:
         self.prob = prob
-        self.settings = settings if settings is not None else prob.scenario.solver.ddp
-        self.barrier = barrier if barrier is not None else prob.scenario.barrier
+        self.settings = settings if settings is not None else prob.ddp_settings
+        self.barrier = barrier if barrier is not None else prob.barrier_settings
         self.N = prob.N
         self._scale = prob.v_scale
         self.threads = self.settings.threads if MAX_THREADS is None else min(
@@ -392,26 +393,27 @@ def solve(problem: Problem, variant: str | None = None,
     constraint: the retry's plan is kept when it keeps every hard constraint or violates
     fewer, and the reported iterations and solve time are those of both solves)."""
     sc = problem.scenario
-    barrier = sc.barrier if variant is None else sc.barrier.model_copy(
-        update={"schedule": variant})
+    barrier = problem.barrier_settings
+    if variant is not None:
+        barrier = barrier.model_copy(update={"schedule": variant})
     t0 = time.perf_counter()
-    solver = DDPSolver(problem, sc.solver.ddp, barrier)
+    solver = DDPSolver(problem, problem.ddp_settings, barrier)
     warm = None
-    if problem.whole_crane and sc.solver.ddp.warm_start:
+    if problem.whole_crane and problem.ddp_settings.warm_start:
         # clearance of the cable and the booms is hard to reach from the holding controls:
         # plan with the payload's clearance alone first (the paper's problem), then the rest
-        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp,
+        warm = DDPSolver(build_problem(sc, payload_only=True), problem.ddp_settings,
                          warm_barrier(barrier))
     setup = problem.setup_time_s + time.perf_counter() - t0
     res = _solve_warm(solver, warm, progress)
     run = _run_of(problem, res, setup, barrier)
-    if warm is None and problem.whole_crane and sc.solver.ddp.retry_warm and \
+    if warm is None and problem.whole_crane and problem.ddp_settings.retry_warm and \
             not run.feasible and res.status != "interrupted":
         # the direct solve can end in a plan that breaks a bound (a local minimum of the
         # relaxed barrier): the payload-only warm start finds another (executable scenario,
         # spheres moved by up to 0.3 m: 60 of 60 plans feasible against 44 of 60, docs/execution.md)
         t1 = time.perf_counter()
-        warm = DDPSolver(build_problem(sc, payload_only=True), sc.solver.ddp,
+        warm = DDPSolver(build_problem(sc, payload_only=True), problem.ddp_settings,
                          warm_barrier(barrier))
         run.setup_time_s = setup = setup + time.perf_counter() - t1
         again = _solve_warm(solver, warm, progress)

@@ -449,7 +449,7 @@ def solve(problem: Problem, variant: str | None = None,
     ``setup_time_s`` counts building the problem, the NLP and the solver; ``solve_time_s`` the
     Ipopt call alone.
     """
-    s = problem.scenario.solver.ipopt
+    s = problem.ipopt_settings
     formulation = variant or s.formulation
     t0 = time.perf_counter()
     nlp = build_nlp(problem, formulation)

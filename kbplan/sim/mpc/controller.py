@@ -22,7 +22,7 @@ from kbplan.crane import symbolic as sym
 from kbplan.errors import KbplanError, UnreachableError
 from kbplan.ocp.evaluate import Run
 from kbplan.ocp.problem import Problem
-from kbplan.ocp.scenario import Scenario, pose_state
+from kbplan.ocp.scenario import pose_state
 from kbplan.sim.mpc.settings import DETOUR_ITERATIONS, RECOVER_TOL, MPCSettings
 from kbplan.solvers.barrier import final_stage
 from kbplan.solvers.ddp import DDPSolver
@@ -31,16 +31,16 @@ from kbplan.solvers.iterate import Budget, Iterate, shift_plan
 PARK = np.array([0.0, 0.0, -1.0e4])  # where a sphere the planner does not know yet sits in w
 
 
-def final_barrier(sc: Scenario) -> tuple[float, float]:
-    """(omega, delta) of the last stage of the scenario's barrier schedule."""
-    return final_stage(sc.barrier)
+def final_barrier(problem: Problem) -> tuple[float, float]:
+    """(omega, delta) of the last stage of the problem's barrier schedule."""
+    return final_stage(problem.barrier_settings)
 
 
 def controller_w(problem: Problem, settings: MPCSettings) -> np.ndarray:
     """The controller's w: the final barrier stage, the obstacles ``clearance_margin_m``
     farther, and the sway bounds ``sway_margin_deg`` inside the scenario's planning bound
     (the plant swings between the nodes, and a replan after a disturbance needs room)."""
-    w = problem.with_barrier(*final_barrier(problem.scenario))
+    w = problem.with_barrier(*final_barrier(problem))
     problem.add_clearance_margin(w, settings.clearance_margin_m)
     for c in problem.sway_bounds():
         tight_deg = c.phi_max_deg - c.margin_deg - settings.sway_margin_deg
@@ -65,7 +65,7 @@ class Controller:
         sc = problem.scenario
         N = problem.N
         self.N = N
-        self.ddp = sc.solver.ddp.model_copy(update={"threads": settings.threads})
+        self.ddp = problem.ddp_settings.model_copy(update={"threads": settings.threads})
         sizes = range(2, N + 1) if settings.horizon == "shrink" else (N,)
         # the finer model (``fine``, the same problem on more integrator steps) plans the
         # horizons of at most fine_nodes nodes: built and compiled here, once

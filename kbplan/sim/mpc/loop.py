@@ -18,7 +18,6 @@ from collections.abc import Callable
 import numpy as np
 
 from kbplan.crane import symbolic as sym
-from kbplan.ocp.constraints import rate_limits
 from kbplan.ocp.evaluate import Run, hard_violations
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.verify import verify
@@ -106,7 +105,7 @@ class ClosedLoop:
         self.n_node = int(round(problem.dt / h))
         self.C = int(round(problem.scenario.task.horizon / s.period))
         self.M = self.C * self.nP
-        rl = rate_limits(problem.scenario)
+        rl = problem.rate_limits
         self.rstep = None if rl is None else np.asarray(rl, dtype=float) * h  # N per step
         u_hold = np.asarray(mprob.u_hold, dtype=float)
         self.X = np.full((self.M + 1, sym.NX), np.nan)
