@@ -168,24 +168,15 @@ def part_points(model, Q: np.ndarray, p: np.ndarray | None = None) -> dict[str, 
     return {n: P[:, i] for i, n in enumerate(POINT_NAMES)}
 
 
-def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarray,
-           Q: np.ndarray, dt: float = RESAMPLE_DT, p: np.ndarray | None = None) -> PartClearance:
-    """coal's signed distance of every part from every obstacle on the resampled motion; the
-    part positions from the crane parameters ``p`` (default the model's: a simulated plant
-    passes its own, whose cable length may be scaled; the radii are the crane file's)."""
-    import coal
+#: a part's frames at every sample: (radius, finite samples, capsule length (0: a ball),
+#: rotation (n, 3, 3), centre (n, 3))
+Frames = tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
-    ts, Qs = resample(t, Q, dt)
-    pts = part_points(model, Qs, p)
-    names = tuple(n for n in PART_NAMES if n in parts)
-    out = np.full((len(ts), len(names), len(obstacles)), np.nan)
-    req = coal.DistanceRequest()
-    # not checked (NaN): the column's foot against the ground it stands on, unless kept
-    skip = [[o.is_ground and n in GROUND_EXEMPT and n not in o.kept for n in names]
-            for o in obstacles]
-    static = [None if o.shape.motion.moves else _coal_obstacle(o.shape, 0.0) for o in obstacles]
-    # every part's capsule frames at every sample in one go (numpy: the capsules' points
-    # stacked, row by row the same operations), then coal part by part
+
+def _frames(parts: dict[str, Part], names: tuple[str, ...], pts: dict[str, np.ndarray]
+            ) -> list[Frames]:
+    """Every part's capsule frames at every sample in one go (numpy: the capsules' points
+    stacked, row by row the same operations)."""
     oks, ends = [], []
     for n in names:
         part = parts[n]
@@ -200,7 +191,7 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
     capsules = [j for j, (_a, b) in enumerate(ends) if b is not None]
     stacked = {}
     if capsules:
-        nt = len(ts)
+        nt = len(oks[0])
         L, R, centre = _part_frames(parts[names[capsules[0]]],
                                     np.concatenate([ends[j][0] for j in capsules]),
                                     np.concatenate([ends[j][1] for j in capsules]))
@@ -210,46 +201,113 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
     for j, n in enumerate(names):
         L, R, centre = stacked[j] if j in stacked else _part_frames(parts[n], ends[j][0], None)
         frames.append((parts[n].radius, oks[j], L, R, centre))
-    checked = [[i for i in range(len(obstacles)) if not skip[i][j]] for j in range(len(names))]
-    res = coal.DistanceResult()
-    # one coal geometry per obstacle and per part, each pair's distance function looked up
-    # once (coal.ComputeDistance: the same function and solver settings as coal.distance);
-    # per sample only the transforms (and a capsule's half length, its length / 2 as coal's
-    # constructor sets it) change. A moving half-space's geometry is its plane: new per sample.
-    fixed = [static[i] if static[i] is not None
-             else None if isinstance(o.shape, HalfSpace) else _coal_obstacle(o.shape, 0.0)
-             for i, o in enumerate(obstacles)]
+    return frames
+
+
+def _asked(frames: list[Frames], moving: bool) -> list[np.ndarray]:
+    """Per part, the samples coal is asked at: a part whose frame is the previous sample's,
+    bit for bit (the column, which slews about its own axis), with every obstacle still,
+    takes the previous sample's values, as coal would compute them again from the same
+    inputs."""
+    asked = []
+    for _r, ok, L, R, centre in frames:
+        nt = len(ok)
+        same = np.zeros(nt, dtype=bool)
+        if not moving and nt > 1:
+            bits = np.column_stack([L.view(np.uint64), R.reshape(nt, 9).view(np.uint64),
+                                    np.ascontiguousarray(centre).view(np.uint64)])
+            same[1:] = np.all(bits[1:] == bits[:-1], axis=1) & ok[1:] & ok[:-1]
+        asked.append(ok & ~same)
+    return asked
+
+
+def _coal_columns(frames: list[Frames], fixed: list) -> list[tuple]:
+    """Per part: its capsule and ball, each one's distance function with every obstacle of a
+    fixed geometry (``fixed``; None where new per sample), and its transform."""
+    import coal
+
     cols = []
     for radius, _ok, _L, _R, _c in frames:
         cap, ball = coal.Capsule(radius, 1.0), coal.Sphere(radius)
         calc = [[coal.ComputeDistance(g, f[0]) if f is not None else None for f in fixed]
                 for g in (cap, ball)]
         cols.append((cap, ball, calc, coal.Transform3s()))
-    moving = any(g is None for g in static)
+    return cols
+
+
+def _coal_rows(col: tuple, frame: Frames, todo: np.ndarray, cj: list[int], static: list,
+               geos: list | None, req, res) -> np.ndarray:
+    """coal from Python: one part's distances (len(todo), len(cj)) at the samples ``todo``
+    from the obstacles ``cj``; per sample only the part's transform and a capsule's half
+    length (its length / 2, as coal's constructor sets it) change, and ``res`` is cleared
+    only where it matters (see ``verify``)."""
+    cap, ball, calc, pt = col
+    _r, _ok, L, R, centre = frame
     clear = res.clear
-    # a part whose frame is the previous sample's, bit for bit (the column, which slews about
-    # its own axis), with every obstacle still: the previous sample's values, as coal would
-    # compute them again from the same inputs
-    asked = []  # per part: the samples coal is asked at
-    for _r, ok, L, R, centre in frames:
-        same = np.zeros(len(ts), dtype=bool)
-        if not moving and len(ts) > 1:
-            bits = np.column_stack([L.view(np.uint64), R.reshape(len(ts), 9).view(np.uint64),
-                                    np.ascontiguousarray(centre).view(np.uint64)])
-            same[1:] = np.all(bits[1:] == bits[:-1], axis=1) & ok[1:] & ok[:-1]
-        asked.append(ok & ~same)
+    if geos is None:
+        pc = [(calc[0][i], static[i][1]) for i in cj]
+        pb = [(calc[1][i], static[i][1]) for i in cj]
+    rows = []
+    for h, Rm, c, s in zip((L[todo] / 2).tolist(), list(R[todo]), list(centre[todo]),
+                           todo.tolist(), strict=True):
+        if h:
+            cap.halfLength = h
+            pt.setTransform(Rm, c)
+        else:
+            pt.setTransform(_EYE, c)
+        if geos is not None:
+            k, pg, g = (0, cap, geos[s]) if h else (1, ball, geos[s])
+            pairs = [(calc[k][i] if calc[k][i] is not None
+                      else _distance(pg, g[i][0]), g[i][1]) for i in cj]
+        else:
+            pairs = pc if h else pb
+        row = [f(pt, ot, req, res) for f, ot in pairs]
+        if not min(row) > 0:
+            row = [(clear(), f(pt, ot, req, res))[1] for f, ot in pairs]
+            clear()
+        rows.append(row)
+    return np.array(rows)
+
+
+def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarray,
+           Q: np.ndarray, dt: float = RESAMPLE_DT, p: np.ndarray | None = None) -> PartClearance:
+    """coal's signed distance of every part from every obstacle on the resampled motion; the
+    part positions from the crane parameters ``p`` (default the model's: a simulated plant
+    passes its own, whose cable length may be scaled; the radii are the crane file's).
+
+    One coal geometry per obstacle and per part, each pair's distance function looked up
+    once (coal.ComputeDistance: the same function and solver settings as coal.distance); per
+    sample only the transforms (and a capsule's half length) change. A moving half-space's
+    geometry is its plane: new per sample. Each ComputeDistance is asked the same in the same
+    order as sample by sample. The DistanceResult is cleared only where it matters: one that
+    holds a distance <= 0 answers every further query with that distance (coal's
+    DistanceRequest.isSatisfied; a positive one is never read), so a sample with any distance
+    <= 0 (or NaN) is asked again with the result cleared before every query."""
+    import coal
+
+    ts, Qs = resample(t, Q, dt)
+    pts = part_points(model, Qs, p)
+    names = tuple(n for n in PART_NAMES if n in parts)
+    out = np.full((len(ts), len(names), len(obstacles)), np.nan)
+    req = coal.DistanceRequest()
+    # not checked (NaN): the column's foot against the ground it stands on, unless kept
+    skip = [[o.is_ground and n in GROUND_EXEMPT and n not in o.kept for n in names]
+            for o in obstacles]
+    static = [None if o.shape.motion.moves else _coal_obstacle(o.shape, 0.0) for o in obstacles]
+    frames = _frames(parts, names, pts)
+    checked = [[i for i in range(len(obstacles)) if not skip[i][j]] for j in range(len(names))]
+    res = coal.DistanceResult()
+    fixed = [static[i] if static[i] is not None
+             else None if isinstance(o.shape, HalfSpace) else _coal_obstacle(o.shape, 0.0)
+             for i, o in enumerate(obstacles)]
+    cols = _coal_columns(frames, fixed)
+    moving = any(g is None for g in static)
+    asked = _asked(frames, moving)
     geos = None  # the obstacles' geometry at every sample, where any moves
     if moving:
         geos = [[g if g is not None else _coal_obstacle(o.shape, float(time))
                  for g, o in zip(static, obstacles, strict=True)] for time in ts]
-    # coal part by part: one ComputeDistance per part shape and obstacle, and per sample only
-    # the part's transform and a capsule's half length (its length / 2, as coal's constructor
-    # sets it) change; each ComputeDistance is asked the same in the same order as sample by
-    # sample. The DistanceResult is cleared only where it matters: one that holds a distance
-    # <= 0 answers every further query with that distance (coal's DistanceRequest.isSatisfied;
-    # a positive one is never read), so a sample with any distance <= 0 (or NaN) is asked
-    # again with the result cleared before every query
-    clear()
+    res.clear()
     # still obstacles: every part's samples in one compiled call (the same coal objects and
     # queries, the result cleared before each; kbplan.ocp.coal_batch), where it is built
     compiled = not moving and coal_batch.available()
@@ -267,30 +325,7 @@ def verify(parts: dict[str, Part], obstacles: list[Obstacle], model, t: np.ndarr
                 np.array([r[1] for r in rec]), np.array([r[2] for r in rec]),
                 np.array([r[3] for r in rec]))
         if vals is None:  # coal from Python: moving obstacles, no compiled loop, or it threw
-            cap, ball, calc, pt = cols[j]
-            if geos is None:
-                pc = [(calc[0][i], static[i][1]) for i in cj]
-                pb = [(calc[1][i], static[i][1]) for i in cj]
-            rows = []
-            for h, Rm, c, s in zip((L[todo] / 2).tolist(), list(R[todo]), list(centre[todo]),
-                                   todo.tolist(), strict=True):
-                if h:
-                    cap.halfLength = h
-                    pt.setTransform(Rm, c)
-                else:
-                    pt.setTransform(_EYE, c)
-                if geos is not None:
-                    k, pg, g = (0, cap, geos[s]) if h else (1, ball, geos[s])
-                    pairs = [(calc[k][i] if calc[k][i] is not None
-                              else _distance(pg, g[i][0]), g[i][1]) for i in cj]
-                else:
-                    pairs = pc if h else pb
-                row = [f(pt, ot, req, res) for f, ot in pairs]
-                if not min(row) > 0:
-                    row = [(clear(), f(pt, ot, req, res))[1] for f, ot in pairs]
-                    clear()
-                rows.append(row)
-            vals = np.array(rows)
+            vals = _coal_rows(cols[j], frames[j], todo, cj, static, geos, req, res)
         # every sample the part is checked at takes the values of the last one asked
         last = np.cumsum(asked[j]) - 1
         out[np.ix_(np.flatnonzero(ok), [j], cj)] = vals[last[ok]][:, None, :]
