@@ -11,16 +11,18 @@ Inequalities g_j(x, u) >= 0, each normalized to order one:
 * control bounds (12): the same on u;
 * obstacles (13), generalized: each kept crane part's signed distance from each obstacle minus
   d_safe and the planning margins (``kbplan.ocp.constraints.obstacles``), at the node and at
-  mid-step (``SUBSAMPLES``), in units of ``clearance_scale``. For the barrier it is saturated,
-  s(y) = y / sqrt(1 + y^2): the barrier then repels near the sphere but does not reward distance
-  far from it. For Ipopt the unsaturated y >= 0 is the hard constraint.
+  mid-step (``kbplan.ocp.build.SUBSAMPLES``), in units of ``clearance_scale``. For the
+  barrier it is saturated, s(y) = y / sqrt(1 + y^2): the barrier then repels near the sphere
+  but does not reward distance far from it. For Ipopt the unsaturated y >= 0 is the hard
+  constraint.
 
-The relaxed log barrier (eqs. 16-17) of every g_j is added to the stage cost for DDP.
-Runtime numbers (targets, weights, bounds, obstacles, omega, delta) are function inputs ``w``, so
-a barrier schedule or another scenario needs no recompile: the cost and bounds are compiled per
-problem structure without obstacles, and each kind of obstacle once, its functions called with
-each obstacle's numbers (``Problem.compiled``, ``obstacle_functions``), so any number and mix of
-obstacles of known kinds compiles nothing.
+The relaxed log barrier (eqs. 16-17, ``kbplan.ocp.barrier_terms``) of every g_j is added to
+the stage cost for DDP. Runtime numbers (targets, weights, bounds, obstacles, omega, delta) are
+function inputs ``w`` (their slots: ``kbplan.ocp.layout``), so a barrier schedule or another
+scenario needs no recompile: the cost and bounds are compiled per problem structure without
+obstacles (``kbplan.ocp.build``), and each kind of obstacle once, its functions called with
+each obstacle's numbers (``Problem.compiled``, ``kbplan.ocp.obstacle_code``), so any number
+and mix of obstacles of known kinds compiles nothing.
 """
 
 from __future__ import annotations
@@ -45,14 +47,7 @@ from kbplan.crane.model import (
     reduced_state,
     state_size,
 )
-from kbplan.ocp.barrier_terms import (  # noqa: F401  (their former home)
-    barrier_curvature,
-    barrier_slope,
-    barrier_terms,
-    gauss_newton_curvature,
-    relaxed_log_barrier,
-)
-from kbplan.ocp.build import SUBSAMPLES, build_symbolic, code_key, stage_contexts  # noqa: F401
+from kbplan.ocp.build import build_symbolic, code_key
 from kbplan.ocp.constraints import (
     BOUNDED_STATES,
     Constraint,
@@ -60,14 +55,13 @@ from kbplan.ocp.constraints import (
     build_constraints,
     rate_limits,
 )
-from kbplan.ocp.layout import GOAL_ROWS, Layout, fill_w, problem_layout  # noqa: F401
-from kbplan.ocp.obstacle_code import (  # noqa: F401
+from kbplan.ocp.layout import Layout, fill_w, problem_layout
+from kbplan.ocp.obstacle_code import (
     OBSTACLE_SHARED,
     assemble,
     compiled_obstacle,
-    obstacle_functions,
     obstacle_key,
-    obstacle_tag,
+    obstacle_tag,  # noqa: F401  (imported from here by callers)
 )
 from kbplan.ocp.parameters import ParameterEdits
 from kbplan.ocp.scenario import (
@@ -394,7 +388,7 @@ class Problem(ParameterEdits):
 
     def obstacle_terms(self) -> list[tuple[dict[str, ca.Function], slice]]:
         """(compiled obstacle functions, the obstacle's slice of w) of every planned
-        obstacle, in row order (see :func:`obstacle_functions`)."""
+        obstacle, in row order (``kbplan.ocp.obstacle_code.obstacle_functions``)."""
         out = []
         for i, c in enumerate(self.constraints):
             if isinstance(c, Obstacle) and c.planned:
