@@ -24,22 +24,26 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from functools import cache
 
-import casadi as ca
 import numpy as np
 
-from kbplan.codegen import accumulated, compile_functions, mapped
 from kbplan.crane import symbolic as sym
-from kbplan.crane.model import _basic_functions, _dynamics
-from kbplan.crane.params import PARAM_INDEX
 from kbplan.errors import KbplanError
-from kbplan.ocp.constraints import RateBound, Trajectory, rate_limits
+from kbplan.ocp.constraints import RateBound, Trajectory
 from kbplan.ocp.evaluate import FEAS_TOL, Run, hard_violations, verify_run
 from kbplan.ocp.problem import BOUNDED_STATES, Problem
 from kbplan.ocp.scenario import plant_steps
 from kbplan.ocp.verify import PartClearance
 from kbplan.sim.lqr import ACTUATED, tracking_law, tvlqr_gains
+from kbplan.sim.plant import (  # noqa: F401  (re-exported: the plant's former home)
+    Plant,
+    plant_intervals,
+    plant_parameters,
+    plant_run,
+    plant_step,
+    plant_step_forced,
+    points,
+)
 
 FEEDBACK = ("none", "gains", "lqr", "track")
 HOLDS = ("zoh", "foh")
@@ -123,90 +127,13 @@ class Simulation:
         return a
 
 
-def _rk4_step(ode: ca.Function, name: str, extra: list[ca.SX],
-              extra_names: list[str]) -> ca.Function:
-    """One RK4 step ``name(x, ua, ub, p, c, *extra) -> x+`` of ``ode(x, u, p, xi, *extra)``
-    with the control linear over the step from ua to ub; c = (h, xi1, xi2)."""
-    xs, ps, c = ca.SX.sym("x", sym.NX), ca.SX.sym("p", sym.NP), ca.SX.sym("c", 3)
-    ua, ub = ca.SX.sym("ua", sym.NU), ca.SX.sym("ub", sym.NU)
-    h, xi = c[0], c[1:]
-    um = (ua + ub) / 2
-    k1 = ode(xs, ua, ps, xi, *extra)
-    k2 = ode(xs + h / 2 * k1, um, ps, xi, *extra)
-    k3 = ode(xs + h / 2 * k2, um, ps, xi, *extra)
-    k4 = ode(xs + h * k3, ub, ps, xi, *extra)
-    xn = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function(name, [xs, ua, ub, ps, c, *extra], [xn],
-                       ["x", "ua", "ub", "p", "c", *extra_names], ["xnext"])
-
-
-@cache
-def plant_step() -> ca.Function:
-    """Compiled RK4 step ``plant_step(x, ua, ub, p, c) -> x+`` of the Baumgarte ODE with the
-    control linear over the step from ua to ub; c = (h, xi1, xi2)."""
-    d = _dynamics()
-    x = ca.vertcat(d.q, d.qd)
-    ode = ca.Function("ode", [x, d.u, d.p, d.xi], [ca.vertcat(d.qd, d.qdd)])
-    f = _rk4_step(ode, "plant_step", [], [])
-    return compile_functions("kbplan_plant", [f])["plant_step"]
-
-
-@cache
-def plant_step_forced() -> ca.Function:
-    """``plant_step`` with an external force f (3, N, world frame) on the payload:
-    ``plant_step_forced(x, ua, ub, p, c, f) -> x+``. The force enters as the generalized force
-    J_p^T f (J_p the payload position's Jacobian in q) beside B u in the same Baumgarte KKT
-    system; by linearity its acceleration is added to that of the controls."""
-    d = _dynamics()
-    x = ca.vertcat(d.q, d.qd)
-    f = ca.SX.sym("f", 3)
-    Jp = ca.jacobian(d.kin.payload, d.q)
-    acc_f, _ = sym.KKTSolver(d.M, d.phi_q).solve(Jp.T @ f, ca.SX.zeros(sym.NC))
-    ode = ca.Function("ode_f", [x, d.u, d.p, d.xi, f], [ca.vertcat(d.qd, d.qdd + acc_f)])
-    fn = _rk4_step(ode, "plant_step_forced", [f], ["f"])
-    return compile_functions("kbplan_plant_forced", [fn])["plant_step_forced"]
-
-
-def plant_run(x: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarray,
-              c: np.ndarray) -> np.ndarray:
-    """The states (m, 20) after each of m = len(Ua) plant steps from x, step i with the
-    control linear from Ua[i] to Ub[i] (m, 4): bit for bit the states of m calls of
-    ``plant_step``."""
-    run = accumulated(plant_step(), len(Ua))
-    out = run(x, np.asarray(Ua, dtype=float).T, np.asarray(Ub, dtype=float).T, p, c)
-    return np.asarray(out).T
-
-
-def plant_intervals(X0: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarray,
-                    c: np.ndarray) -> np.ndarray:
-    """From each start X0[k] (K, 20), the states after each of the m plant steps of its
-    interval, step i with the control linear from Ua[k, i] to Ub[k, i] (K, m, 4): (K, m, 20),
-    bit for bit those of ``plant_step`` called step by step."""
-    K, m = Ua.shape[:2]
-    f = mapped(accumulated(plant_step(), m), K)  # K runs of m chained steps
-    out = f(np.asarray(X0, dtype=float).T, np.asarray(Ua, dtype=float).reshape(K * m, -1).T,
-            np.asarray(Ub, dtype=float).reshape(K * m, -1).T, p, c)
-    return np.asarray(out).T.reshape(K, m, -1)
-
-
-def plant_parameters(problem: Problem, mass_scale: float = 1.0,
-                     cable_scale: float = 1.0) -> np.ndarray:
-    """The crane parameter vector of the perturbed plant."""
-    p = problem.model.p.copy()
-    p[PARAM_INDEX["payload.mass"]] *= mass_scale
-    p[PARAM_INDEX["payload.cable_length"]] *= cable_scale
-    return p
-
-
-def _points(name: str, Q: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return np.asarray(mapped(_basic_functions()[name], len(Q))(Q.T, p)).T
 
 
 def first_stroke_out(problem: Problem, X: np.ndarray) -> tuple[int, str] | None:
     """The first sample of X (m, 20) where a stroke (d4, d6, d8) leaves its range
     ``bounds`` (beyond ``FEAS_TOL``, as the judge counts it) and which one: (index, name), or
     None. The plant has no end stops: past its stroke a cylinder's motion is not the crane's."""
-    b = problem.scenario.bounds
+    b = problem.bounds
     first = None
     for name in ("d4", "d6", "d8"):
         lo, hi = getattr(b, name)
@@ -218,7 +145,7 @@ def first_stroke_out(problem: Problem, X: np.ndarray) -> tuple[int, str] | None:
 
 
 def _stop_text(problem: Problem, name: str, value: float, t: float) -> str:
-    lo, hi = getattr(problem.scenario.bounds, name)
+    lo, hi = getattr(problem.bounds, name)
     return (f"stopped: stroke {name} left [{lo:g}, {hi:g}] m at t = {t:.3f} s ({name} = "
             f"{value:.5f} m; the plant has no end stops, the motion after it is not simulated)")
 
@@ -250,91 +177,143 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     if len(Xp) != N + 1 or len(Uref) < N:
         raise KbplanError(f"run {run.name}: {len(Xp)} states and {len(run.u)} controls do not "
                           f"match the scenario's N = {N}")
-    K = KI = None
-    gains_source = "none"
+    K, KI, gains_source = _feedback(run, problem, s, Xp, Uref, hold)
+    plant = Plant(problem, s.dt, s.mass_scale, s.cable_scale, s.saturate)
+    ex = _Execution(problem, s, plant, Xp, Uref, K, KI, hold, n, nd)
+    ex.run()
+    t = np.arange(ex.M + 1) * s.dt
+    sim = judge(problem, run, ex.X, ex.U, t, plant.p, n, goal_tolerance=s.goal_tolerance,
+                stopped=ex.stopped)
+    sim.name = s.name or s.default_name()
+    sim.run_name = run.name
+    sim.settings = s
+    sim.hold = hold
+    sim.gains_source = gains_source
+    sim.metrics["saturated_fraction"] = ex.clipped / ex.M
+    sim.wall_time_s = time.perf_counter() - t_start
+    return sim
+
+
+def _feedback(run: Run, problem: Problem, s: SimSettings, Xp: np.ndarray, Uref: np.ndarray,
+              hold: str) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """The feedback law of the settings: (gains K, integral gains KI, their source)."""
     if s.feedback == "gains" and run.gains is not None:
-        K, gains_source = np.asarray(run.gains, dtype=float), "ddp"
-    elif s.feedback == "track":
-        (K, KI), gains_source = tracking_law(problem, Xp, Uref), "track"
-    elif s.feedback in ("gains", "lqr"):
-        K, gains_source = tvlqr_gains(problem, Xp, Uref if hold == "foh" else Uref[:N]), "tvlqr"
+        return np.asarray(run.gains, dtype=float), None, "ddp"
+    if s.feedback == "track":
+        K, KI = tracking_law(problem, Xp, Uref)
+        return K, KI, "track"
+    if s.feedback in ("gains", "lqr"):
+        return tvlqr_gains(problem, Xp, Uref if hold == "foh" else Uref[:problem.N]), None, \
+            "tvlqr"
+    return None, None, "none"
 
-    p = plant_parameters(problem, s.mass_scale, s.cable_scale)
-    c = np.array([s.dt, *problem.model.xi])
-    lo = np.asarray(problem.scenario.bounds.u_min, dtype=float)
-    hi = np.asarray(problem.scenario.bounds.u_max, dtype=float)
-    u_before = np.asarray(problem.u_hold, dtype=float)
-    rate_mode = K is not None and K.shape[2] > sym.NX  # foh gains act on the rates
-    rmax = rate_limits(problem.scenario) if rate_mode and s.saturate else None
 
-    M = N * n
-    X = np.empty((M + 1, sym.NX))
-    X[0] = problem.x0
-    Uapp = np.empty((M + 1, sym.NU))
-    # the command signal in plant time: control at the start and end of each fine step
-    cmd_a = np.tile(u_before, (M, 1))
-    cmd_b = cmd_a.copy()
-    shift = 0 if s.predict else nd  # plant index where interval k's command starts, - k n
-    decide = [max(k * n - nd, 0) if s.predict else k * n for k in range(N)]
-    u_cmd = Uref[0].copy()  # rate mode: the controller's force command, continuous
-    xi = np.zeros(len(ACTUATED))  # the integral of the actuated coordinates' error
-    clipped = 0
-    nominal = problem.model.p
+class _Execution:
+    """The command signal and the plant's motion of one execution on the plant's grid: the
+    controller decides interval k's command at plant index ``decide[k]`` (k n, or nd earlier
+    with ``predict``) from the plant's state there (or, predicting, the nominal model run on
+    to k n under the committed commands); the plant runs the steps up to the next decision
+    in one call."""
 
-    def measured(k: int, i: int) -> np.ndarray:
+    def __init__(self, problem: Problem, s: SimSettings, plant: Plant, Xp: np.ndarray,
+                 Uref: np.ndarray, K: np.ndarray | None, KI: np.ndarray | None, hold: str,
+                 n: int, nd: int) -> None:
+        self.problem, self.s, self.plant = problem, s, plant
+        self.Xp, self.Uref, self.K, self.KI, self.hold, self.n = Xp, Uref, K, KI, hold, n
+        N = self.N = problem.N
+        self.M = M = N * n
+        self.X = np.empty((M + 1, sym.NX))
+        self.X[0] = problem.x0
+        self.U = np.empty((M + 1, sym.NU))
+        u_before = np.asarray(problem.u_hold, dtype=float)
+        # the command signal in plant time: control at the start and end of each fine step
+        self.cmd_a = np.tile(u_before, (M, 1))
+        self.cmd_b = self.cmd_a.copy()
+        self.shift = 0 if s.predict else nd  # plant index where interval k's command starts
+        self.decide = [max(k * n - nd, 0) if s.predict else k * n for k in range(N)]
+        self.u_cmd = Uref[0].copy()  # rate mode: the controller's force command, continuous
+        self.xi = np.zeros(len(ACTUATED))  # the integral of the actuated coordinates' error
+        self.rate_mode = K is not None and K.shape[2] > sym.NX  # foh gains act on the rates
+        self.rmax = problem.rate_limits if self.rate_mode and s.saturate else None
+        self.u_last = u_before
+        self.clipped = 0
+        self.stopped = ""
+
+    def measured(self, k: int, i: int) -> np.ndarray:
         """The controller's state estimate for node k, from the plant state at index i: the
         measurement, or (predict) the nominal model run on to k n under the committed
         commands."""
+        n = self.n
         if i >= k * n:
-            return X[i]
-        return plant_run(X[i], cmd_a[i:k * n], cmd_b[i:k * n], nominal, c)[-1]
+            return self.X[i]
+        return plant_run(self.X[i], self.cmd_a[i:k * n], self.cmd_b[i:k * n],
+                         self.problem.model.p, self.plant.c)[-1]
 
-    def commit(k: int, xk: np.ndarray) -> None:
-        nonlocal u_cmd, xi
+    def commit(self, k: int, xk: np.ndarray) -> None:
+        """Interval k's command signal from the state estimate ``xk``."""
+        n, Uref = self.n, self.Uref
         frac = np.arange(n + 1)[:, None] / n
-        if rate_mode:
-            zk = np.concatenate([xk, u_cmd]) - np.concatenate([Xp[k], Uref[k]])
-            rate = (Uref[k + 1] - Uref[k]) / dt_plan + K[k] @ zk
-            if KI is not None:
-                rate = rate + KI[k] @ xi
-            free = np.ones(sym.NU, dtype=bool)
-            if rmax is not None:
-                clip = np.clip(rate, -np.asarray(rmax), np.asarray(rmax))
-                free, rate = clip == rate, clip
-            if KI is not None and free.all():  # no windup: held while a rate is clipped
-                xi = xi + dt_plan * zk[list(ACTUATED)]
-            seg = u_cmd[None] + frac * dt_plan * rate[None]
-            u_cmd = seg[-1].copy()
-            if s.saturate:
-                u_cmd = np.clip(u_cmd, lo, hi)
+        if self.rate_mode:
+            seg = self._rate_segment(k, xk, frac)
         else:
-            corr = K[k] @ (xk - Xp[k]) if K is not None else 0.0
+            corr = self.K[k] @ (xk - self.Xp[k]) if self.K is not None else 0.0
             seg = Uref[k][None] + corr
-            if hold == "foh":
+            if self.hold == "foh":
                 seg = seg + frac * (Uref[k + 1] - Uref[k])[None]
             else:
                 seg = np.repeat(seg, n + 1, axis=0)
-        i0 = k * n + shift
-        a0, a1 = max(i0, 0), min(i0 + n, M)
+        i0 = k * n + self.shift
+        a0, a1 = max(i0, 0), min(i0 + n, self.M)
         if a1 > a0:
-            cmd_a[a0:a1], cmd_b[a0:a1] = seg[a0 - i0:a1 - i0], seg[a0 - i0 + 1:a1 - i0 + 1]
+            self.cmd_a[a0:a1] = seg[a0 - i0:a1 - i0]
+            self.cmd_b[a0:a1] = seg[a0 - i0 + 1:a1 - i0 + 1]
 
-    ub = u_before
-    k_next = 0
-    i = 0
-    stopped = ""
-    while i < M:
-        while k_next < N and decide[k_next] == i:
-            commit(k_next, measured(k_next, i) if s.predict else X[i])
-            k_next += 1
-        # the steps up to the next decision in one call: their commands are all committed
-        j = decide[k_next] if k_next < N else M
-        ua, ub_ = cmd_a[i:j], cmd_b[i:j]
+    def _rate_segment(self, k: int, xk: np.ndarray, frac: np.ndarray) -> np.ndarray:
+        """Rate feedback (foh gains): the force command over interval k, its rate the
+        plan's plus K_k z_k (and KI_k xi, without windup: held while a rate is clipped)."""
+        s, K, KI, Uref, dt_plan = self.s, self.K, self.KI, self.Uref, self.problem.dt
+        zk = np.concatenate([xk, self.u_cmd]) - np.concatenate([self.Xp[k], Uref[k]])
+        rate = (Uref[k + 1] - Uref[k]) / dt_plan + K[k] @ zk
+        if KI is not None:
+            rate = rate + KI[k] @ self.xi
+        free = np.ones(sym.NU, dtype=bool)
+        if self.rmax is not None:
+            clip = np.clip(rate, -np.asarray(self.rmax), np.asarray(self.rmax))
+            free, rate = clip == rate, clip
+        if KI is not None and free.all():  # no windup: held while a rate is clipped
+            self.xi = self.xi + dt_plan * zk[list(ACTUATED)]
+        seg = self.u_cmd[None] + frac * dt_plan * rate[None]
+        self.u_cmd = seg[-1].copy()
+        if s.saturate:
+            self.u_cmd = np.clip(self.u_cmd, self.plant.lo, self.plant.hi)
+        return seg
+
+    def run(self) -> None:
+        """The whole motion: decisions and plant steps, until the end, an end stop or a
+        divergence (nothing after it is a state: NaN)."""
+        s, N, M, decide = self.s, self.N, self.M, self.decide
+        k_next, i = 0, 0
+        while i < M:
+            while k_next < N and decide[k_next] == i:
+                self.commit(k_next, self.measured(k_next, i) if s.predict else self.X[i])
+                k_next += 1
+            # the steps up to the next decision in one call: their commands are all committed
+            j = decide[k_next] if k_next < N else M
+            if not self._steps(i, j):
+                break
+            i = j
+        self.U[M] = self.u_last if np.all(np.isfinite(self.U[M - 1])) else np.nan
+
+    def _steps(self, i: int, j: int) -> bool:
+        """The plant from index i to j; False when it stopped at an end stop or diverged."""
+        s, X, U, problem = self.s, self.X, self.U, self.problem
+        ua, ub_ = self.cmd_a[i:j], self.cmd_b[i:j]
+        lo, hi = self.plant.lo, self.plant.hi
         if s.saturate:
             ca_, cb_ = np.clip(ua, lo, hi), np.clip(ub_, lo, hi)
             hit = np.any(ca_ != ua, axis=1)
             ua, ub_ = ca_, cb_
-        Xs = plant_run(X[i], ua, ub_, p, c)
+        Xs = self.plant.run(X[i], ua, ub_)
         bad = ~np.all(np.isfinite(Xs), axis=1)
         m = int(np.argmax(bad)) + 1 if bad.any() else j - i  # the steps that count
         out = first_stroke_out(problem, Xs[:m]) if s.stop else None
@@ -342,38 +321,25 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
             m = out[0] + 1
             bad = np.zeros(m, dtype=bool)
             bad[-1] = True
-            stopped = _stop_text(problem, out[1], float(Xs[out[0], BOUNDED_STATES[out[1]]]),
-                                 (i + m) * s.dt)
+            self.stopped = _stop_text(problem, out[1],
+                                      float(Xs[out[0], BOUNDED_STATES[out[1]]]), (i + m) * s.dt)
         if s.saturate:
-            clipped += int(hit[:m].sum())
-        Uapp[i:i + m] = ua[:m]
+            self.clipped += int(hit[:m].sum())
+        U[i:i + m] = ua[:m]
         X[i + 1:i + m + 1] = Xs[:m]
-        ub = ub_[m - 1]
-        if stopped:  # X[i + m] is the state past the end stop; nothing after it is simulated
+        self.u_last = ub_[m - 1]
+        if self.stopped:  # X[i + m] is the state past the end stop; nothing after it
             X[i + m + 1:] = np.nan
-            Uapp[i + m:] = np.nan
-            break
+            U[i + m:] = np.nan
+            return False
         if bad.any():  # diverged at step i + m - 1: nothing after it is a state
             X[i + m:] = np.nan
-            Uapp[i + m:] = np.nan
-            break
-        i = j
-    Uapp[M] = ub if np.all(np.isfinite(Uapp[M - 1])) else np.nan
-
-    t = np.arange(M + 1) * s.dt
-    sim = _judge(problem, run, X, Uapp, t, p, n, goal_tolerance=s.goal_tolerance,
-                 stopped=stopped)
-    sim.name = s.name or s.default_name()
-    sim.run_name = run.name
-    sim.settings = s
-    sim.hold = hold
-    sim.gains_source = gains_source
-    sim.metrics["saturated_fraction"] = clipped / M
-    sim.wall_time_s = time.perf_counter() - t_start
-    return sim
+            U[i + m:] = np.nan
+            return False
+        return True
 
 
-def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarray,
+def judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarray,
            p: np.ndarray, n: int, clearance: np.ndarray | None = None,
            task_end: bool | None = None, goal_tolerance: float | None = None,
            stopped: str = "") -> Simulation:
@@ -390,10 +356,10 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
     with ``stopped`` (or that it diverged, and when) as its first violation, and the task's end
     not judged: it never got there."""
     finite = np.all(np.isfinite(X), axis=1)
-    Q = np.where(finite[:, None], X[:, :10], 0.0)
-    payload = _points("payload", Q, p)
+    Q = np.where(finite[:, None], X[:, sym.Q_PART], 0.0)
+    payload = points("payload", Q, p)
     payload[~finite] = np.nan
-    phi = np.linalg.norm(_points("phi", Q, p), axis=1)
+    phi = np.linalg.norm(points("phi", Q, p), axis=1)
     phi[~finite] = np.nan
     parts = None
     if task_end is None:
@@ -402,21 +368,10 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
         clearance = problem.clearance(payload, t)
         m = len(t) if finite.all() else int(np.argmin(finite))
         parts = verify_run(problem, t[:m], X[:m], p) if m else None
-    if finite.all():
-        viol = hard_violations(problem, X, U, clearance, t, parts, task_end=task_end,
-                               payload_end=payload[-1], goal_tolerance=goal_tolerance)
-    else:  # the finite part (the controls up to the last finite state)
-        m = int(np.argmin(finite))
-        viol = [stopped or f"the motion diverged (not finite) at t = {t[m]:.3f} s"]
-        if m:
-            Uf = U[:m].copy()
-            for r in range(1, m):  # the last sample's controls: held (none applied after it)
-                if not np.all(np.isfinite(Uf[r])):
-                    Uf[r] = Uf[r - 1]
-            viol += hard_violations(problem, X[:m], Uf, clearance[:m], t[:m], parts,
-                                    task_end=False)
+    viol = _violations(problem, X, U, clearance, t, parts, payload, task_end, goal_tolerance,
+                       stopped)
     sway_idx = [BOUNDED_STATES["phi1"], BOUNDED_STATES["phi2"]]
-    goal = np.asarray(problem.model.payload_position(problem.xg[:10]))
+    goal = np.asarray(problem.model.payload_position(problem.xg[sym.Q_PART]))
     dev = np.linalg.norm(payload[::n] - run.payload, axis=1)
     sway = np.abs(X[:, sway_idx])
     metrics = {  # over the finite part of a diverging motion
@@ -443,3 +398,24 @@ def _judge(problem: Problem, run: Run, X: np.ndarray, U: np.ndarray, t: np.ndarr
     sim.clearance_parts = parts
     sim.stopped = stopped
     return sim
+
+
+def _violations(problem: Problem, X: np.ndarray, U: np.ndarray, clearance: np.ndarray,
+                t: np.ndarray, parts: PartClearance | None, payload: np.ndarray,
+                task_end: bool, goal_tolerance: float | None, stopped: str) -> list[str]:
+    """``judge``'s violated hard constraints: of the whole motion, or of its finite part
+    (the controls up to the last finite state) after why it ended."""
+    finite = np.all(np.isfinite(X), axis=1)
+    if finite.all():
+        return hard_violations(problem, X, U, clearance, t, parts, task_end=task_end,
+                               payload_end=payload[-1], goal_tolerance=goal_tolerance)
+    m = int(np.argmin(finite))
+    viol = [stopped or f"the motion diverged (not finite) at t = {t[m]:.3f} s"]
+    if m:
+        Uf = U[:m].copy()
+        for r in range(1, m):  # the last sample's controls: held (none applied after it)
+            if not np.all(np.isfinite(Uf[r])):
+                Uf[r] = Uf[r - 1]
+        viol += hard_violations(problem, X[:m], Uf, clearance[:m], t[:m], parts,
+                                task_end=False)
+    return viol
