@@ -10,6 +10,7 @@ A backend is named ``ddp`` or ``ipopt``, optionally with a variant after a colon
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -27,8 +28,8 @@ if TYPE_CHECKING:
     from kbplan.sim.execute import Simulation
     from kbplan.sim.robust import RobustRound
 
-__all__ = ["BACKENDS", "Planned", "build_model", "compare", "execute", "parse_backend", "plan",
-           "plan_run", "run_backend"]
+__all__ = ["BACKENDS", "Planned", "Verified", "build_model", "compare", "execute",
+           "parse_backend", "plan", "plan_run", "plan_verified", "run_backend", "verify_runs"]
 
 
 def build_model(scenario: Scenario) -> CraneModel:
@@ -105,3 +106,54 @@ def execute(result: Result, problem: Problem,
         done = (executed or {}).get(r.name)
         sims[r.name] = done if done is not None else run_verify(r, problem)
     return sims
+
+
+@dataclass
+class Verified:
+    """Runs as planned, executed and judged: the Result (every run with its per-step model
+    error), each run's executed verify cases (run name -> simulations), the robust rounds,
+    and the seconds spent planning and executing."""
+
+    result: Result
+    sims: dict[str, list[Simulation]]
+    rounds: list[RobustRound] = field(default_factory=list)
+    plan_time_s: float = 0.0
+    execute_time_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        """Every run solved: it converged and keeps every hard constraint, and so does each
+        of its executed verify cases (``kbplan solve`` exits 0)."""
+        from kbplan.sim.verify import verified
+
+        return all(verified(r, self.sims.get(r.name, [])) for r in self.result.runs)
+
+    @property
+    def cases(self) -> int:
+        """The executed verify cases of every run."""
+        return sum(len(v) for v in self.sims.values())
+
+
+def verify_runs(problem: Problem, runs: list[Run],
+                executed: dict[str, list[Simulation]] | None = None,
+                scenario_yaml: str | None = None) -> Verified:
+    """The Result of ``runs`` on ``problem`` (``make_result``), executed on the continuous
+    crane (:func:`execute`; ``executed``: verify cases already run) and judged."""
+    result = make_result(problem, runs, scenario_yaml)
+    t0 = time.perf_counter()
+    sims = execute(result, problem, executed)
+    return Verified(result, sims, execute_time_s=time.perf_counter() - t0)
+
+
+def plan_verified(problem: Problem, backend: str = "ddp",
+                  progress: Callable[[dict], None] | None = None,
+                  scenario_yaml: str | None = None) -> Verified:
+    """Plan -> verify -> verdict, the pipeline of ``kbplan solve`` and of a sweep's case:
+    :func:`plan_run` (the scenario's robust loop included), then :func:`verify_runs`.
+    ``scenario_yaml``: the scenario's resolved text, stored as given (see ``make_result``)."""
+    t0 = time.perf_counter()
+    planned = plan_run(problem, backend, progress)
+    plan_time_s = time.perf_counter() - t0
+    out = verify_runs(problem, [planned.run], planned.executed, scenario_yaml)
+    out.rounds, out.plan_time_s = planned.rounds, plan_time_s
+    return out

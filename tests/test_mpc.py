@@ -635,7 +635,7 @@ def test_mpc_table_matches_the_plans_obstacles_by_name(planned):
     sphere's row before, and a cable row that was always '-')."""
     from rich.console import Console
 
-    from kbplan.cli import mpc_table
+    from kbplan.io.tables import mpc_table
 
     problem, run = planned
     sp = MovingSphere(center=(-4.0, 3.0, 3.0), radius=0.3, velocity=(0.0, 0.0, 0.0))

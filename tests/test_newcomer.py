@@ -80,9 +80,9 @@ def test_simulate_keeps_a_group_of_the_same_name(result_file: Path) -> None:
 def test_a_diverged_motion_shows_no_numbers(result_file: Path) -> None:
     from rich.console import Console
 
-    from kbplan.cli import simulation_table
     from kbplan.io.report import StoredSimulation
     from kbplan.io.result import read_result
+    from kbplan.io.tables import simulation_table
     from kbplan.ocp.scenario import loads_scenario
 
     res = read_result(result_file)
@@ -135,25 +135,25 @@ def test_a_payload_mass_like_tonnes_is_warned_about(mass: float, warned: bool) -
 def test_model_error_beyond_the_kept_clearance_is_warned_about() -> None:
     from types import SimpleNamespace
 
-    from kbplan.cli import _model_error_warnings
+    from kbplan.io.notes import model_error_warnings
 
     sc = SimpleNamespace(obstacles=SimpleNamespace(d_safe=0.1),
                          margins=SimpleNamespace(clearance_m=0.05))
     problem = SimpleNamespace(scenario=sc, obstacles=[SimpleNamespace(avoided=True)])
     res = SimpleNamespace(runs=[SimpleNamespace(name="ddp", metrics={"model_error_max_m": e})
                                 for e in (0.17134, 0.149)])
-    out = _model_error_warnings(res, problem)
+    out = model_error_warnings(res, problem)
     assert len(out) == 1 and "171.34 mm" in out[0] and "150 mm" in out[0]
     problem.obstacles = [SimpleNamespace(avoided=False)]
-    assert _model_error_warnings(res, problem) == []
+    assert model_error_warnings(res, problem) == []
 
 
 def test_the_verdict_says_executable_only_when_every_case_holds() -> None:
-    from kbplan.cli import _verdict
+    from kbplan.io.notes import outcome_line
 
-    assert _verdict(True, 5).startswith("[green]executable")
-    assert "executable" not in _verdict(True, 0)
-    assert "NOT executable" in _verdict(False, 5)
+    assert outcome_line(True, 5).startswith("[green]executable")
+    assert "executable" not in outcome_line(True, 0)
+    assert "NOT executable" in outcome_line(False, 5)
 
 
 def test_sweep_takes_set_and_shipped_names(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -12,8 +12,8 @@ import yaml
 from rich.console import Console
 from typer.testing import CliRunner
 
-import kbplan.cli as cli
-from kbplan.cli import _Progress, _shown, app
+from kbplan.cli import app
+from kbplan.io.progress import IterationPrinter, shown
 from kbplan.regress import default_baselines, load_suite
 from kbplan.shipped import default_suite, scenario_dir, shipped_scenarios
 
@@ -167,18 +167,16 @@ def test_help_is_whole_at_80_columns(monkeypatch: pytest.MonkeyPatch, cmd: str) 
         assert "result file" in result.output
 
 
-def test_iteration_table_is_chosen_by_iteration_and_marks_gaps(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_iteration_table_is_chosen_by_iteration_and_marks_gaps() -> None:
     con = Console(width=120, record=True, highlight=False)
-    monkeypatch.setattr(cli, "console", con)
-    prog = _Progress(quiet=False)
+    prog = IterationPrinter(con, quiet=False)
     last = 137
     for it in range(last + 1):
         prog({"iter": it, "cost": 1.0 / (it + 1)})
     prog.flush()
     lines = con.export_text().splitlines()[1:]  # after the header
     printed = [int(ln.split()[0]) for ln in lines if ln.strip() != "..."]
-    assert printed == [k for k in range(last + 1) if _shown(k)] + [last]
+    assert printed == [k for k in range(last + 1) if shown(k)] + [last]
     # a row of dots exactly where rows were left out
     for a, b, ln in zip(lines, lines[1:], lines[2:], strict=False):
         if b.strip() == "...":
@@ -206,7 +204,7 @@ def test_print_table_widens_past_the_terminal_instead_of_cutting() -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from kbplan.cli import print_table
+    from kbplan.io.tables import print_table
 
     names = ["metric", "plan", "mass0.9", "nominal", "mass1.1", "delay0.1_predict",
              "delay0.1_predict_mass1.1"]

@@ -267,18 +267,18 @@ MUTANTS: list[Mutant] = [
       "            all_ok &= ok", "            all_ok |= ok",
       "one regression does not fail the run"),
     # --- CLI -------------------------------------------------------------------------------
-    M("exit_any_run", "kbplan/cli.py",
-      "ok = all(verified(r, sims.get(r.name, [])) for r in result.runs)",
-      "ok = any(verified(r, sims.get(r.name, [])) for r in result.runs)",
+    M("exit_any_run", "kbplan/planner.py",
+      "return all(verified(r, self.sims.get(r.name, [])) for r in self.result.runs)",
+      "return any(verified(r, self.sims.get(r.name, [])) for r in self.result.runs)",
       "compare exits 0 when one of several runs failed"),
-    M("exit_regress", "kbplan/cli.py",
+    M("exit_regress", "kbplan/cli/suite.py",
       "                            console=console)\n    except KbplanError as err:\n"
-      "        raise _fail(err) from None\n    raise typer.Exit(code=EXIT_OK if ok else "
+      "        raise fail(err) from None\n    raise typer.Exit(code=EXIT_OK if ok else "
       "EXIT_UNSOLVED)",
       "                            console=console)\n    except KbplanError as err:\n"
-      "        raise _fail(err) from None\n    raise typer.Exit(code=EXIT_OK)",
+      "        raise fail(err) from None\n    raise typer.Exit(code=EXIT_OK)",
       "regress exits 0 on a regression"),
-    M("exit_validate", "kbplan/cli.py",
+    M("exit_validate", "kbplan/cli/suite.py",
       "raise typer.Exit(code=EXIT_INPUT if bad else EXIT_OK)", "raise typer.Exit(code=EXIT_OK)",
       "validate exits 0 on a bad file"),
     # === second set (issue 20): simulation, MPC, verification, rates, shapes, foh, reduced
