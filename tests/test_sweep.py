@@ -264,7 +264,7 @@ def test_resume_needs_a_table(tmp_path: Path) -> None:
 
 
 def flaky_case(scenario_yaml: str, backend: str, marks: Path, raise_on: float,
-               die_once_on: float, die_always_on: float) -> object:
+               die_once_on: float, die_always_on: float, threads: int | None = None) -> object:
     """run_case, except: raise for one goal, kill the worker process once for another (a
     marker file remembers), kill it every time for a third."""
     y = yaml.safe_load(scenario_yaml)["task"]["goal"]["payload"][1]
@@ -275,22 +275,26 @@ def flaky_case(scenario_yaml: str, backend: str, marks: Path, raise_on: float,
         marker.touch()
         time.sleep(0.5)  # the other worker finishes cases meanwhile
         os._exit(1)
-    return run_case(scenario_yaml, backend)
+    return run_case(scenario_yaml, backend, threads)
 
 
-def environ_case(scenario_yaml: str, backend: str, marks: Path) -> object:
+def environ_case(scenario_yaml: str, backend: str, marks: Path,
+                 threads: int | None = None) -> object:
     """run_case, noting the worker process's allocator and thread settings in a file: the
-    environment, and the threads of a DDP solver built on the case (which asks for 2)."""
+    environment, and the threads of a DDP solver built on the case (which asks for 2) as
+    run_case builds it."""
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import loads_scenario
     from kbplan.solvers.ddp import DDPSolver
+    from kbplan.sweep.case import capped
 
-    solver = DDPSolver(build_problem(loads_scenario(scenario_yaml, "case")))
-    assert solver.settings.threads == 2
+    sc = loads_scenario(scenario_yaml, "case")
+    assert sc.solver.ddp.threads == 2
+    solver = DDPSolver(build_problem(capped(sc, threads)))
     (marks / f"env_{os.getpid()}").write_text(
         f"{os.environ.get('MALLOC_TRIM_THRESHOLD_', 'unset')} {os.environ.get('OMP_NUM_THREADS')}"
         f" {solver.threads}")
-    return run_case(scenario_yaml, backend)
+    return run_case(scenario_yaml, backend, threads)
 
 
 def test_workers_keep_glibcs_heap_trimming_and_single_threaded_libraries(tmp_path: Path) -> None:
@@ -423,6 +427,30 @@ def test_a_row_is_solved_only_when_every_verify_case_held() -> None:
     assert run_row(run, {})["exit_class"] == "solved"  # no verify cases: the plan alone
     unsolved = SimpleNamespace(**{**vars(run), "ok": False, "status": "max_iter"})
     assert run_row(unsolved, held)["exit_class"] == "unsolved"
+
+
+def test_a_rows_executed_metrics_are_those_of_its_result_file(tmp_path: Path) -> None:
+    """The row takes the verify cases' figures from the outcome in memory: the same names,
+    order and values as the result file it returns lists (two verify cases, one failing)."""
+    import h5py
+
+    from kbplan.ocp.scenario import load_scenario
+
+    sc = load_scenario(ROOT / "scenarios" / "paper_no_obstacles.yaml",
+                       ["verify=[{name: b, feedback: none}, {name: a, feedback: gains}]"])
+    o = run_case(sc.to_yaml(), "ddp")
+    (tmp_path / "case.h5").write_bytes(o.h5)
+    expect: dict[str, object] = {}
+    with h5py.File(tmp_path / "case.h5", "r") as f:
+        for name, g in f["ddp"]["simulations"].items():
+            expect[f"exec_{name}_feasible"] = bool(g.attrs["feasible"])
+            expect.update({f"exec_{name}_{k[7:]}": float(v) for k, v in g.attrs.items()
+                           if k.startswith("metric_")})
+    got = {k: v for k, v in o.row.items() if k.startswith("exec_")}
+    assert list(got) == list(expect) and len(expect) > 4
+    assert all(got[k] == expect[k] or (got[k] != got[k] and expect[k] != expect[k])
+               for k in expect)
+    assert expect["exec_b_feasible"] is False and o.row["exit_class"] == "unsolved"
 
 
 def test_resume_reruns_interrupted_and_missing_cases_only(tmp_path: Path,

@@ -1,13 +1,12 @@
 """One case of a sweep, as a worker runs it: plan, execute, encode the result file, make the row.
 
 :func:`run_case` is a plain function of plain data (the resolved scenario text and a backend),
-so it runs the same in a Dask worker on another machine as in this process. It does what
-``kbplan solve`` does (build the problem, run the backend, :func:`kbplan.planner.execute` the
-plan on the continuous crane: model error and the scenario's verify cases), writes the result
-with the HDF5 writer and returns the file's bytes with the row, so the machine that collects
-the table
-needs no shared folder with the workers. It never raises for a case: an exception is a row
-with ``exit_class = error`` and the message.
+so it runs the same in a Dask worker on another machine as in this process. It goes through
+``kbplan solve``'s pipeline (:func:`kbplan.planner.plan_verified`: plan, the per-step model
+error and the scenario's verify cases on the continuous crane), takes the row from that
+outcome in memory, and returns the result file's bytes (with its simulations) beside the row,
+so the machine that collects the table needs no shared folder with the workers. It never
+raises for a case: an exception is a row with ``exit_class = error`` and the message.
 """
 
 from __future__ import annotations
@@ -49,23 +48,40 @@ def _worker_name() -> str:
         return "local"
 
 
-def _executed(h5: Path, run_name: str) -> dict[str, Any]:
-    """The executed metrics of a run's ``simulations/<name>`` groups (verify cases), as
-    ``exec_<name>_feasible`` and ``exec_<name>_<metric>``; none when the run has none."""
-    import h5py
-
+def executed_metrics(sims: list[Any]) -> dict[str, Any]:
+    """The executed metrics of a run's verify cases, as ``exec_<name>_feasible`` and
+    ``exec_<name>_<metric>``; none when the run has none. In the order the result file lists
+    them (by name, HDF5's order; of two cases of one name the file keeps the last)."""
+    by_name = {s.name: s for s in sims}
     out: dict[str, Any] = {}
-    with h5py.File(h5, "r") as f:
-        sims = f[run_name].get("simulations")
-        if sims is None:
-            return out
-        for name, g in sims.items():
-            if "feasible" in g.attrs:
-                out[f"exec_{name}_feasible"] = bool(g.attrs["feasible"])
-            for k, v in g.attrs.items():
-                if k.startswith("metric_"):
-                    out[f"exec_{name}_{k[7:]}"] = float(v)
+    for name in sorted(by_name):
+        sm = by_name[name]
+        out[f"exec_{name}_feasible"] = bool(sm.feasible)
+        for k in sorted(sm.metrics):
+            out[f"exec_{name}_{k}"] = float(sm.metrics[k])
     return out
+
+
+def case_bytes(result: Any, sims: dict[str, list[Any]]) -> bytes:  # noqa: ANN401  (a Result)
+    """The case's result file (with its simulations) as bytes."""
+    from kbplan.io.result import result_bytes, write_result, write_simulations
+
+    if not any(sims.values()):  # the file made in memory, never written
+        return result_bytes(result)
+    with tempfile.TemporaryDirectory(prefix="kbplan-sweep-") as tmp:
+        path = write_result(result, Path(tmp) / "case.h5")
+        write_simulations(path, [s for v in sims.values() for s in v])
+        return path.read_bytes()
+
+
+def capped(sc: Any, threads: int | None) -> Any:  # noqa: ANN401  (a Scenario)
+    """``sc`` with at most ``threads`` threads for DDP's stage derivatives, whatever its
+    solver.ddp.threads (a sweep's worker runs on one core; the numbers are the same on any
+    count); ``sc`` itself for None. The case's result file keeps the case's own text."""
+    if threads is None or sc.solver.ddp.threads <= threads:
+        return sc
+    ddp = sc.solver.ddp.model_copy(update={"threads": threads})
+    return sc.model_copy(update={"solver": sc.solver.model_copy(update={"ddp": ddp})})
 
 
 def run_row(run: Any, executed: dict[str, Any]) -> dict[str, Any]:
@@ -89,14 +105,14 @@ def run_row(run: Any, executed: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
+def run_case(scenario_yaml: str, backend: str, threads: int | None = None) -> CaseOutcome:
     """Plan one case with one backend; never raises (an error is a row with its message).
     ``scenario_yaml`` is the case's resolved scenario, ``Scenario.to_yaml()`` text as the
-    sweep makes it (which loads and dumps to itself); the result file stores it as given."""
-    from kbplan.io.result import make_result, result_bytes, write_result, write_simulations
+    sweep makes it (which loads and dumps to itself); the result file stores it as given.
+    ``threads``: see :func:`capped`."""
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import loads_scenario
-    from kbplan.planner import execute, plan_run
+    from kbplan.planner import plan_verified
 
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -104,32 +120,17 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
     row: dict[str, Any] = {}
     h5: bytes | None = None
     try:
-        # what `kbplan solve` does: plan, then execute on the continuous crane (model error,
-        # the scenario's verify cases), then the result file with its simulations
-        problem = build_problem(loads_scenario(scenario_yaml, "sweep case"))
-        t_backend = time.perf_counter()
-        planned = plan_run(problem, backend)  # the robust loop runs verify cases on the way
-        run = planned.run
-        t_backend = time.perf_counter() - t_backend
-        result = make_result(problem, [run], scenario_yaml)  # the text is to_yaml()'s
-        t_exec = time.perf_counter()
-        sims = execute(result, problem, planned.executed)
-        t_exec = time.perf_counter() - t_exec
-        executed: dict[str, Any] = {}  # none without verify cases
-        if any(sims.values()):
-            with tempfile.TemporaryDirectory(prefix="kbplan-sweep-") as tmp:
-                path = write_result(result, Path(tmp) / "case.h5")
-                write_simulations(path, [s for v in sims.values() for s in v])
-                executed = _executed(path, run.name)
-                h5 = path.read_bytes()
-        else:  # the file made in memory, never written nor read back
-            h5 = result_bytes(result)
-        row = run_row(run, executed)
-        # what the case asked to be executed (verify cases) apart from the rest of execute
-        # (the model error) and the backend's own time (setup, solve, the Run's checks)
-        row["backend_time_s"] = t_backend
-        row["execute_time_s"] = t_exec
-        row["verify_time_s"] = sum(sm.wall_time_s for v in sims.values() for sm in v)
+        problem = build_problem(capped(loads_scenario(scenario_yaml, "sweep case"), threads))
+        v = plan_verified(problem, backend, scenario_yaml=scenario_yaml)
+        run = v.result.runs[0]
+        h5 = case_bytes(v.result, v.sims)
+        row = run_row(run, executed_metrics(v.sims.get(run.name, [])))
+        # the backend's own time (setup, solve, the Run's checks; the robust loop's verify
+        # cases included) apart from the execution after it (model error, verify cases), and
+        # what the verify cases took of both
+        row["backend_time_s"] = v.plan_time_s
+        row["execute_time_s"] = v.execute_time_s
+        row["verify_time_s"] = sum(sm.wall_time_s for x in v.sims.values() for sm in x)
     except KbplanError as err:
         row = {"exit_class": "invalid", "exit_code": 1, "error": str(err)}
     except Exception as err:  # a case that raises is a row, never the end of the sweep
@@ -146,21 +147,21 @@ def run_case(scenario_yaml: str, backend: str) -> CaseOutcome:
     return CaseOutcome(row, h5)
 
 
-def warm_case(scenario_yaml: str, backend: str) -> int:
+def warm_case(scenario_yaml: str, backend: str, threads: int | None = None) -> int:
     """Run a case for one iteration (every backend, stage and verify case on the way), so
     that every library it needs is compiled into the cache and loaded in this process.
-    Returns the number of libraries compiled."""
-    from kbplan.io.result import make_result
+    ``threads`` as the cases will run (:func:`capped`). Returns the number of libraries
+    compiled."""
     from kbplan.ocp.problem import build_problem
     from kbplan.ocp.scenario import apply_overrides, parse_yaml, scenario_from_data
-    from kbplan.planner import execute, run_backend
+    from kbplan.planner import run_backend, verify_runs
 
     n0 = codegen.stats["compiled"]
     data = apply_overrides(parse_yaml(scenario_yaml, "sweep warm-up"),
                            ["solver.ddp.max_iter=1", "solver.ipopt.max_iter=1"])
     try:
-        problem = build_problem(scenario_from_data(data, "sweep warm-up"))
-        execute(make_result(problem, [run_backend(problem, backend)]), problem)
+        problem = build_problem(capped(scenario_from_data(data, "sweep warm-up"), threads))
+        verify_runs(problem, [run_backend(problem, backend)])
     except Exception:  # noqa: BLE001 - the case itself will report it
         pass
     return int(codegen.stats["compiled"] - n0)

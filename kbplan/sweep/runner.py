@@ -87,7 +87,8 @@ def _warm_on_workers(client: Any, reps: list[tuple[str, str]]) -> None:
     for group in (first, rest):
         # as tasks pinned to each worker (in its task thread: the worker keeps answering the
         # scheduler's heartbeats while it compiles)
-        futs = [client.submit(_warm_many, reps, workers=[a], allow_other_workers=False,
+        futs = [client.submit(_warm_many, reps, WORKER_THREADS, workers=[a],
+                              allow_other_workers=False,
                               pure=False, key=f"kbplan-warm-{a}") for a in group]
         client.gather(futs)
 
@@ -98,8 +99,13 @@ def _takes_n_workers(client: Any) -> bool:
     return "n_workers" in inspect.signature(client.scheduler_info).parameters
 
 
-def _warm_many(reps: list[tuple[str, str]]) -> int:
-    return sum(warm_case(y, b) for y, b in reps)
+#: DDP's threads per case on a sweep's worker: one single-threaded worker runs per core, so
+#: a second thread would only compete with the other workers (the same numbers on any count)
+WORKER_THREADS = 1
+
+
+def _warm_many(reps: list[tuple[str, str]], threads: int | None = None) -> int:
+    return sum(warm_case(y, b, threads) for y, b in reps)
 
 
 def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
@@ -113,8 +119,6 @@ def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
         except OSError as err:
             raise KbplanError(f"--scheduler {scheduler}: cannot connect ({err})") from None
     n = workers or os.cpu_count() or 1
-    # workers inherit the environment: the same compile cache as this process
-    os.environ["KBPLAN_CACHE"] = str(codegen.cache_dir())
     # Ctrl-C in a terminal reaches every process of its group: the workers ignore it (they
     # inherit the ignored SIGINT; a restarted one gets it from the plugin), and this process
     # alone stops the sweep, keeping what has finished
@@ -122,20 +126,17 @@ def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
         # two cases per worker (saturation 2.0): the next one waits on the worker, so no
-        # worker idles while the scheduler answers (3-4 ms per case at saturation 1.0; the
-        # sweep bench: 1.80x against 1.76x the loop, 62 cases, 3 alternations); a case that
-        # waited on a worker that died is submitted again (_run_on_dask), so only the case it
-        # was running counts the death; no statistical profiler sampling the case's thread
-        # every 10 ms (measured: the worker spent 16% more CPU time per case than the same
-        # function in this process)
-        # and glibc left to its own heap trimming (Dask's nanny sets MALLOC_TRIM_THRESHOLD_ to
-        # 64 KiB, which returns freed memory to the system after every case's arrays: a
-        # worker's CPU per goal_grid case 88 / 87 ms without it against 89 / 91 ms with it,
-        # two alternations of the sweep bench, load 0.3-1.0), the thread counts of numeric
-        # libraries still 1
+        # worker idles while the scheduler answers; a case that waited on a worker that died
+        # is submitted again (_run_on_dask), so only the case it was running counts the
+        # death; no statistical profiler sampling the case's thread (it costs the worker CPU
+        # time per case); glibc left to its own heap trimming (Dask's nanny sets
+        # MALLOC_TRIM_THRESHOLD_ to 64 KiB, which returns freed memory to the system after
+        # every case's arrays), the thread counts of numeric libraries still 1; the workers
+        # use this process's compile cache. The figures behind these: docs/sweeps.md
         environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ",
                                                     {}).items()
                    if k != "MALLOC_TRIM_THRESHOLD_"}
+        environ["KBPLAN_CACHE"] = str(codegen.cache_dir())  # this process's compile cache
         with dask.config.set({"distributed.scheduler.allowed-failures": 1,
                               "distributed.scheduler.worker-saturation": 2.0,
                               "distributed.worker.profile.enabled": False,
@@ -157,11 +158,12 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
               workers: int | None = None, resume: bool = False,
               progress: Callable[[dict, Counts], None] | None = None,
               log: Callable[[str], None] = lambda s: None,
-              case_function: Callable[[str, str], CaseOutcome] = run_case) -> SweepReport:
+              case_function: Callable[..., CaseOutcome] = run_case) -> SweepReport:
     """Run every (case, backend) of ``sweep`` not yet in ``out``/table.csv; see the module doc.
 
     ``workers`` = 0 runs the cases in this process, one after the other (no Dask).
-    ``case_function`` is what a worker calls per case (default :func:`run_case`).
+    ``case_function`` is what a worker calls per case (default :func:`run_case`):
+    ``(scenario_yaml, backend)`` in this process, with ``threads=WORKER_THREADS`` on Dask.
     """
     t_start = time.perf_counter()
     out = Path(out)
@@ -299,19 +301,19 @@ STARTED = "kbplan-case-started"
 MAX_SUBMISSIONS = 4
 
 
-def _note_start(case_function: Callable[[str, str], CaseOutcome], scenario_yaml: str,
+def _note_start(case_function: Callable[..., CaseOutcome], scenario_yaml: str,
                 backend: str) -> CaseOutcome:
     """On a worker: tell the scheduler this case begins (event ``STARTED`` with the task's
-    key), then run it."""
+    key), then run it on ``WORKER_THREADS``."""
     from distributed import get_worker
 
     worker = get_worker()
     worker.log_event(STARTED, worker.get_current_task())
-    return case_function(scenario_yaml, backend)
+    return case_function(scenario_yaml, backend, threads=WORKER_THREADS)
 
 
 def _run_on_dask(client: Any, runnable: list[tuple[Case, str]],
-                 case_function: Callable[[str, str], CaseOutcome],
+                 case_function: Callable[..., CaseOutcome],
                  record: Callable[[Case, str, CaseOutcome | None, dict], None],
                  counts: Counts) -> bool:
     """Submit every case, record rows as they complete; True when interrupted (Ctrl-C)."""
