@@ -27,9 +27,8 @@ import casadi as ca
 
 T = TypeVar("T")
 
-#: -O1, measured on the RK4 + first-order-hold step Jacobian (50 steps): -O2 is no faster
-#: (6.9 vs 4.7 ms) and gcc takes 236 s instead of 29 s. casadi.cse before code generation
-#: removes 20 % of its operations but gcc's -O1 already removes them (the same run time);
+#: -O1: higher levels make the generated code no faster and gcc much slower, and casadi.cse
+#: before code generation only repeats -O1's own elimination (the figures: docs/compile.md);
 #: -march=x86-64 keeps FMA contraction out, so the numbers do not depend on the machine
 CFLAGS = ("-O1", "-fPIC", "-shared", "-march=x86-64", "-fno-math-errno")
 _loaded: dict[str, dict[str, ca.Function]] = {}

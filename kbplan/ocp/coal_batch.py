@@ -1,8 +1,7 @@
 """coal asked for many samples in one call: a few lines of C++ over coal's own C++ API.
 
-From Python a ``ComputeDistance`` query costs 0.3-0.7 us and a sample's transform and half
-length 0.4 us (measured alone), and a whole-crane check asks coal about 12,000 times per plan:
-the check of a ``goal_grid`` plan took 16.8 ms CPU with the Python loop and 6.5 ms with this.
+A whole-crane check asks coal thousands of times per plan, and from Python each query and
+each sample's transform cost more than coal's own work (the figures: docs/speed.md).
 :func:`part_distances` makes the same coal objects as ``kbplan.ocp.verify`` does in Python
 (``Capsule(radius, 1.0)`` and ``Sphere(radius)`` for the part, the obstacle's shape and
 transform, a default ``DistanceRequest``), sets the same transform and half length per sample

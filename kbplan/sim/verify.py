@@ -41,12 +41,9 @@ def verified(run: Run, sims: list[Simulation]) -> bool:
 
 
 #: the reference step of the per-step model error, s: RK4 at 20 ms (5 steps per 0.1 s interval,
-#: the controls held or linear over it as the plan applies them) is the continuous crane to
-#: within 1.3e-6 m of payload position after one planning step on four shipped plans, against
-#: RK4 at 1 ms (measured: Euler Sec. 4.2 7.1e-8 m of a 61.3 mm error, the executable plan
-#: 1.30e-6 m of 0.636 mm (0.2 %), Ipopt Sec. 4.3 1.1e-7 m of 32.2 mm, the whole crane 1.1e-7 m of
-#: 33.9 mm), at 5.1-5.9 ms CPU per plan instead of 18-20 ms at 5 ms (5.3e-9 m at most) and
-#: 9.6-10.9 ms at 10 ms (8.4e-8 m): every plan gets it, a sweep once per case
+#: the controls held or linear over it as the plan applies them) agrees with RK4 at 1 ms far
+#: below the errors it measures, at a fraction of the cost, so every plan gets it, a sweep
+#: once per case (the comparison: docs/execution.md, the model error per step)
 MODEL_ERROR_DT = 2e-2
 
 
