@@ -91,7 +91,7 @@ def test_no_import_cycle() -> None:
 def test_the_graph_is_read_from_the_real_modules() -> None:
     """The graph holds the edges we know exist (so an empty graph cannot pass the checks)."""
     edges = import_graph(ROOT)
-    assert "kbplan.crane.model" in edges["kbplan.ocp.scenario"]  # a lazy import
+    assert "kbplan.crane.model" in edges["kbplan.ocp.poses"]  # a lazy import
     assert "kbplan.ocp.problem" in edges["kbplan.solvers.ddp"]
     assert {"kbplan.crane", "kbplan.ocp", "kbplan.solvers", "kbplan.io"} <= {
         ".".join(m.split(".")[:2]) for m in edges}

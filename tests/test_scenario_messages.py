@@ -144,7 +144,7 @@ def test_the_fast_yaml_parser_reads_what_the_python_one_reads() -> None:
     a document it refuses gets the pure-Python loader's message (duplicate key, its line)."""
     import pickle
 
-    from kbplan.ocp import scenario as S
+    from kbplan.ocp import yamltext as S
 
     if S._CLoader is None:
         pytest.skip("PyYAML without libyaml")
