@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
 from kbplan.errors import KbplanError, UsageError
-from kbplan.io.plots import _OBSTACLE_COLOURS, _obstacles
+from kbplan.io.drawing import OBSTACLE_COLOURS, drawn_obstacles
 from kbplan.io.result import Result, Run
 from kbplan.ocp.constraints.shapes import bounding_points, surfaces
 
@@ -54,7 +54,7 @@ def _draw_obstacle(ax, top, shape, avoided: bool, j: int, t: float, extent) -> l
     """Draw one obstacle (any shape) at time t in the 3D axes and the top view; returns the
     artists (removed and redrawn per frame when the obstacle moves). An obstacle reported, not
     kept clear, is grey."""
-    col = _OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)] if avoided else "0.5"
+    col = OBSTACLE_COLOURS[j % len(OBSTACLE_COLOURS)] if avoided else "0.5"
     out: list = []
     for X, Y, Z in surfaces(shape, t, extent):
         out.append(ax.plot_surface(X, Y, Z, color=col, alpha=0.3 if avoided else 0.15,
@@ -78,7 +78,7 @@ def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 1
     ts = frame_times(np.asarray(run.t), fps)
     P = _points_at(run, ts)
     pay = np.asarray(run.payload, dtype=float)
-    shapes = _obstacles(result)
+    shapes = drawn_obstacles(result)
 
     fig = Figure(figsize=(12, 6), dpi=dpi)
     ax = fig.add_subplot(1, 2, 1, projection="3d")
@@ -110,7 +110,7 @@ def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 1
     drawn: dict[int, list] = {}
     for j, (name, shape, avoided) in enumerate(shapes):
         drawn[j] = _draw_obstacle(ax, top, shape, avoided, j, float(ts[0]), (lo, hi))
-        top.plot([], [], color=_OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)] if avoided
+        top.plot([], [], color=OBSTACLE_COLOURS[j % len(OBSTACLE_COLOURS)] if avoided
                  else "0.5", lw=4, alpha=0.5, label=name if avoided else f"{name} (reported)")
         if shape.motion.moves:
             moving.append((j, shape))

@@ -20,8 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
-from matplotlib import colormaps
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
@@ -29,283 +27,56 @@ from matplotlib.ticker import LogFormatterSciNotation
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
 from kbplan.crane import symbolic as sym
+from kbplan.io.drawing import (
+    BOUND_RANGE_FACTOR,
+    DPI,
+    FIGURE_NAMES,
+    FORMATS,
+    LOG_FLOOR,
+    MIN_POSE_DISTANCE,
+    OBSTACLE_COLOURS,
+    PT_TIP,
+    curve_style,
+    draw_crane,
+    draw_crane_2d,
+    drawn_obstacles,
+    legend_handle,
+    path_style,
+    projections,
+    run_label,
+    save_figures,
+    scalar,
+    side_direction,
+    side_views,
+    snapshot_colours,
+    snapshot_indices,
+    unit_scale,
+)
+from kbplan.io.loop_plots import executed_figure, mpc_figures, plot_executed, plot_mpc
 from kbplan.io.result import Result, Run, kept_pairs
-from kbplan.ocp.constraints import obstacle_shapes
 from kbplan.ocp.constraints.shapes import bounding_points, surfaces
-from kbplan.ocp.scenario import Obstacles
-
-FORMATS = ("png", "pdf", "svg")
-FIGURE_NAMES = ("path3d", "sway", "cost", "controls", "violation", "strokes", "clearance")
-#: the crane is drawn at these shares of its travel (distinct poses, coloured by time)
-SNAPSHOT_SHARES = (0.0, 0.25, 0.5, 0.75, 1.0)
-#: a drawn pose differs from every other drawn pose by at least this (largest point distance)
-MIN_POSE_DISTANCE = 0.3  # m
-SNAPSHOT_CMAP = "viridis"
-LOG_FLOOR = 1e-16  # ||Phi|| is clipped here on the log axis
-BOUND_RANGE_FACTOR = 5.0  # draw a control bound only if the axis then spans <= 5x the data
-DPI = 120
-
-# point indices in Run.crane_points (result.POINT_NAMES order)
-_BASE, _PIVOT, _KNUCKLE, _EXT, _TIP, _PAYLOAD, _ICB, _ICE, _OCB, _OCE = range(10)
-
-
-#: sphere colours (ColorBrewer Set2), apart from the run colours C0..C9
-_OBSTACLE_COLOURS = ("#fc8d62", "#66c2a5", "#8da0cb", "#e78ac3", "#a6d854", "#ffd92f")
-
-
-def _colour(i: int) -> str:
-    return f"C{i % 10}"
-
-
-#: per run in a comparison: line style and marker (run 0 solid with circles)
-_LINESTYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1, 1, 1)), (0, (8, 2)))
-_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
-#: about this many markers per curve
-MARKERS_PER_CURVE = 12
-
-
-def _style(i: int, n_runs: int, n_points: int) -> dict:
-    """Keyword arguments of ``Axes.plot`` for run ``i`` of ``n_runs``: colour, line style,
-    width and hollow markers at staggered samples (so that identical curves stay visible).
-    A lone run is a plain solid line."""
-    if n_runs <= 1:
-        return {"color": _colour(i), "ls": "-", "lw": 1.6}
-    every = max(1, n_points // MARKERS_PER_CURVE)
-    return {"color": _colour(i), "ls": _LINESTYLES[i % len(_LINESTYLES)],
-            "lw": max(2.4 - 0.4 * i, 1.2), "marker": _MARKERS[i % len(_MARKERS)], "ms": 5.5,
-            "mfc": "none", "mew": 1.2, "markevery": ((i * every) // n_runs, every)}
-
-
-def _path_style(i: int, n_runs: int, n_points: int) -> dict:
-    """_style for payload paths: a lone path 2.0 wide."""
-    return {**_style(i, n_runs, n_points), **({"lw": 2.0} if n_runs <= 1 else {})}
-
-
-def _legend_handle(i: int, n_runs: int, label: str) -> Line2D:
-    st = _style(i, n_runs, MARKERS_PER_CURVE)
-    st.pop("markevery", None)
-    return Line2D([], [], label=label, **st)
-
-
-def _unit_scale(base: str, values: np.ndarray) -> tuple[float, str]:
-    """(factor, unit) for forces (``N``) and torques (``N m``): MN above 1e6, kN above 1e3."""
-    v = np.abs(values[np.isfinite(values)]) if len(values) else np.zeros(0)
-    peak = float(v.max()) if len(v) else 0.0
-    for f, prefix in ((1e-6, "M"), (1e-3, "k")):
-        if peak >= 1.0 / f:
-            return f, prefix + base
-    return 1.0, base
-
-
-def _run_label(run: Run) -> str:
-    return run.name or run.backend
-
-
-def _scalar(a, default: float = float("nan")) -> float:
-    try:
-        return float(np.asarray(a).reshape(-1)[0])
-    except (IndexError, TypeError, ValueError):
-        return default
-
-
-def _obstacles(result: Result) -> list[tuple[str, Any, bool]]:
-    """(name, shape, avoided) of every obstacle, rebuilt from the stored scenario."""
-    try:
-        data = yaml.safe_load(result.scenario_yaml) or {}
-        obs = Obstacles.model_validate(data.get("obstacles") or {})
-    except Exception:  # noqa: BLE001  (a foreign or old file: draw no obstacles)
-        return []
-    avoid = np.atleast_1d(np.asarray((result.obstacles or {}).get("avoid", True), dtype=bool))
-    out = []
-    for j, (name, shape, _spec, _field) in enumerate(obstacle_shapes(obs)):
-        out.append((name, shape, bool(avoid[j] if j < avoid.size else avoid[-1])))
-    return out
-
-
-def _snapshot_indices(t: np.ndarray, crane_points: np.ndarray | None = None) -> list[int]:
-    """The nodes at which the crane is drawn: at SNAPSHOT_SHARES of the crane's travel (the
-    summed largest point displacement per step), so that the poses spread over the motion
-    rather than the clock, and only poses at least MIN_POSE_DISTANCE (largest point distance)
-    from every pose already chosen. Without crane points: the nodes nearest to the same
-    shares of the horizon, without repeats."""
-    if len(t) == 0:
-        return []
-    cp = None if crane_points is None else np.asarray(crane_points, dtype=float)
-    if cp is None or cp.ndim != 3 or len(cp) != len(t) or not np.isfinite(cp).all():
-        t0, t1 = float(t[0]), float(t[-1])
-        out: list[int] = []
-        for f in SNAPSHOT_SHARES:
-            k = int(np.argmin(np.abs(t - (t0 + f * (t1 - t0)))))
-            if k not in out:
-                out.append(k)
-        return out
-    travel = np.r_[0.0, np.cumsum(np.abs(np.diff(cp, axis=0)).max(axis=(1, 2)))]
-    out = []
-    for f in SNAPSHOT_SHARES:
-        k = int(np.argmin(np.abs(travel - f * travel[-1])))
-        if all(np.abs(cp[k] - cp[j]).max() >= MIN_POSE_DISTANCE for j in out):
-            out.append(k)
-    return sorted(out)
-
-
-def _snapshot_colours(t: np.ndarray, idx: list[int]) -> list[tuple]:
-    """One colour per drawn instant, by its time on SNAPSHOT_CMAP (early dark, late light)."""
-    cmap = colormaps[SNAPSHOT_CMAP]
-    t0, t1 = (float(t[0]), float(t[-1])) if len(t) else (0.0, 1.0)
-    span = t1 - t0 if t1 > t0 else 1.0
-    return [tuple(cmap(0.05 + 0.8 * (float(t[k]) - t0) / span)) for k in idx]
-
-
-# -- 1. 3D path --------------------------------------------------------------------------------
-def _draw_crane(ax, P: np.ndarray, colour, alpha: float) -> None:
-    """One crane configuration from its 10 points (result.POINT_NAMES order)."""
-
-    def seg(idx, lw, **kw):
-        ax.plot(P[idx, 0], P[idx, 1], P[idx, 2], color=colour, lw=lw, alpha=alpha,
-                solid_capstyle="round", **kw)
-
-    seg([_BASE, _PIVOT], 3.0)  # column
-    seg([_PIVOT, _KNUCKLE, _EXT, _TIP], 3.0)  # inner boom, outer boom, extension
-    seg([_ICB, _ICE], 1.6)  # inner cylinder
-    seg([_OCB, _OCE], 1.6)  # outer cylinder
-    seg([_TIP, _PAYLOAD], 0.8)  # cable
-    ax.scatter(*P[_PAYLOAD], color=colour, s=22, alpha=alpha, depthshade=False)
-
-
-def side_direction(result: Result) -> np.ndarray:
-    """The horizontal unit vector of the side view's axis: from the payload's start to its
-    goal, so the motion spreads across the view whatever its bearing (an x-z view collapsed a
-    motion from +x to +y into a line); the x axis when start and goal are one above the other."""
-    lim = result.limits or {}
-    if "start" in lim and "goal" in lim:
-        d = (np.asarray(lim["goal"], float).reshape(3) - np.asarray(lim["start"], float)
-             .reshape(3))[:2]
-        n = float(np.hypot(*d))
-        if n > 1e-6:
-            return np.array([d[0] / n, d[1] / n])
-    return np.array([1.0, 0.0])
-
-
-def _projections(e: np.ndarray) -> list:
-    """(top view, side view) maps of points (..., 3) to their 2D coordinates."""
-    return [lambda A: (A[..., 0], A[..., 1]),
-            lambda A: (A[..., 0] * e[0] + A[..., 1] * e[1], A[..., 2])]
-
-
-def _views(fig: Figure, e: np.ndarray) -> list:
-    """The top view (x, y) and the side view (along start -> goal, ``e``; z) beside the 3D
-    axis."""
-    top = fig.add_axes((0.70, 0.53, 0.28, 0.40))
-    side = fig.add_axes((0.70, 0.07, 0.28, 0.36))
-    along = "x" if np.allclose(e, [1, 0]) else f"along start → goal ({e[0]:+.2f} x {e[1]:+.2f} y)"
-    for vax, (a, b), title in ((top, ("x", "y"), "top view"), (side, (along, "z"),
-                                                                "side view")):
-        vax.set_aspect("equal", adjustable="datalim")
-        vax.set_xlabel(f"{a} [m]")
-        vax.set_ylabel(f"{b} [m]")
-        vax.set_title(title, fontsize="medium")
-        vax.grid(alpha=0.3)
-    return [top, side]
-
-
-def _draw_crane_2d(ax, P: np.ndarray, colour, proj) -> None:
-    for idx, lw in (([_BASE, _PIVOT], 2.0), ([_PIVOT, _KNUCKLE, _EXT, _TIP], 2.0),
-                    ([_ICB, _ICE], 1.0), ([_OCB, _OCE], 1.0), ([_TIP, _PAYLOAD], 0.6)):
-        ax.plot(*proj(P[idx]), color=colour, lw=lw)
 
 
 def _fig_path3d(result: Result) -> Figure:
     fig = Figure(figsize=(15, 7), dpi=DPI)
     ax = fig.add_axes((0.0, 0.02, 0.45, 0.93), projection="3d")
     handles: list = []
-    pts = []  # everything drawn, for the axis ranges
-
+    pts: list = []  # everything drawn, for the axis ranges
     runs = result.runs
-    for i, run in enumerate(runs):
-        p = np.asarray(run.payload, dtype=float)
-        (h,) = ax.plot(p[:, 0], p[:, 1], p[:, 2], label=f"payload path: {_run_label(run)}",
-                       **_path_style(i, len(runs), len(p)))
-        handles.append(h)
-        pts.append(p)
-
-    if runs:
-        run = runs[0]
-        cp = np.asarray(run.crane_points, dtype=float)
-        idx = _snapshot_indices(np.asarray(run.t), cp)
-        cols = _snapshot_colours(np.asarray(run.t), idx)
-        whose = f" ({_run_label(run)})" if len(runs) > 1 else ""
-        for k, col in zip(idx, cols, strict=True):
-            _draw_crane(ax, cp[k], col, 0.95)
-            ax.text(*cp[k][_TIP], f" {run.t[k]:.1f} s", color=col, fontsize="small",
-                    fontweight="bold", gid="snapshot_time")
-            handles.append(Line2D([], [], color=col, lw=3,
-                                  label=f"crane{whose} at t = {run.t[k]:.1f} s"))
-            pts.append(cp[k])
-
-    lim = result.limits or {}
-    for key, marker, col, label in (("start", "o", "tab:green", "start"),
-                                    ("goal", "*", "tab:red", "goal")):
-        if key in lim:
-            q = np.asarray(lim[key], dtype=float).reshape(3)
-            handles.append(ax.scatter(*q, marker=marker, s=110, color=col, edgecolor="k",
-                                      depthshade=False, zorder=5, label=label))
-            pts.append(q[None])
-
-    times = [float(run.t[k]) for k in idx] if runs else [0.0]
-    shapes = _obstacles(result)
-    for j, (name, shape, avoided) in enumerate(shapes):
-        col = _OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)]
-        for tt in (times if shape.motion.moves else [0.0]):
-            pts.append(bounding_points(shape, tt))
-        label = name if avoided else f"{name} (not avoided)"
-        if shape.motion.moves:
-            label += f" (moving; at t = {', '.join(f'{tt:.1f}' for tt in times)} s)"
-        handles.append(Patch(facecolor=col if avoided else "none", alpha=0.5,
-                             edgecolor="0.45", hatch=None if avoided else "////", label=label))
+    idx, cols = _path3d_runs(ax, runs, handles, pts)
+    _path3d_marks(ax, result.limits or {}, handles, pts)
+    times = [float(runs[0].t[k]) for k in idx] if runs else [0.0]
+    shapes = drawn_obstacles(result)
+    _obstacle_handles(shapes, times, handles, pts)
     scene = [np.asarray(p).reshape(-1, 3) for p in pts]
     allp = np.concatenate(scene) if scene else np.zeros((0, 3))
     allp = allp[np.all(np.isfinite(allp), axis=1)]
     extent = (allp.min(0), allp.max(0)) if len(allp) else (np.full(3, -1.0), np.ones(3))
     e = side_direction(result)
-    views = _views(fig, e)
-    projs = _projections(e)
-    for j, (_name, shape, avoided) in enumerate(shapes):
-        col = _OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)]
-        inst = times if shape.motion.moves else [0.0]
-        for n_t, tt in enumerate(inst):
-            fade = 1.0 if len(inst) == 1 else 0.35 + 0.65 * n_t / (len(inst) - 1)
-            for X, Y, Z in surfaces(shape, tt, extent):
-                if avoided:
-                    ax.plot_surface(X, Y, Z, color=col, alpha=0.3 * fade, linewidth=0,
-                                    shade=True)
-                else:
-                    ax.plot_wireframe(X, Y, Z, color="0.45", linewidth=0.5, alpha=0.6 * fade)
-                for vax, proj in zip(views, projs, strict=True):
-                    H, V = proj(np.stack([X, Y, Z], axis=-1))
-                    vax.plot(H.T, V.T, color=col if avoided else "0.45",
-                             lw=0.6, alpha=0.5 * fade)
-                    vax.plot(H, V, color=col if avoided else "0.45", lw=0.6,
-                             alpha=0.5 * fade)
-    for i, run in enumerate(runs):
-        p = np.asarray(run.payload, dtype=float)
-        for vax, proj in zip(views, projs, strict=True):
-            vax.plot(*proj(p), **_path_style(i, len(runs), len(p)))
-    if runs:
-        cp = np.asarray(runs[0].crane_points, dtype=float)
-        for k, col in zip(idx, cols, strict=True):
-            for vax, proj in zip(views, projs, strict=True):
-                _draw_crane_2d(vax, cp[k], col, proj)
-    if len(allp):
-        for vax, proj in zip(views, projs, strict=True):
-            H, V = proj(allp)
-            lo2, hi2 = np.array([H.min(), V.min()]), np.array([H.max(), V.max()])
-            pad = 0.04 * max(float((hi2 - lo2).max()), 1e-3)
-            # both limits fixed: equal scales by shrinking the box (with "datalim" matplotlib
-            # would drop one limit and warn)
-            vax.set_aspect("equal", adjustable="box")
-            vax.set_xlim(lo2[0] - pad, hi2[0] + pad)
-            vax.set_ylim(lo2[1] - pad, hi2[1] + pad)
-
+    views = side_views(fig, e)
+    projs = projections(e)
+    _draw_obstacles(ax, list(zip(views, projs, strict=True)), shapes, times, extent)
+    _side_views(views, projs, runs, idx, cols, allp)
     if len(allp):
         lo, hi = allp.min(0), allp.max(0)
         span = np.maximum(hi - lo, 1e-3)
@@ -326,16 +97,114 @@ def _fig_path3d(result: Result) -> Figure:
     return fig
 
 
+def _path3d_runs(ax: Any, runs: list[Run], handles: list,  # noqa: ANN401
+                 pts: list) -> tuple[list[int], list]:
+    """Every run's payload path, and the first run's crane at its snapshots: (the snapshots'
+    node indices, their colours)."""
+    for i, run in enumerate(runs):
+        p = np.asarray(run.payload, dtype=float)
+        (h,) = ax.plot(p[:, 0], p[:, 1], p[:, 2], label=f"payload path: {run_label(run)}",
+                       **path_style(i, len(runs), len(p)))
+        handles.append(h)
+        pts.append(p)
+    if not runs:
+        return [], []
+    run = runs[0]
+    cp = np.asarray(run.crane_points, dtype=float)
+    idx = snapshot_indices(np.asarray(run.t), cp)
+    cols = snapshot_colours(np.asarray(run.t), idx)
+    whose = f" ({run_label(run)})" if len(runs) > 1 else ""
+    for k, col in zip(idx, cols, strict=True):
+        draw_crane(ax, cp[k], col, 0.95)
+        ax.text(*cp[k][PT_TIP], f" {run.t[k]:.1f} s", color=col, fontsize="small",
+                fontweight="bold", gid="snapshot_time")
+        handles.append(Line2D([], [], color=col, lw=3,
+                              label=f"crane{whose} at t = {run.t[k]:.1f} s"))
+        pts.append(cp[k])
+    return idx, cols
+
+
+def _path3d_marks(ax: Any, lim: dict, handles: list, pts: list) -> None:  # noqa: ANN401
+    """The start and the goal."""
+    for key, marker, col, label in (("start", "o", "tab:green", "start"),
+                                    ("goal", "*", "tab:red", "goal")):
+        if key in lim:
+            q = np.asarray(lim[key], dtype=float).reshape(3)
+            handles.append(ax.scatter(*q, marker=marker, s=110, color=col, edgecolor="k",
+                                      depthshade=False, zorder=5, label=label))
+            pts.append(q[None])
+
+
+def _obstacle_handles(shapes: list, times: list[float], handles: list, pts: list) -> None:
+    """Each obstacle's legend entry and its extent (at every snapshot if it moves)."""
+    for j, (name, shape, avoided) in enumerate(shapes):
+        col = OBSTACLE_COLOURS[j % len(OBSTACLE_COLOURS)]
+        for tt in (times if shape.motion.moves else [0.0]):
+            pts.append(bounding_points(shape, tt))
+        label = name if avoided else f"{name} (not avoided)"
+        if shape.motion.moves:
+            label += f" (moving; at t = {', '.join(f'{tt:.1f}' for tt in times)} s)"
+        handles.append(Patch(facecolor=col if avoided else "none", alpha=0.5,
+                             edgecolor="0.45", hatch=None if avoided else "////", label=label))
+
+
+def _draw_obstacles(ax: Any, views: list, shapes: list, times: list[float],  # noqa: ANN401
+                    extent: tuple) -> None:
+    """Each obstacle's surfaces in 3D and its outline in the side views ((axes, projection)
+    pairs); a moving one at every snapshot, fading in."""
+    for j, (_name, shape, avoided) in enumerate(shapes):
+        col = OBSTACLE_COLOURS[j % len(OBSTACLE_COLOURS)]
+        inst = times if shape.motion.moves else [0.0]
+        for n_t, tt in enumerate(inst):
+            fade = 1.0 if len(inst) == 1 else 0.35 + 0.65 * n_t / (len(inst) - 1)
+            for X, Y, Z in surfaces(shape, tt, extent):
+                if avoided:
+                    ax.plot_surface(X, Y, Z, color=col, alpha=0.3 * fade, linewidth=0,
+                                    shade=True)
+                else:
+                    ax.plot_wireframe(X, Y, Z, color="0.45", linewidth=0.5, alpha=0.6 * fade)
+                for vax, proj in views:
+                    H, V = proj(np.stack([X, Y, Z], axis=-1))
+                    vax.plot(H.T, V.T, color=col if avoided else "0.45",
+                             lw=0.6, alpha=0.5 * fade)
+                    vax.plot(H, V, color=col if avoided else "0.45", lw=0.6,
+                             alpha=0.5 * fade)
+
+
+def _side_views(views: list, projs: list, runs: list[Run], idx: list[int], cols: list,
+                allp: np.ndarray) -> None:
+    """The payload paths and crane snapshots in the side views, their ranges equal-scaled."""
+    for i, run in enumerate(runs):
+        p = np.asarray(run.payload, dtype=float)
+        for vax, proj in zip(views, projs, strict=True):
+            vax.plot(*proj(p), **path_style(i, len(runs), len(p)))
+    if runs:
+        cp = np.asarray(runs[0].crane_points, dtype=float)
+        for k, col in zip(idx, cols, strict=True):
+            for vax, proj in zip(views, projs, strict=True):
+                draw_crane_2d(vax, cp[k], col, proj)
+    if len(allp):
+        for vax, proj in zip(views, projs, strict=True):
+            H, V = proj(allp)
+            lo2, hi2 = np.array([H.min(), V.min()]), np.array([H.max(), V.max()])
+            pad = 0.04 * max(float((hi2 - lo2).max()), 1e-3)
+            # both limits fixed: equal scales by shrinking the box (with "datalim" matplotlib
+            # would drop one limit and warn)
+            vax.set_aspect("equal", adjustable="box")
+            vax.set_xlim(lo2[0] - pad, hi2[0] + pad)
+            vax.set_ylim(lo2[1] - pad, hi2[1] + pad)
+
+
 # -- 2. sway -----------------------------------------------------------------------------------
 def _fig_sway(result: Result) -> Figure:
     fig = Figure(figsize=(8, 5.5), dpi=DPI, layout="constrained")
     axs = fig.subplots(2, 1, sharex=True)
-    phi_max = math.degrees(_scalar((result.limits or {}).get("phi_max_rad")))
+    phi_max = math.degrees(scalar((result.limits or {}).get("phi_max_rad")))
     for j, ax in enumerate(axs):
         n = len(result.runs)
         for i, run in enumerate(result.runs):
-            ax.plot(run.t, np.degrees(run.x[:, 8 + j]), label=_run_label(run),
-                    **_style(i, n, len(run.t)))
+            ax.plot(run.t, np.degrees(run.x[:, 8 + j]), label=run_label(run),
+                    **curve_style(i, n, len(run.t)))
         if math.isfinite(phi_max):
             for s in (1, -1):
                 ax.axhline(s * phi_max, color="k", ls="--", lw=1.0,
@@ -373,35 +242,7 @@ def _fig_cost(result: Result, reference: Result | None) -> Figure:
     if reference is not None:
         groups.append((reference, True))
     n_runs = sum(len(res.runs) for res, _ in groups)
-    vals = []
-    k = 0
-    dashed = staged = False
-    marks: list[tuple[float, float, str]] = []
-    for res, prefix in groups:
-        for run in res.runs:
-            i = k
-            k += 1
-            label = f"{res.scenario_name}: {_run_label(run)}" if prefix else _run_label(run)
-            c = np.asarray(run.history.get("cost", []), dtype=float).reshape(-1)
-            if len(c) == 0:
-                continue
-            # runs differ by colour, width and marker; dashed means "without barrier" here
-            st = {**_style(i, n_runs, len(c)), "ls": "-"}
-            if n_runs <= 1 and len(c) < 60:
-                st.update(marker=".", ms=4)
-            ax.plot(np.arange(len(c)), c, label=label, **st)
-            vals.append(c)
-            nb = np.asarray(run.history.get("cost_no_barrier", []), dtype=float).reshape(-1)
-            if len(nb) and not np.allclose(nb, c, rtol=1e-9, atol=0, equal_nan=True):
-                ax.plot(np.arange(len(nb)), nb, color=st["color"], lw=1.0, ls="--", alpha=0.8,
-                        label="_nolegend_")
-                vals.append(nb)
-                dashed = True
-            for it, om in stage_changes(run.history):
-                ax.axvline(it - 0.5, color=st["color"], ls=":", lw=1.2, alpha=0.9,
-                           label="_nolegend_", gid="stage")
-                marks.append((it - 0.5, om, st["color"]))
-                staged = True
+    vals, dashed, staged, marks = _cost_curves(ax, groups, n_runs)
     v = np.concatenate(vals) if vals else np.zeros(0)
     v = v[np.isfinite(v)]
     if len(v) and v.min() > 0:
@@ -434,6 +275,42 @@ def _fig_cost(result: Result, reference: Result | None) -> Figure:
     return fig
 
 
+def _cost_curves(ax: Any, groups: list[tuple[Result, bool]],  # noqa: ANN401
+                 n_runs: int) -> tuple[list, bool, bool, list[tuple[float, float, str]]]:
+    """Each run's cost history (and without barrier terms, dashed) and its barrier stage
+    changes: (the curves' values, any dashed, any stage change, the changes' marks)."""
+    vals = []
+    k = 0
+    dashed = staged = False
+    marks: list[tuple[float, float, str]] = []
+    for res, prefix in groups:
+        for run in res.runs:
+            i = k
+            k += 1
+            label = f"{res.scenario_name}: {run_label(run)}" if prefix else run_label(run)
+            c = np.asarray(run.history.get("cost", []), dtype=float).reshape(-1)
+            if len(c) == 0:
+                continue
+            # runs differ by colour, width and marker; dashed means "without barrier" here
+            st = {**curve_style(i, n_runs, len(c)), "ls": "-"}
+            if n_runs <= 1 and len(c) < 60:
+                st.update(marker=".", ms=4)
+            ax.plot(np.arange(len(c)), c, label=label, **st)
+            vals.append(c)
+            nb = np.asarray(run.history.get("cost_no_barrier", []), dtype=float).reshape(-1)
+            if len(nb) and not np.allclose(nb, c, rtol=1e-9, atol=0, equal_nan=True):
+                ax.plot(np.arange(len(nb)), nb, color=st["color"], lw=1.0, ls="--", alpha=0.8,
+                        label="_nolegend_")
+                vals.append(nb)
+                dashed = True
+            for it, om in stage_changes(run.history):
+                ax.axvline(it - 0.5, color=st["color"], ls=":", lw=1.2, alpha=0.9,
+                           label="_nolegend_", gid="stage")
+                marks.append((it - 0.5, om, st["color"]))
+                staged = True
+    return vals, dashed, staged, marks
+
+
 # -- 4. controls -------------------------------------------------------------------------------
 def _fig_controls(result: Result) -> Figure:
     fig = Figure(figsize=(11, 6.5), dpi=DPI, layout="constrained")
@@ -457,17 +334,17 @@ def _fig_controls(result: Result) -> Figure:
                 drawn.append(b)
             else:
                 off_scale.append(b)
-        k, unit = _unit_scale(sym.U_UNITS[j], np.r_[d, drawn])
+        k, unit = unit_scale(sym.U_UNITS[j], np.r_[d, drawn])
         for i, run in enumerate(runs):
             u = k * np.asarray(run.u, dtype=float)[:, j]
             t = np.asarray(run.t, dtype=float)
-            st = _style(i, len(runs), len(u))
+            st = curve_style(i, len(runs), len(u))
             if getattr(run, "hold", "zoh") == "foh":  # linear between the nodes
-                ax.plot(t[: len(u)], u, label=_run_label(run), **st)
+                ax.plot(t[: len(u)], u, label=run_label(run), **st)
                 continue
             marker = {m: st.pop(m) for m in ("marker", "ms", "mfc", "mew", "markevery")
                       if m in st}
-            ax.stairs(u, t[: len(u) + 1], baseline=None, label=_run_label(run),
+            ax.stairs(u, t[: len(u) + 1], baseline=None, label=run_label(run),
                       **{kk: v for kk, v in st.items() if kk != "marker"})
             if marker:  # held values: markers at the middle of the steps
                 mid = 0.5 * (t[: len(u)] + t[1: len(u) + 1])
@@ -477,7 +354,7 @@ def _fig_controls(result: Result) -> Figure:
             ax.axhline(k * b, color="k", ls="--", lw=1.0, label="_bound", gid="bound")
         title = f"u{j + 1}: {name}"
         if off_scale:
-            ko, uo = _unit_scale(sym.U_UNITS[j], np.asarray(off_scale))
+            ko, uo = unit_scale(sym.U_UNITS[j], np.asarray(off_scale))
             if len(off_scale) == 2 and off_scale[0] == -off_scale[1]:
                 txt = f"±{abs(ko * off_scale[1]):g}"
             else:
@@ -492,7 +369,7 @@ def _fig_controls(result: Result) -> Figure:
         if j >= 2:
             ax.set_xlabel("t [s]")
     if len(runs) > 1:
-        axs[0].legend(handles=[_legend_handle(i, len(runs), _run_label(r))
+        axs[0].legend(handles=[legend_handle(i, len(runs), run_label(r))
                                for i, r in enumerate(runs)], fontsize="small")
     fig.suptitle(f"{result.scenario_name}: controls")
     return fig
@@ -505,7 +382,7 @@ def _fig_violation(result: Result) -> Figure:
     n = len(result.runs)
     for i, run in enumerate(result.runs):
         phi = np.maximum(np.asarray(run.constraint_violation, dtype=float), LOG_FLOOR)
-        ax.plot(run.t, phi, label=_run_label(run), **_style(i, n, len(run.t)))
+        ax.plot(run.t, phi, label=run_label(run), **curve_style(i, n, len(run.t)))
     ax.set_yscale("log")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖Φ(q)‖ [m]")
@@ -538,11 +415,11 @@ def _fig_strokes(result: Result) -> Figure:
             if x.ndim != 2 or x.shape[0] == 0:
                 continue
             d = x[:, qi]
-            ax.plot(run.t, d, label=_run_label(run), **_style(i, n, len(d)))
+            ax.plot(run.t, d, label=run_label(run), **curve_style(i, n, len(d)))
             gap = np.nanmin(np.r_[d - lo if math.isfinite(lo) else [],
                                   hi - d if math.isfinite(hi) else [], np.inf])
             if math.isfinite(gap):
-                margins.append(f"{_run_label(run)} {gap:.3g} m" if n > 1 else f"{gap:.3g} m")
+                margins.append(f"{run_label(run)} {gap:.3g} m" if n > 1 else f"{gap:.3g} m")
         for b, which in ((lo, "min"), (hi, "max")):
             if math.isfinite(b):
                 ax.axhline(b, color="k", ls="--", lw=1.0, gid=f"bound_{which}",
@@ -573,7 +450,7 @@ def _fig_clearance(result: Result) -> Figure | None:
     runs = [r for r in result.runs if r.clearance_parts is not None]
     if not runs:
         return None
-    d_safe = _scalar((result.limits or {}).get("d_safe"))
+    d_safe = scalar((result.limits or {}).get("d_safe"))
     fig = Figure(figsize=(9, 3.2 * len(runs) + 0.8), dpi=DPI, layout="constrained")
     axs = np.atleast_1d(fig.subplots(len(runs), 1, sharex=True, squeeze=False).ravel())
     kept = kept_pairs(result)
@@ -607,7 +484,7 @@ def _fig_clearance(result: Result) -> Figure | None:
         if math.isfinite(d_safe):
             ax.axhline(d_safe, color="k", ls="--", lw=1.0, label=f"d_safe = {d_safe:g} m")
         ax.set_ylabel("clearance [m]")
-        ax.set_title(f"{_run_label(run)}: least clearance of each part (closest obstacle)",
+        ax.set_title(f"{run_label(run)}: least clearance of each part (closest obstacle)",
                      fontsize="medium")
         ax.grid(alpha=0.3)
         ax.legend(fontsize="x-small", loc="upper left", bbox_to_anchor=(1.0, 1.0))
@@ -642,126 +519,9 @@ def plot_result(result: Result, out_dir: Path, fmt: str = "png",
     """
     if fmt not in FORMATS:
         raise ValueError(f"unknown figure format {fmt!r}; use one of {', '.join(FORMATS)}")
-    return _save(make_figures(result, reference), out_dir, fmt)
+    return save_figures(make_figures(result, reference), out_dir, fmt)
 
 
-def _save(figs: dict[str, Figure], out_dir: Path, fmt: str) -> list[Path]:
-    """Write each figure as ``<out_dir>/<name>.<fmt>`` (the folder made when missing) and
-    clear it, even when writing fails; return the paths."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, fig in figs.items():
-        path = out_dir / f"{name}.{fmt}"
-        try:
-            fig.savefig(path, format=fmt)
-        finally:
-            fig.clear()
-        paths.append(path)
-    return paths
-
-
-# -- closed loop (kbplan mpc) ------------------------------------------------------------------
-def mpc_figures(offline: Run, t: np.ndarray, payload: np.ndarray, x: np.ndarray,
-                cycle_t: np.ndarray, solve_time_s: np.ndarray, overrun: np.ndarray,
-                period: float, label: str = "mpc") -> dict[str, Figure]:
-    """The closed loop's figures: the executed payload path and sway against the offline plan,
-    and the solve time of every cycle against the period."""
-    fig = Figure(figsize=(11, 7), layout="constrained")
-    axs = fig.subplots(2, 2)
-    ax = axs[0, 0]
-    ax.plot(offline.payload[:, 0], offline.payload[:, 1], "o-", ms=3, color=_colour(0),
-            label="offline plan (nodes)")
-    ax.plot(payload[:, 0], payload[:, 1], "-", color=_colour(1), label=f"executed ({label})")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title("payload path, top view")
-    ax.legend(fontsize=8)
-    for j, name in enumerate("xyz"):
-        a = axs.flat[1 + j] if j < 2 else axs[1, 1]
-        if j == 2:
-            a.plot(offline.t, offline.payload[:, 2], "o", ms=3, color=_colour(0),
-                   label="plan z")
-            a.plot(t, payload[:, 2], "-", color=_colour(1), label="executed z")
-            a.set_ylabel("payload z [m]")
-        else:
-            a.plot(offline.t, offline.payload[:, j], "o", ms=3, color=_colour(0),
-                   label=f"plan {name}")
-            a.plot(t, payload[:, j], "-", color=_colour(1), label=f"executed {name}")
-            a.set_ylabel(f"payload {name} [m]")
-        a.set_xlabel("t [s]")
-        a.legend(fontsize=8)
-    fig.suptitle("closed loop against the offline plan")
-    fs = Figure(figsize=(11, 4), layout="constrained")
-    ax = fs.subplots()
-    ms = 1e3 * np.asarray(solve_time_s)
-    ax.bar(cycle_t, ms, width=0.8 * (cycle_t[1] - cycle_t[0]) if len(cycle_t) > 1 else 0.05,
-           color=_colour(1), label="solve time per cycle")
-    ov = np.asarray(overrun, dtype=bool)
-    if ov.any():
-        ax.bar(cycle_t[ov], ms[ov], width=0.8 * period, color="red", label="overrun")
-    ax.axhline(1e3 * period, color="k", ls="--", label=f"period {1e3 * period:g} ms")
-    ax.axhline(float(np.median(ms)), color=_colour(2), ls=":",
-               label=f"median {np.median(ms):.2f} ms")
-    ax.set_xlabel("cycle time t [s]")
-    ax.set_ylabel("solve time [ms]")
-    ax.set_yscale("log")
-    ax.legend(fontsize=8)
-    ax.set_title(f"replanning time per cycle ({int(ov.sum())} overruns of {len(ms)} cycles)")
-    sw = Figure(figsize=(11, 4), layout="constrained")
-    ax = sw.subplots()
-    for k, name in ((8, "phi1"), (9, "phi2")):
-        ax.plot(offline.t, np.degrees(offline.x[:, k]), "o", ms=3, label=f"plan {name}")
-        ax.plot(t, np.degrees(x[:, k]), "-", label=f"executed {name}")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("sway [deg]")
-    ax.legend(fontsize=8)
-    return {"mpc_executed": fig, "mpc_solve_time": fs, "mpc_sway": sw}
-
-
-def plot_mpc(out_dir: Path, fmt: str = "png", **kw: object) -> list[Path]:
-    """Write ``mpc_figures(**kw)`` into ``out_dir``; return the paths."""
-    return _save(mpc_figures(**kw), out_dir, fmt)  # type: ignore[arg-type]
-
-
-# -- executed on the continuous crane (verify cases) -------------------------------------------
-def executed_figure(run: Run, sims: list, phi_max_deg: float | None = None) -> Figure:
-    """Planned against executed: the payload path (top view and height over time) and the
-    sway of the plan and of every verify case (``kbplan.sim.Simulation``)."""
-    fig = Figure(figsize=(12, 7.5), dpi=DPI, layout="constrained")
-    gs = fig.add_gridspec(2, 2)
-    top, height, sway = fig.add_subplot(gs[:, 0]), fig.add_subplot(gs[0, 1]), \
-        fig.add_subplot(gs[1, 1])
-    top.plot(run.payload[:, 0], run.payload[:, 1], "o", ms=3, color="k", label="plan (nodes)")
-    height.plot(run.t, run.payload[:, 2], "o", ms=3, color="k", label="plan")
-    sway.plot(run.t, np.degrees(np.abs(run.x[:, 8:10]).max(axis=1)), "o", ms=3, color="k",
-              label="plan")
-    for i, s in enumerate(sims):
-        c = _colour(i)
-        top.plot(s.payload[:, 0], s.payload[:, 1], "-", lw=1.2, color=c, label=s.name)
-        height.plot(s.t, s.payload[:, 2], "-", lw=1.2, color=c, label=s.name)
-        sway.plot(s.t, np.degrees(np.abs(s.x[:, 8:10]).max(axis=1)), "-", lw=1.2, color=c,
-                  label=s.name)
-    if phi_max_deg is not None:
-        sway.axhline(phi_max_deg, color="k", ls="--", lw=1.0, label=f"φ_max = {phi_max_deg:g}°")
-    top.set_xlabel("x [m]")
-    top.set_ylabel("y [m]")
-    top.set_aspect("equal", adjustable="datalim")
-    top.set_title("payload path, top view")
-    top.legend(fontsize="small")
-    height.set_ylabel("payload z [m]")
-    sway.set_ylabel("max(|φ1|, |φ2|) [deg]")
-    sway.set_xlabel("t [s]")
-    for ax in (top, height, sway):
-        ax.grid(alpha=0.3)
-    sway.legend(fontsize="small")
-    fig.suptitle(f"{run.name}: planned against executed on the continuous crane")
-    return fig
-
-
-def plot_executed(run: Run, sims: list, out_dir: Path, fmt: str = "png",
-                  phi_max_deg: float | None = None) -> Path:
-    """Write ``executed_figure`` as ``<out_dir>/executed_<run>.<fmt>``."""
-    return _save({f"executed_{run.name}": executed_figure(run, sims, phi_max_deg)},
-                 out_dir, fmt)[0]
+__all__ = ["FIGURE_NAMES", "FORMATS", "MIN_POSE_DISTANCE", "executed_figure", "make_figures",
+           "mpc_figures", "plot_executed", "plot_mpc", "plot_result", "side_direction",
+           "stage_changes"]

@@ -120,11 +120,11 @@ def frame_indices(n: int, most: int = MAX_FRAMES) -> list[int]:
 # -- the 3D scene ------------------------------------------------------------------------------
 def _obstacle_traces(result: Result, t: float, extent) -> list[tuple[dict, bool]]:
     """(surface trace, moves) per drawn surface of every obstacle at time t."""
-    from kbplan.io.plots import _obstacles
+    from kbplan.io.drawing import drawn_obstacles
     from kbplan.ocp.constraints.shapes import surfaces
 
     out = []
-    for j, (name, shape, avoided) in enumerate(_obstacles(result)):
+    for j, (name, shape, avoided) in enumerate(drawn_obstacles(result)):
         col = _OBSTACLE_COLOURS[j % len(_OBSTACLE_COLOURS)] if avoided else "#9e9e9e"
         opacity = 0.45 if avoided else 0.2
         if name == "ground":  # a plane under everything: earth-coloured, faint
@@ -141,13 +141,13 @@ def _obstacle_traces(result: Result, t: float, extent) -> list[tuple[dict, bool]
 
 
 def _extent(result: Result, sims: list[StoredSimulation]) -> tuple[np.ndarray, np.ndarray]:
-    from kbplan.io.plots import _obstacles
+    from kbplan.io.drawing import drawn_obstacles
     from kbplan.ocp.constraints.shapes import bounding_points
 
     pts = [np.asarray(r.crane_points, float).reshape(-1, 3) for r in result.runs]
     pts += [np.asarray(s.payload, float).reshape(-1, 3) for s in sims]
     t_end = float(result.runs[0].t[-1]) if result.runs else 0.0
-    for _n, shape, _a in _obstacles(result):
+    for _n, shape, _a in drawn_obstacles(result):
         for tt in (0.0, t_end):
             pts.append(bounding_points(shape, tt).reshape(-1, 3))
     allp = np.concatenate(pts) if pts else np.zeros((0, 3))
