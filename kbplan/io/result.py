@@ -294,6 +294,13 @@ def _write(f: h5py.File, res: Result) -> None:
     a["obstacle_names"] = obstacle_names
     a["runs"] = _strings(r.name for r in res.runs)
     a["frame"] = FRAME
+    _write_obstacles(f, res, obstacle_names)
+    _write_limits(f, res)
+    for r in res.runs:
+        _write_run(f.create_group(r.name), r, obstacle_names)
+
+
+def _write_obstacles(f: h5py.File, res: Result, obstacle_names: np.ndarray) -> None:
     og = f.create_group("obstacles")
     for k, v in res.obstacles.items():
         units = "m" if k in ("center", "radius") else "1"
@@ -307,6 +314,9 @@ def _write(f: h5py.File, res: Result) -> None:
                      description="spheres and cylinders; NaN for other shapes")
         else:
             _dataset(og, k, v, units=units, names=obstacle_names)
+
+
+def _write_limits(f: h5py.File, res: Result) -> None:
     lg = f.create_group("limits")
     for k, v in res.limits.items():
         if k in ("u_min", "u_max"):
@@ -320,41 +330,43 @@ def _write(f: h5py.File, res: Result) -> None:
                      description="bounds of the strokes d4 (extension), d6, d8 (cylinders)")
         else:
             _dataset(lg, k, v, units={"phi_max_rad": "rad"}.get(k, "m"))
-    for r in res.runs:
-        g = f.create_group(r.name)
-        ga = _Attrs(g, new=True)
-        for k in ("backend", "spec", "formulation", "status", "message", "iterations",
-                  "solve_time_s", "setup_time_s", "cost"):
-            ga[k] = getattr(r, k)
-        ga["violations"] = np.array(r.violations, dtype=h5py.string_dtype())
-        # the slew planned (task.slew): theta1 at the end minus at the start, deg, signed
-        ga["slew_deg"] = float(np.degrees(r.x[-1, 0] - r.x[0, 0]))
-        ga.update({f"metric_{k}": v for k, v in r.metrics.items()})
-        _dataset(g, "t", r.t, units=_UNITS["t"])
-        _dataset(g, "payload", r.payload, units=_UNITS["payload"], names=_strings(XYZ))
-        _dataset(g, "constraint_violation", r.constraint_violation,
-                 units=_UNITS["constraint_violation"])
-        _dataset(g, "clearance", r.clearance, units=_UNITS["clearance"],
-                 names=obstacle_names, description="payload ball to each obstacle's surface "
-                 "at the nodes, m (the planner's clearance function)")
-        _dataset(g, "crane_points", r.crane_points, units=_UNITS["crane_points"],
-                 row_names=_strings(POINT_NAMES),  # axis 1: the points
-                 names=_strings(XYZ))  # axis 2: coordinates
-        if r.clearance_parts is not None:
-            _write_part_clearance(g, r.clearance_parts, "the motion resampled every 10 ms (q "
-                                  "interpolated linearly between the nodes)")
-        _dataset(g, "x", r.x, names=_strings(sym.X_NAMES), units=_strings(sym.X_UNITS))
-        _dataset(g, "u", r.u, names=_strings(sym.U_NAMES), units=_strings(sym.U_UNITS),
-                 hold=r.hold)
-        if r.gains is not None:
-            _dataset(g, "gains", r.gains,
-                     units=gain_units().astype(object).astype(h5py.string_dtype()),
-                     row_names=_strings(sym.U_NAMES), names=_strings(sym.X_NAMES),
-                     description="K[k, i, j] = d u_i / d x_j at step k, physical units: "
-                     "u_k = u_plan_k + K_k (x_k - x_plan_k)")
-        h = g.create_group("history")
-        for k, v in r.history.items():
-            _dataset(h, k, v, units=HISTORY_UNITS.get(k, "1"))
+
+
+def _write_run(g: h5py.Group, r: Run, obstacle_names: np.ndarray) -> None:
+    """One run's group: its attributes, metrics, trajectories, gains and history."""
+    ga = _Attrs(g, new=True)
+    for k in ("backend", "spec", "formulation", "status", "message", "iterations",
+              "solve_time_s", "setup_time_s", "cost"):
+        ga[k] = getattr(r, k)
+    ga["violations"] = np.array(r.violations, dtype=h5py.string_dtype())
+    # the slew planned (task.slew): theta1 at the end minus at the start, deg, signed
+    ga["slew_deg"] = float(np.degrees(r.x[-1, 0] - r.x[0, 0]))
+    ga.update({f"metric_{k}": v for k, v in r.metrics.items()})
+    _dataset(g, "t", r.t, units=_UNITS["t"])
+    _dataset(g, "payload", r.payload, units=_UNITS["payload"], names=_strings(XYZ))
+    _dataset(g, "constraint_violation", r.constraint_violation,
+             units=_UNITS["constraint_violation"])
+    _dataset(g, "clearance", r.clearance, units=_UNITS["clearance"],
+             names=obstacle_names, description="payload ball to each obstacle's surface "
+             "at the nodes, m (the planner's clearance function)")
+    _dataset(g, "crane_points", r.crane_points, units=_UNITS["crane_points"],
+             row_names=_strings(POINT_NAMES),  # axis 1: the points
+             names=_strings(XYZ))  # axis 2: coordinates
+    if r.clearance_parts is not None:
+        _write_part_clearance(g, r.clearance_parts, "the motion resampled every 10 ms (q "
+                              "interpolated linearly between the nodes)")
+    _dataset(g, "x", r.x, names=_strings(sym.X_NAMES), units=_strings(sym.X_UNITS))
+    _dataset(g, "u", r.u, names=_strings(sym.U_NAMES), units=_strings(sym.U_UNITS),
+             hold=r.hold)
+    if r.gains is not None:
+        _dataset(g, "gains", r.gains,
+                 units=gain_units().astype(object).astype(h5py.string_dtype()),
+                 row_names=_strings(sym.U_NAMES), names=_strings(sym.X_NAMES),
+                 description="K[k, i, j] = d u_i / d x_j at step k, physical units: "
+                 "u_k = u_plan_k + K_k (x_k - x_plan_k)")
+    h = g.create_group("history")
+    for k, v in r.history.items():
+        _dataset(h, k, v, units=HISTORY_UNITS.get(k, "1"))
 
 
 def _write_part_clearance(g: h5py.Group, cpv: PartClearance, where: str) -> None:

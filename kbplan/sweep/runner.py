@@ -173,8 +173,31 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
     (out / "cases").mkdir(parents=True, exist_ok=True)
     shutil.copyfile(sweep.source, out / "sweep.yaml")
     table = Table(table_path, sweep.fields)
-    done = table.keys()
     pairs = [(c, b) for c in sweep.cases for b in sweep.backends]
+    todo = _todo(pairs, table.keys())
+    skipped = len(pairs) - len(todo)
+    counts = Counts(len(todo))
+    if skipped:
+        log(f"{skipped} of {len(pairs)} cases already in {table_path}: skipped")
+    guard = _AtomicRows()
+    record = _Recorder(out, table, counts, progress, guard)
+    interrupted, warm_s, warm_compiled, n_workers = _run_all(
+        todo, record, counts, table, guard, scheduler, workers, case_function, log)
+    wall = time.perf_counter() - t_start
+    figure = None
+    if table.rows:
+        from kbplan.sweep.figure import summary_figure
+
+        figure = summary_figure(table_path, sweep.fields, out / FIGURE, title=sweep.name)
+    by_class: dict[str, int] = {}
+    for r in table.rows:
+        by_class[r.get("exit_class", "")] = by_class.get(r.get("exit_class", ""), 0) + 1
+    return SweepReport(out, table_path, figure, len(pairs), skipped, counts, interrupted, wall,
+                       warm_s, warm_compiled, n_workers, by_class)
+
+
+def _todo(pairs: list[tuple[Case, str]], done: set) -> list[tuple[Case, str]]:
+    """The (case, backend) pairs not in the table yet, each once."""
     todo: list[tuple[Case, str]] = []
     seen: set[tuple[str, str]] = set()
     for c, b in pairs:
@@ -182,34 +205,49 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
             continue
         seen.add((c.hash, b))
         todo.append((c, b))
-    skipped = len(pairs) - len(todo)
-    counts = Counts(len(todo))
-    if skipped:
-        log(f"{skipped} of {len(pairs)} cases already in {table_path}: skipped")
+    return todo
 
-    def record(case: Case, backend: str, outcome: CaseOutcome | None, row: dict) -> None:
-        with guard:
-            _record(case, backend, outcome, row)
 
-    def _record(case: Case, backend: str, outcome: CaseOutcome | None, row: dict) -> None:
+class _Recorder:
+    """Records a case's row (its result file under cases/, the table line, the counters)
+    whole: Ctrl-C waits until the row is complete (``guard``)."""
+
+    def __init__(self, out: Path, table: Table, counts: Counts,
+                 progress: Callable[[dict, Counts], None] | None, guard: _AtomicRows) -> None:
+        self.out, self.table, self.counts = out, table, counts
+        self.progress, self.guard = progress, guard
+
+    def __call__(self, case: Case, backend: str, outcome: CaseOutcome | None,
+                 row: dict) -> None:
+        with self.guard:
+            self._record(case, backend, outcome, row)
+
+    def _record(self, case: Case, backend: str, outcome: CaseOutcome | None,
+                row: dict) -> None:
         full: dict[str, Any] = {"case": case.index, "hash": case.hash, "backend": backend,
                                 **case.values, **row}
         if outcome is not None and outcome.h5 is not None:
             name = case_file(case.hash, backend)
-            tmp = out / "cases" / f".{name}.tmp"
+            tmp = self.out / "cases" / f".{name}.tmp"
             tmp.write_bytes(outcome.h5)
-            os.replace(tmp, out / "cases" / name)
+            os.replace(tmp, self.out / "cases" / name)
             full["file"] = f"cases/{name}"
-        table.append(full)
-        counts.done += 1
-        counts.failed += full.get("exit_class") != "solved"
-        if progress:
-            progress(full, counts)
+        self.table.append(full)
+        self.counts.done += 1
+        self.counts.failed += full.get("exit_class") != "solved"
+        if self.progress:
+            self.progress(full, self.counts)
 
+
+def _run_all(todo: list[tuple[Case, str]], record: _Recorder, counts: Counts, table: Table,
+             guard: _AtomicRows, scheduler: str | None, workers: int | None,
+             case_function: Callable[..., CaseOutcome],
+             log: Callable[[str], None]) -> tuple[bool, float, int, int]:
+    """Record the invalid cases, warm up, run the rest (here or on Dask), close the table and
+    the cluster: (interrupted, warm-up seconds, libraries it compiled, workers)."""
     interrupted = False
     warm_s, warm_compiled, n_workers = 0.0, 0, 0
     client = cluster = None
-    guard = _AtomicRows()
     try:
         for c, b in [t for t in todo if t[0].error]:
             record(c, b, None, {"exit_class": "invalid", "exit_code": 1, "error": c.error})
@@ -223,13 +261,7 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
             warm_compiled = _warm_many(list(reps.values()))
             if workers == 0:
                 warm_s = time.perf_counter() - t0
-                n_workers = 0
-                counts.started = time.perf_counter()
-                for c, b in runnable:
-                    o = case_function(c.scenario_yaml, b)
-                    if o.row.get("exit_class") == "interrupted":  # Ctrl-C inside the solver
-                        raise KeyboardInterrupt
-                    record(c, b, o, o.row)
+                _run_here(runnable, case_function, record, counts)
             else:
                 client, cluster = _start(scheduler, workers)
                 n_workers = len(client.scheduler_info()["workers"])
@@ -250,17 +282,18 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
             client.close()
         if cluster is not None:
             cluster.close()
-    wall = time.perf_counter() - t_start
-    figure = None
-    if table.rows:
-        from kbplan.sweep.figure import summary_figure
+    return interrupted, warm_s, warm_compiled, n_workers
 
-        figure = summary_figure(table_path, sweep.fields, out / FIGURE, title=sweep.name)
-    by_class: dict[str, int] = {}
-    for r in table.rows:
-        by_class[r.get("exit_class", "")] = by_class.get(r.get("exit_class", ""), 0) + 1
-    return SweepReport(out, table_path, figure, len(pairs), skipped, counts, interrupted, wall,
-                       warm_s, warm_compiled, n_workers, by_class)
+
+def _run_here(runnable: list[tuple[Case, str]], case_function: Callable[..., CaseOutcome],
+              record: _Recorder, counts: Counts) -> None:
+    """The cases in this process, one after the other; Ctrl-C inside a solver stops here."""
+    counts.started = time.perf_counter()
+    for c, b in runnable:
+        o = case_function(c.scenario_yaml, b)
+        if o.row.get("exit_class") == "interrupted":  # Ctrl-C inside the solver
+            raise KeyboardInterrupt
+        record(c, b, o, o.row)
 
 
 class _AtomicRows:
