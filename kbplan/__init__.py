@@ -8,8 +8,9 @@ DAE for comparison.
 
 from kbplan.errors import KbplanError, ScenarioError, UnreachableError
 from kbplan.ocp.scenario import load_scenario, loads_scenario, scenario_from_data
-from kbplan.planner import build_model, compare, plan
+from kbplan.planner import Verified, build_model, compare, plan, plan_verified
 from kbplan.version import __version__
 
-__all__ = ["KbplanError", "ScenarioError", "UnreachableError", "build_model", "compare",
-           "load_scenario", "loads_scenario", "plan", "scenario_from_data", "__version__"]
+__all__ = ["KbplanError", "ScenarioError", "UnreachableError", "Verified", "build_model",
+           "compare", "load_scenario", "loads_scenario", "plan", "plan_verified",
+           "scenario_from_data", "__version__"]

@@ -73,7 +73,8 @@ def plan_run(problem: Problem, backend: str = "ddp",
 def plan(scenario: Scenario, backend: str = "ddp",
          progress: Callable[[dict], None] | None = None) -> Result:
     """Plan with one backend (through :func:`plan_run`: the scenario's ``robust:`` loop
-    included); the Result the CLI writes to HDF5."""
+    included); the Result of the plan alone. :func:`plan_verified` also executes it on the
+    continuous crane and judges it, as ``kbplan solve`` does."""
     problem = build_problem(scenario)
     return make_result(problem, [plan_run(problem, backend, progress).run])
 
@@ -145,12 +146,18 @@ def verify_runs(problem: Problem, runs: list[Run],
     return Verified(result, sims, execute_time_s=time.perf_counter() - t0)
 
 
-def plan_verified(problem: Problem, backend: str = "ddp",
+def plan_verified(problem: Problem | Scenario, backend: str = "ddp",
                   progress: Callable[[dict], None] | None = None,
                   scenario_yaml: str | None = None) -> Verified:
     """Plan -> verify -> verdict, the pipeline of ``kbplan solve`` and of a sweep's case:
     :func:`plan_run` (the scenario's robust loop included), then :func:`verify_runs`.
-    ``scenario_yaml``: the scenario's resolved text, stored as given (see ``make_result``)."""
+    ``problem``: a Problem, or a Scenario to build one of. ``scenario_yaml``: the scenario's
+    resolved text, stored as given (see ``make_result``).
+
+        v = plan_verified(load_scenario("paper_static_obstacles"))
+        v.ok, v.result, v.sims   # solved?, the Result, the executed verify cases"""
+    if isinstance(problem, Scenario):
+        problem = build_problem(problem)
     t0 = time.perf_counter()
     planned = plan_run(problem, backend, progress)
     plan_time_s = time.perf_counter() - t0

@@ -586,3 +586,28 @@ def test_the_version_is_the_changelogs_current_one() -> None:
     versions = re.findall(r"^## (\d+\.\d+\.\d+)\b", (ROOT / "CHANGELOG.md").read_text(),
                           flags=re.M)
     assert versions and versions[0] == kbplan.__version__, versions
+
+
+def test_the_api_pipeline_is_what_solve_writes(tmp_path: Path) -> None:
+    """``kbplan.plan_verified`` (the pipeline of kbplan solve and the sweep) gives the plan,
+    the model error and the verify cases kbplan solve writes, and its verdict is solve's exit
+    code: two verify cases, one of which cannot hold (open loop at +30 % mass)."""
+    sets = ["verify=[{name: ok, feedback: gains}, {name: bad, feedback: none, "
+            "mass_scale: 1.3}]", "robust.method=fixed"]
+    out = tmp_path / "p.h5"
+    r = invoke("solve", ROOT / "scenarios" / "paper_no_obstacles.yaml", "--no-plots", "--out",
+               out, "--no-horizon-search", *[a for s in sets for a in ("--set", s)])
+    no_traceback(r)
+    v = kbplan.plan_verified(load_scenario(ROOT / "scenarios" / "paper_no_obstacles.yaml",
+                                           sets))
+    run = v.result.runs[0]
+    assert r.exit_code == (0 if v.ok else 3) and not v.ok and v.cases == 2
+    with h5py.File(out, "r") as f:
+        g = f[run.name]
+        assert np.array_equal(g["x"][()], run.x) and np.array_equal(g["u"][()], run.u)
+        assert g.attrs["metric_model_error_max_m"] == run.metrics["model_error_max_m"]
+        for sm in v.sims[run.name]:
+            s = g["simulations"][sm.name]
+            assert np.array_equal(s["x"][()], sm.x, equal_nan=True)
+            assert bool(s.attrs["feasible"]) == sm.feasible
+    assert not {sm.name: sm.feasible for sm in v.sims[run.name]}["bad"]
