@@ -37,6 +37,7 @@ from kbplan.bench._measure import (
     repeat,
     summarize,
 )
+from kbplan.bench.constrained import optimum
 from kbplan.bench.ddp import (
     ddp_breakdown,
     executable,
@@ -47,7 +48,6 @@ from kbplan.bench.ddp import (
     whole_crane,
 )
 from kbplan.bench.mpc import mpc_timing
-from kbplan.bench.optimum import optimum
 from kbplan.bench.sweep import planned_rows, sweep_throughput
 
 #: the sections of ``make bench`` in order; ``python -m kbplan.bench NAME ...`` runs some
