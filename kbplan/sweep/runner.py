@@ -351,41 +351,60 @@ def _run_on_dask(client: Any, runnable: list[tuple[Case, str]],
                  counts: Counts) -> bool:
     """Submit every case, record rows as they complete; True when interrupted (Ctrl-C)."""
     from distributed import as_completed
-    from distributed.client import FutureCancelledError
 
+    run = _DaskRun(client, case_function, record)
+    for c, b in runnable:
+        run.submit(c, b)
+    counts.started = time.perf_counter()
+    run.completed = as_completed(list(run.futures))
     try:
-        from distributed import KilledWorker
-    except ImportError:  # pragma: no cover - older distributed
-        from distributed.scheduler import KilledWorker
+        for fut in run.completed:
+            run.handle(fut)
+    except KeyboardInterrupt:
+        run.keep_finished()
+        client.cancel([f for f in run.futures if f.key not in run.handled])
+        return True
+    return False
 
-    by_key: dict[str, tuple[Case, str]] = {}
-    keys_of: dict[tuple[str, str], list[str]] = {}  # a case's keys: the first, resubmissions
-    futures: list[Any] = []
-    run_id = uuid.uuid4().hex[:8]  # this run's keys: events of an earlier run do not count
 
-    def submit(c: Case, b: str) -> Any:
-        keys = keys_of.setdefault((c.hash, b), [])
-        key = f"kbplan-case-{c.hash}-{b}-{run_id}" + (f"-again{len(keys)}" if keys else "")
+class _DaskRun:
+    """The cases of one sweep on Dask: their keys (the first submission and any after a dead
+    worker), their futures, and what became of each."""
+
+    def __init__(self, client: Any, case_function: Callable[..., CaseOutcome],
+                 record: Callable[[Case, str, CaseOutcome | None, dict], None]) -> None:
+        self.client, self.case_function, self.record = client, case_function, record
+        self.by_key: dict[str, tuple[Case, str]] = {}
+        self.keys_of: dict[tuple[str, str], list[str]] = {}  # the first, resubmissions
+        self.futures: list[Any] = []
+        self.handled: set[str] = set()
+        self.completed: Any = None  # as_completed over the futures, resubmissions added
+        self.run_id = uuid.uuid4().hex[:8]  # this run's keys: an earlier run's events differ
+
+    def submit(self, c: Case, b: str) -> Any:
+        keys = self.keys_of.setdefault((c.hash, b), [])
+        key = f"kbplan-case-{c.hash}-{b}-{self.run_id}" + (f"-again{len(keys)}" if keys else "")
         keys.append(key)
-        by_key[key] = (c, b)
-        fut = client.submit(_note_start, case_function, c.scenario_yaml, b, key=key)
-        futures.append(fut)
+        self.by_key[key] = (c, b)
+        fut = self.client.submit(_note_start, self.case_function, c.scenario_yaml, b, key=key)
+        self.futures.append(fut)
         return fut
 
-    for c, b in runnable:
-        submit(c, b)
-    counts.started = time.perf_counter()
-    handled: set[str] = set()
-    ac = as_completed(list(futures))
-
-    def starts(c: Case, b: str) -> int:
+    def starts(self, c: Case, b: str) -> int:
         """How often a worker began this case (``_note_start``'s events, every key of it)."""
-        mine = set(keys_of[(c.hash, b)])
-        return sum(1 for _, k in client.get_events(STARTED) if k in mine)
+        mine = set(self.keys_of[(c.hash, b)])
+        return sum(1 for _, k in self.client.get_events(STARTED) if k in mine)
 
-    def handle(fut: Any) -> None:
-        handled.add(fut.key)
-        c, b = by_key[fut.key]
+    def handle(self, fut: Any) -> None:
+        from distributed.client import FutureCancelledError
+
+        try:
+            from distributed import KilledWorker
+        except ImportError:  # pragma: no cover - older distributed
+            from distributed.scheduler import KilledWorker
+
+        self.handled.add(fut.key)
+        c, b = self.by_key[fut.key]
         try:
             o = fut.result()
         except FutureCancelledError:
@@ -394,32 +413,27 @@ def _run_on_dask(client: Any, runnable: list[tuple[Case, str]],
             # the scheduler counts a death against every case assigned to the worker, the one
             # waiting behind the running one too (two per worker: no idle gap between cases);
             # a case that had not begun twice is submitted again, up to MAX_SUBMISSIONS
-            if starts(c, b) < 2 and len(keys_of[(c.hash, b)]) < MAX_SUBMISSIONS:
-                ac.add(submit(c, b))
+            if self.starts(c, b) < 2 and len(self.keys_of[(c.hash, b)]) < MAX_SUBMISSIONS:
+                self.completed.add(self.submit(c, b))
                 return
-            record(c, b, None, {"exit_class": "lost", "error": "the worker died while running "
-                                "this case, twice (it was retried once)"})
+            self.record(c, b, None, {"exit_class": "lost", "error": "the worker died while "
+                                     "running this case, twice (it was retried once)"})
             return
         except Exception as err:  # noqa: BLE001 - infrastructure, not the case
-            record(c, b, None, {"exit_class": "error", "error": f"{type(err).__name__}: {err}"})
+            self.record(c, b, None, {"exit_class": "error",
+                                     "error": f"{type(err).__name__}: {err}"})
             return
-        record(c, b, o, o.row)
+        self.record(c, b, o, o.row)
 
-    try:
-        for fut in ac:
-            handle(fut)
-    except KeyboardInterrupt:
-        # keep whatever has finished; cancel the rest
-        for fut in futures:
-            if fut.key not in handled and fut.status == "finished":
+    def keep_finished(self) -> None:
+        """After Ctrl-C: record every case that finished but was not handled yet."""
+        for fut in self.futures:
+            if fut.key not in self.handled and fut.status == "finished":
                 try:
                     o = fut.result(timeout=5)
                 except Exception:  # noqa: BLE001
                     continue
                 if o.row.get("exit_class") != "interrupted":
-                    handled.add(fut.key)
-                    c, b = by_key[fut.key]
-                    record(c, b, o, o.row)
-        client.cancel([f for f in futures if f.key not in handled])
-        return True
-    return False
+                    self.handled.add(fut.key)
+                    c, b = self.by_key[fut.key]
+                    self.record(c, b, o, o.row)
