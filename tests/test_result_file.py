@@ -119,7 +119,7 @@ def test_fast_attribute_writer_stores_what_h5py_stores(tmp_path: Path) -> None:
     character set, equal type), dataspace, shape and the value read back; writing a name
     again replaces it, as h5py does; twice in a row (the cached types and dataspaces
     reused)."""
-    from kbplan.io.result import _Attrs
+    from kbplan.io.h5write import Attrs as _Attrs
 
     with h5py.File(tmp_path / "a.h5", "w") as f:
         for obj_name in ("h5py", "fast"):
@@ -178,7 +178,8 @@ def test_fast_dataset_writer_stores_what_h5py_stores(tmp_path: Path) -> None:
     the result file has exactly as ``group.create_dataset(name, data=data)`` with
     ``ds.attrs[k] = v``: link, type, dataspace, creation properties, value, attributes; an
     attribute given again by name is replaced; twice (the cached types reused)."""
-    from kbplan.io.result import _Attrs, _dataset
+    from kbplan.io.h5write import Attrs as _Attrs
+    from kbplan.io.h5write import dataset as _dataset
 
     with h5py.File(tmp_path / "d.h5", "w") as f:
         for rep in range(2):

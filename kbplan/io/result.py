@@ -18,13 +18,12 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from h5py import h5a, h5d, h5g, h5p, h5s, h5t
-from h5py._hl.base import array_for_new_object
 
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import POINT_NAMES
 from kbplan.errors import KbplanError
 from kbplan.formats import FORMAT, FORMAT_VERSION
+from kbplan.io.h5write import Attrs, dataset, strings
 from kbplan.ocp.evaluate import Run
 from kbplan.ocp.problem import Problem
 from kbplan.ocp.verify import PartClearance
@@ -96,7 +95,7 @@ def make_result(problem: Problem, runs: list[Run], scenario_yaml: str | None = N
                    "radius": np.array([getattr(o.shape, "radius", np.nan) for o in obs],
                                       dtype=float),
                    "avoid": np.array([o.avoided for o in obs], dtype=bool),
-                   "kind": _strings(o.shape.kind for o in obs)},
+                   "kind": strings(o.shape.kind for o in obs)},
         limits={"phi_max_rad": np.array(math.radians(b.phi_max_deg)),
                 "u_min": np.array(b.u_min, dtype=float), "u_max": np.array(b.u_max, dtype=float),
                 "d_safe": np.array(sc.obstacles.d_safe),
@@ -127,98 +126,6 @@ def gain_units() -> np.ndarray:
     unit), e.g. 'N m/rad' for the slew torque against theta1."""
     return np.array([[f"{u}/({x})" if "/" in x else f"{u}/{x}" for x in sym.X_UNITS]
                      for u in sym.U_UNITS])
-
-
-#: HDF5 types (logical, and the in-memory one) by numpy dtype, and dataspaces by shape, made
-#: once per process: HDF5 copies both into each attribute and dataset it creates
-_HTYPES: dict[tuple[str, str], tuple[h5t.TypeID, h5t.TypeID]] = {}
-_SPACES: dict[tuple[int, ...], h5s.SpaceID] = {}
-_DCPL: list[h5p.PropDCID] = []  # the dataset creation properties, made once
-
-
-def _types(dtype: np.dtype) -> tuple[h5t.TypeID, h5t.TypeID]:
-    key = (dtype.str, repr(dtype.metadata))
-    types = _HTYPES.get(key)
-    if types is None:
-        types = _HTYPES[key] = (h5t.py_create(dtype, logical=True), h5t.py_create(dtype))
-    return types
-
-
-def _space(shape: tuple[int, ...]) -> h5s.SpaceID:
-    space = _SPACES.get(shape)
-    if space is None:
-        space = _SPACES[shape] = h5s.create_simple(shape)
-    return space
-
-
-class _Attrs:
-    """Writes attributes as ``obj.attrs[name] = value`` does (h5py 3's ``create``: the same
-    array, HDF5 type, dataspace and value; an attribute of the same name replaced) through
-    h5py's low-level calls, the types and dataspaces made once: a result file has about 100
-    attributes, and h5py made two types and a dataspace for each, which cost more than
-    HDF5's writing of it. ``obj`` is an h5py object or a low-level identifier; ``new``: the
-    object was just made, so only a name written here before can exist."""
-
-    __slots__ = ("_id", "_new", "_written")
-
-    def __init__(self, obj: h5py.Group | h5py.Dataset | h5py.File | h5d.DatasetID,
-                 new: bool = False) -> None:
-        self._id = obj if isinstance(obj, h5d.DatasetID) else obj.id
-        self._new = new
-        self._written: set[str] = set()
-
-    def __setitem__(self, name: str, value: object) -> None:
-        data = array_for_new_object(value)
-        dtype = data.dtype
-        if dtype.subdtype is not None:  # an array type: h5py's own path
-            obj = h5py.Dataset(self._id) if isinstance(self._id, h5d.DatasetID) else \
-                h5py.Group(self._id) if isinstance(self._id, h5g.GroupID) else None
-            if obj is None:
-                raise TypeError(f"attribute {name!r}: an array type on {self._id!r}")
-            obj.attrs[name] = value
-            self._written.add(name)
-            return
-        types = _types(dtype)
-        key = name.encode("utf8")
-        if (not self._new or name in self._written) and h5a.exists(self._id, key):
-            h5a.delete(self._id, key)
-        attr = h5a.create(self._id, key, types[0], _space(data.shape))
-        try:
-            attr.write(data, mtype=types[1])
-        except BaseException:
-            attr.close()
-            h5a.delete(self._id, key)
-            raise
-        attr.close()
-        self._written.add(name)
-
-    def update(self, values: dict[str, object]) -> None:
-        for k, v in values.items():
-            self[k] = v
-
-
-def _dataset(group: h5py.Group, name: str, data: object, **attrs: object) -> h5d.DatasetID:
-    """``group.create_dataset(name, data=data)`` as h5py 3 makes it (the same array, HDF5 type,
-    dataspace, creation properties: no chunks or filters, object times and attribute order
-    not tracked unless h5py's config tracks order) through its low-level calls, and the
-    attributes ``attrs`` (in this order) as :class:`_Attrs` writes them."""
-    arr = array_for_new_object(data)
-    if not _DCPL:
-        dcpl = h5p.create(h5p.DATASET_CREATE)
-        dcpl.set_obj_track_times(False)
-        dcpl.set_attr_creation_order(h5p.CRT_ORDER_TRACKED | h5p.CRT_ORDER_INDEXED
-                                     if h5py.get_config().track_order else 0)
-        _DCPL.append(dcpl)
-    logical, memory = _types(arr.dtype)
-    dsid = h5d.create(group.id, name.encode("utf8"), logical, _space(arr.shape), dcpl=_DCPL[0])
-    dsid.write(h5s.ALL, h5s.ALL, arr, mtype=memory)
-    if attrs:
-        _Attrs(dsid, new=True).update(attrs)
-    return dsid
-
-
-def _strings(values) -> np.ndarray:
-    return np.array(list(values), dtype=h5py.string_dtype())
 
 
 def check_writable(path: Path) -> None:
@@ -283,16 +190,16 @@ def result_bytes(result: Result) -> bytes:
 
 
 def _write(f: h5py.File, res: Result) -> None:
-    a = _Attrs(f, new=True)
+    a = Attrs(f, new=True)
     a["format"] = FORMAT
     a["format_version"] = FORMAT_VERSION
     a["created"] = res.created
     a["scenario_name"] = res.scenario_name
     a["scenario_yaml"] = res.scenario_yaml
     a.update(res.versions)
-    obstacle_names = _strings(res.obstacle_names)
+    obstacle_names = strings(res.obstacle_names)
     a["obstacle_names"] = obstacle_names
-    a["runs"] = _strings(r.name for r in res.runs)
+    a["runs"] = strings(r.name for r in res.runs)
     a["frame"] = FRAME
     _write_obstacles(f, res, obstacle_names)
     _write_limits(f, res)
@@ -305,36 +212,36 @@ def _write_obstacles(f: h5py.File, res: Result, obstacle_names: np.ndarray) -> N
     for k, v in res.obstacles.items():
         units = "m" if k in ("center", "radius") else "1"
         if k == "center":
-            _dataset(og, k, v, units=units, names=_strings(XYZ), row_names=obstacle_names,
+            dataset(og, k, v, units=units, names=strings(XYZ), row_names=obstacle_names,
                      description="each obstacle's anchor at t = 0 (a sphere's, box's or "
                      "cylinder's centre, a point of a half-space's plane); the full shapes "
                      "and motions are in scenario_yaml")
         elif k == "radius":
-            _dataset(og, k, v, units=units, names=obstacle_names,
+            dataset(og, k, v, units=units, names=obstacle_names,
                      description="spheres and cylinders; NaN for other shapes")
         else:
-            _dataset(og, k, v, units=units, names=obstacle_names)
+            dataset(og, k, v, units=units, names=obstacle_names)
 
 
 def _write_limits(f: h5py.File, res: Result) -> None:
     lg = f.create_group("limits")
     for k, v in res.limits.items():
         if k in ("u_min", "u_max"):
-            _dataset(lg, k, v, units=_strings(sym.U_UNITS), names=_strings(sym.U_NAMES))
+            dataset(lg, k, v, units=strings(sym.U_UNITS), names=strings(sym.U_NAMES))
         elif k in ("start", "goal"):
-            _dataset(lg, k, v, units="m", names=_strings(XYZ),
+            dataset(lg, k, v, units="m", names=strings(XYZ),
                      description=f"payload position at the {k}, {FRAME}")
         elif k == "strokes":
-            _dataset(lg, k, v, units="m", names=_strings(("min", "max")),
-                     row_names=_strings(STROKE_NAMES),
+            dataset(lg, k, v, units="m", names=strings(("min", "max")),
+                     row_names=strings(STROKE_NAMES),
                      description="bounds of the strokes d4 (extension), d6, d8 (cylinders)")
         else:
-            _dataset(lg, k, v, units={"phi_max_rad": "rad"}.get(k, "m"))
+            dataset(lg, k, v, units={"phi_max_rad": "rad"}.get(k, "m"))
 
 
 def _write_run(g: h5py.Group, r: Run, obstacle_names: np.ndarray) -> None:
     """One run's group: its attributes, metrics, trajectories, gains and history."""
-    ga = _Attrs(g, new=True)
+    ga = Attrs(g, new=True)
     for k in ("backend", "spec", "formulation", "status", "message", "iterations",
               "solve_time_s", "setup_time_s", "cost"):
         ga[k] = getattr(r, k)
@@ -342,44 +249,44 @@ def _write_run(g: h5py.Group, r: Run, obstacle_names: np.ndarray) -> None:
     # the slew planned (task.slew): theta1 at the end minus at the start, deg, signed
     ga["slew_deg"] = float(np.degrees(r.x[-1, 0] - r.x[0, 0]))
     ga.update({f"metric_{k}": v for k, v in r.metrics.items()})
-    _dataset(g, "t", r.t, units=_UNITS["t"])
-    _dataset(g, "payload", r.payload, units=_UNITS["payload"], names=_strings(XYZ))
-    _dataset(g, "constraint_violation", r.constraint_violation,
+    dataset(g, "t", r.t, units=_UNITS["t"])
+    dataset(g, "payload", r.payload, units=_UNITS["payload"], names=strings(XYZ))
+    dataset(g, "constraint_violation", r.constraint_violation,
              units=_UNITS["constraint_violation"])
-    _dataset(g, "clearance", r.clearance, units=_UNITS["clearance"],
+    dataset(g, "clearance", r.clearance, units=_UNITS["clearance"],
              names=obstacle_names, description="payload ball to each obstacle's surface "
              "at the nodes, m (the planner's clearance function)")
-    _dataset(g, "crane_points", r.crane_points, units=_UNITS["crane_points"],
-             row_names=_strings(POINT_NAMES),  # axis 1: the points
-             names=_strings(XYZ))  # axis 2: coordinates
+    dataset(g, "crane_points", r.crane_points, units=_UNITS["crane_points"],
+             row_names=strings(POINT_NAMES),  # axis 1: the points
+             names=strings(XYZ))  # axis 2: coordinates
     if r.clearance_parts is not None:
         _write_part_clearance(g, r.clearance_parts, "the motion resampled every 10 ms (q "
                               "interpolated linearly between the nodes)")
-    _dataset(g, "x", r.x, names=_strings(sym.X_NAMES), units=_strings(sym.X_UNITS))
-    _dataset(g, "u", r.u, names=_strings(sym.U_NAMES), units=_strings(sym.U_UNITS),
+    dataset(g, "x", r.x, names=strings(sym.X_NAMES), units=strings(sym.X_UNITS))
+    dataset(g, "u", r.u, names=strings(sym.U_NAMES), units=strings(sym.U_UNITS),
              hold=r.hold)
     if r.gains is not None:
-        _dataset(g, "gains", r.gains,
+        dataset(g, "gains", r.gains,
                  units=gain_units().astype(object).astype(h5py.string_dtype()),
-                 row_names=_strings(sym.U_NAMES), names=_strings(sym.X_NAMES),
+                 row_names=strings(sym.U_NAMES), names=strings(sym.X_NAMES),
                  description="K[k, i, j] = d u_i / d x_j at step k, physical units: "
                  "u_k = u_plan_k + K_k (x_k - x_plan_k)")
     h = g.create_group("history")
     for k, v in r.history.items():
-        _dataset(h, k, v, units=HISTORY_UNITS.get(k, "1"))
+        dataset(h, k, v, units=HISTORY_UNITS.get(k, "1"))
 
 
 def _write_part_clearance(g: h5py.Group, cpv: PartClearance, where: str) -> None:
     """``clearance_parts`` (samples, parts, obstacles) and its times ``clearance_parts_t``."""
-    _dataset(g, "clearance_parts", cpv.values, units="m", parts=_strings(cpv.parts),
-             obstacles=_strings(cpv.obstacles),
-             row_names=_strings(cpv.parts),  # axis 1
-             names=_strings(cpv.obstacles),  # axis 2
-             axes=_strings(("samples", "parts", "obstacles")),
+    dataset(g, "clearance_parts", cpv.values, units="m", parts=strings(cpv.parts),
+             obstacles=strings(cpv.obstacles),
+             row_names=strings(cpv.parts),  # axis 1
+             names=strings(cpv.obstacles),  # axis 2
+             axes=strings(("samples", "parts", "obstacles")),
              description="signed distance (negative: penetration) of every crane part (capsule "
              f"or ball) from every obstacle, computed by the coal collision library on {where}; "
              "NaN: not checked (the column's foot on the ground it stands on)")
-    _dataset(g, "clearance_parts_t", cpv.t, units="s")
+    dataset(g, "clearance_parts_t", cpv.t, units="s")
 
 
 def read_result(path: str | Path) -> Result:
@@ -453,18 +360,18 @@ def _write_simulation_group(g: h5py.Group, sim: Simulation) -> None:
 def _write_motion(s: h5py.Group, sim: Simulation, attrs: dict[str, object],
                   clearance_names: list[str]) -> None:
     """An executed motion's attributes and datasets (t, x, u, payload, clearance)."""
-    a = _Attrs(s, new=True)
+    a = Attrs(s, new=True)
     a.update(attrs)
     a["feasible"] = sim.feasible
     a["violations"] = np.array(sim.violations, dtype=h5py.string_dtype())
     a.update({f"metric_{k}": v for k, v in sim.metrics.items()})
-    _dataset(s, "t", sim.t, units="s")
-    _dataset(s, "x", sim.x, names=np.array(sym.X_NAMES, dtype=h5py.string_dtype()),
+    dataset(s, "t", sim.t, units="s")
+    dataset(s, "x", sim.x, names=np.array(sym.X_NAMES, dtype=h5py.string_dtype()),
              units=np.array(sym.X_UNITS, dtype=h5py.string_dtype()))
-    _dataset(s, "u", sim.u, names=np.array(sym.U_NAMES, dtype=h5py.string_dtype()),
+    dataset(s, "u", sim.u, names=np.array(sym.U_NAMES, dtype=h5py.string_dtype()),
              units=np.array(sym.U_UNITS, dtype=h5py.string_dtype()), hold=sim.hold)
-    _dataset(s, "payload", sim.payload, units="m", names=_strings(XYZ))
-    _dataset(s, "clearance", sim.clearance, units="m", names=_strings(clearance_names))
+    dataset(s, "payload", sim.payload, units="m", names=strings(XYZ))
+    dataset(s, "clearance", sim.clearance, units="m", names=strings(clearance_names))
     cpv = getattr(sim, "clearance_parts", None)
     if cpv is not None:
         _write_part_clearance(s, cpv, "the executed motion (the plant's geometry: a scaled "
@@ -486,26 +393,26 @@ def write_mpc(path: str | Path, result: Result, mpc: MPCRun) -> Path:
         _write_motion(s, mpc.sim, mpc.attrs(), mpc.obstacle_names)
         cy = mpc.cycles
 
-        _dataset(s, "cycle_t", np.array([c.t for c in cy]), units="s")
-        _dataset(s, "plan_t0", np.array([c.t_plan for c in cy]), units="s")
-        _dataset(s, "solve_time_s", np.array([c.solve_time_s for c in cy]), units="s")
-        _dataset(s, "iterations", np.array([c.iterations for c in cy], dtype=np.int64),
+        dataset(s, "cycle_t", np.array([c.t for c in cy]), units="s")
+        dataset(s, "plan_t0", np.array([c.t_plan for c in cy]), units="s")
+        dataset(s, "solve_time_s", np.array([c.solve_time_s for c in cy]), units="s")
+        dataset(s, "iterations", np.array([c.iterations for c in cy], dtype=np.int64),
                  units="1")
-        _dataset(s, "status", _strings(c.status for c in cy), units="1")
-        _dataset(s, "overrun", np.array([c.overrun for c in cy]), units="1")
-        _dataset(s, "cost", np.array([c.cost for c in cy]), units="1")
-        _dataset(s, "x_measured", np.array([c.x_measured for c in cy]), units="SI",
-                 names=_strings(sym.X_NAMES))
-        _dataset(s, "x_start", np.array([c.x_start for c in cy]), units="SI",
-                 names=_strings(sym.X_NAMES))
+        dataset(s, "status", strings(c.status for c in cy), units="1")
+        dataset(s, "overrun", np.array([c.overrun for c in cy]), units="1")
+        dataset(s, "cost", np.array([c.cost for c in cy]), units="1")
+        dataset(s, "x_measured", np.array([c.x_measured for c in cy]), units="SI",
+                 names=strings(sym.X_NAMES))
+        dataset(s, "x_start", np.array([c.x_start for c in cy]), units="SI",
+                 names=strings(sym.X_NAMES))
         ds = s.create_dataset("plan_x", data=np.array([c.plan_x for c in cy]),
                               compression="gzip")
-        ds.attrs["names"] = _strings(sym.X_NAMES)
-        ds.attrs["units"] = _strings(sym.X_UNITS)
+        ds.attrs["names"] = strings(sym.X_NAMES)
+        ds.attrs["units"] = strings(sym.X_UNITS)
         ds = s.create_dataset("plan_u", data=np.array([c.plan_u for c in cy]),
                               compression="gzip")
-        ds.attrs["names"] = _strings(sym.U_NAMES)
-        ds.attrs["units"] = _strings(sym.U_UNITS)
+        ds.attrs["names"] = strings(sym.U_NAMES)
+        ds.attrs["units"] = strings(sym.U_UNITS)
     return dst
 
 
