@@ -167,6 +167,21 @@ def scene_figure(result: Result, run: Run, sims: list[StoredSimulation]) -> dict
     P = np.asarray(run.crane_points, dtype=float)
     t = np.asarray(run.t, dtype=float)
     lo, hi = _extent(result, sims)
+    data, moving = _scene_traces(result, run, sims, P)
+    first_obstacle = len(data)
+    for k, (tr, moves) in enumerate(_obstacle_traces(result, float(t[0]), (lo, hi))):
+        data.append(tr)
+        if moves:
+            moving.append(first_obstacle + k)
+    frames, steps = _scene_frames(result, P, t, moving, first_obstacle, (lo, hi))
+    return {"data": data, "layout": _scene_layout(result, run, t, lo, hi, len(frames), steps),
+            "frames": frames}
+
+
+def _scene_traces(result: Result, run: Run, sims: list[StoredSimulation],
+                  P: np.ndarray) -> tuple[list[dict], list[int]]:
+    """The crane, cable and payload at the start (traces 0-3, moved by the frames), the
+    planned and executed payload paths, start and goal: (the traces, the moved ones)."""
     data: list[dict] = []
     for name, chains, col, w in _CRANE:  # traces 0-2: the crane, moved by the frames
         x, y, z = _polyline(P[0], chains)
@@ -193,12 +208,13 @@ def scene_figure(result: Result, run: Run, sims: list[StoredSimulation]) -> dict
             data.append({"type": "scatter3d", "mode": "markers", "name": key,
                          "x": [float(q[0])], "y": [float(q[1])], "z": [float(q[2])],
                          "marker": {"size": 5, "symbol": sym_, "color": col}})
-    obstacle_at0 = _obstacle_traces(result, float(t[0]), (lo, hi))
-    first_obstacle = len(data)
-    for k, (tr, moves) in enumerate(obstacle_at0):
-        data.append(tr)
-        if moves:
-            moving.append(first_obstacle + k)
+    return data, moving
+
+
+def _scene_frames(result: Result, P: np.ndarray, t: np.ndarray, moving: list[int],
+                  first_obstacle: int, extent: tuple) -> tuple[list[dict], list[dict]]:
+    """The animation's frames (the crane, the payload, the moving obstacles) and the
+    slider's steps."""
     frames, steps = [], []
     for k in frame_indices(len(t)):
         fd: list[dict] = []
@@ -208,7 +224,7 @@ def scene_figure(result: Result, run: Run, sims: list[StoredSimulation]) -> dict
         fd.append({"x": [float(P[k, _PAYLOAD, 0])], "y": [float(P[k, _PAYLOAD, 1])],
                    "z": [float(P[k, _PAYLOAD, 2])]})
         if len(moving) > 4:
-            at = _obstacle_traces(result, float(t[k]), (lo, hi))
+            at = _obstacle_traces(result, float(t[k]), extent)
             fd += [{"x": at[i - first_obstacle][0]["x"], "y": at[i - first_obstacle][0]["y"],
                     "z": at[i - first_obstacle][0]["z"]} for i in moving[4:]]
         name = f"{t[k]:.2f}"
@@ -217,10 +233,16 @@ def scene_figure(result: Result, run: Run, sims: list[StoredSimulation]) -> dict
                       "args": [[name], {"mode": "immediate", "frame": {"duration": 0,
                                                                       "redraw": True},
                                         "transition": {"duration": 0}}]})
+    return frames, steps
+
+
+def _scene_layout(result: Result, run: Run, t: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  n_frames: int, steps: list[dict]) -> dict:
+    """The scene's axes (equal scales), camera, play / pause buttons and time slider."""
     span = np.maximum(hi - lo, 1e-3)
     aspect = span / span.max()
-    frame_ms = max(20, int(1000 * float(t[-1] - t[0]) / max(len(frames) - 1, 1)))
-    layout = {
+    frame_ms = max(20, int(1000 * float(t[-1] - t[0]) / max(n_frames - 1, 1)))
+    return {
         "title": {"text": f"{result.scenario_name}: {run.name}, t = 0 to {t[-1]:.2f} s"},
         "height": 640, "margin": {"l": 0, "r": 0, "t": 40, "b": 0},
         "legend": {"x": 0.0, "y": 1.0, "bgcolor": "rgba(255,255,255,0.7)"},
@@ -244,7 +266,6 @@ def scene_figure(result: Result, run: Run, sims: list[StoredSimulation]) -> dict
         "sliders": [{"active": 0, "x": 0.15, "len": 0.83, "y": 0.02, "yanchor": "bottom",
                      "currentvalue": {"prefix": "t [s] = "}, "steps": steps}],
     }
-    return {"data": data, "layout": layout, "frames": frames}
 
 
 # -- 2D charts ---------------------------------------------------------------------------------
