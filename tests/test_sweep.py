@@ -152,6 +152,22 @@ def test_structure_key_ignores_real_numbers_only() -> None:
     assert structure_key(a, "ddp") != structure_key(a, "ipopt")
 
 
+
+def test_structure_key_follows_the_compiled_cost_code() -> None:
+    """With first-order hold the rate bound scales the compiled cost (``Problem.base_key``):
+    cases that differ in it are warmed up apart, cases that differ in a sphere's radius (an
+    input of the compiled code) together, as the problem's own keys say."""
+    from kbplan.ocp.problem import build_problem
+
+    path = ROOT / "scenarios" / "static_obstacles_executable.yaml"
+    a = load_scenario(path)
+    rate = load_scenario(path, ["bounds.u_rate_max=[1.0e6, 1.0e6, 1.0e6, 1.0e6]"])
+    radius = load_scenario(path, ["obstacles.spheres[0].radius=0.5"])
+    for other, same in ((rate, False), (radius, True)):
+        assert (build_problem(other).base_key == build_problem(a).base_key) is same
+        assert (structure_key(other.to_yaml(), "ddp") == structure_key(a.to_yaml(), "ddp")) \
+            is same
+
 # --- the table -----------------------------------------------------------------------------------
 def test_table_grows_drops_a_torn_row_and_reads_in_pandas(tmp_path: Path) -> None:
     path = tmp_path / "table.csv"
