@@ -87,7 +87,8 @@ def _warm_on_workers(client: Any, reps: list[tuple[str, str]]) -> None:
     for group in (first, rest):
         # as tasks pinned to each worker (in its task thread: the worker keeps answering the
         # scheduler's heartbeats while it compiles)
-        futs = [client.submit(_warm_many, reps, workers=[a], allow_other_workers=False,
+        futs = [client.submit(_warm_many, reps, WORKER_THREADS, workers=[a],
+                              allow_other_workers=False,
                               pure=False, key=f"kbplan-warm-{a}") for a in group]
         client.gather(futs)
 
@@ -98,8 +99,13 @@ def _takes_n_workers(client: Any) -> bool:
     return "n_workers" in inspect.signature(client.scheduler_info).parameters
 
 
-def _warm_many(reps: list[tuple[str, str]]) -> int:
-    return sum(warm_case(y, b) for y, b in reps)
+#: DDP's threads per case on a sweep's worker: one single-threaded worker runs per core, so
+#: a second thread would only compete with the other workers (the same numbers on any count)
+WORKER_THREADS = 1
+
+
+def _warm_many(reps: list[tuple[str, str]], threads: int | None = None) -> int:
+    return sum(warm_case(y, b, threads) for y, b in reps)
 
 
 def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
@@ -113,8 +119,6 @@ def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
         except OSError as err:
             raise KbplanError(f"--scheduler {scheduler}: cannot connect ({err})") from None
     n = workers or os.cpu_count() or 1
-    # workers inherit the environment: the same compile cache as this process
-    os.environ["KBPLAN_CACHE"] = str(codegen.cache_dir())
     # Ctrl-C in a terminal reaches every process of its group: the workers ignore it (they
     # inherit the ignored SIGINT; a restarted one gets it from the plugin), and this process
     # alone stops the sweep, keeping what has finished
@@ -122,20 +126,17 @@ def _start(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
         # two cases per worker (saturation 2.0): the next one waits on the worker, so no
-        # worker idles while the scheduler answers (3-4 ms per case at saturation 1.0; the
-        # sweep bench: 1.80x against 1.76x the loop, 62 cases, 3 alternations); a case that
-        # waited on a worker that died is submitted again (_run_on_dask), so only the case it
-        # was running counts the death; no statistical profiler sampling the case's thread
-        # every 10 ms (measured: the worker spent 16% more CPU time per case than the same
-        # function in this process)
-        # and glibc left to its own heap trimming (Dask's nanny sets MALLOC_TRIM_THRESHOLD_ to
-        # 64 KiB, which returns freed memory to the system after every case's arrays: a
-        # worker's CPU per goal_grid case 88 / 87 ms without it against 89 / 91 ms with it,
-        # two alternations of the sweep bench, load 0.3-1.0), the thread counts of numeric
-        # libraries still 1
+        # worker idles while the scheduler answers; a case that waited on a worker that died
+        # is submitted again (_run_on_dask), so only the case it was running counts the
+        # death; no statistical profiler sampling the case's thread (it costs the worker CPU
+        # time per case); glibc left to its own heap trimming (Dask's nanny sets
+        # MALLOC_TRIM_THRESHOLD_ to 64 KiB, which returns freed memory to the system after
+        # every case's arrays), the thread counts of numeric libraries still 1; the workers
+        # use this process's compile cache. The figures behind these: docs/sweeps.md
         environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ",
                                                     {}).items()
                    if k != "MALLOC_TRIM_THRESHOLD_"}
+        environ["KBPLAN_CACHE"] = str(codegen.cache_dir())  # this process's compile cache
         with dask.config.set({"distributed.scheduler.allowed-failures": 1,
                               "distributed.scheduler.worker-saturation": 2.0,
                               "distributed.worker.profile.enabled": False,
@@ -157,11 +158,12 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
               workers: int | None = None, resume: bool = False,
               progress: Callable[[dict, Counts], None] | None = None,
               log: Callable[[str], None] = lambda s: None,
-              case_function: Callable[[str, str], CaseOutcome] = run_case) -> SweepReport:
+              case_function: Callable[..., CaseOutcome] = run_case) -> SweepReport:
     """Run every (case, backend) of ``sweep`` not yet in ``out``/table.csv; see the module doc.
 
     ``workers`` = 0 runs the cases in this process, one after the other (no Dask).
-    ``case_function`` is what a worker calls per case (default :func:`run_case`).
+    ``case_function`` is what a worker calls per case (default :func:`run_case`):
+    ``(scenario_yaml, backend)`` in this process, with ``threads=WORKER_THREADS`` on Dask.
     """
     t_start = time.perf_counter()
     out = Path(out)
@@ -171,8 +173,31 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
     (out / "cases").mkdir(parents=True, exist_ok=True)
     shutil.copyfile(sweep.source, out / "sweep.yaml")
     table = Table(table_path, sweep.fields)
-    done = table.keys()
     pairs = [(c, b) for c in sweep.cases for b in sweep.backends]
+    todo = _todo(pairs, table.keys())
+    skipped = len(pairs) - len(todo)
+    counts = Counts(len(todo))
+    if skipped:
+        log(f"{skipped} of {len(pairs)} cases already in {table_path}: skipped")
+    guard = _AtomicRows()
+    record = _Recorder(out, table, counts, progress, guard)
+    interrupted, warm_s, warm_compiled, n_workers = _run_all(
+        todo, record, counts, table, guard, scheduler, workers, case_function, log)
+    wall = time.perf_counter() - t_start
+    figure = None
+    if table.rows:
+        from kbplan.sweep.figure import summary_figure
+
+        figure = summary_figure(table_path, sweep.fields, out / FIGURE, title=sweep.name)
+    by_class: dict[str, int] = {}
+    for r in table.rows:
+        by_class[r.get("exit_class", "")] = by_class.get(r.get("exit_class", ""), 0) + 1
+    return SweepReport(out, table_path, figure, len(pairs), skipped, counts, interrupted, wall,
+                       warm_s, warm_compiled, n_workers, by_class)
+
+
+def _todo(pairs: list[tuple[Case, str]], done: set) -> list[tuple[Case, str]]:
+    """The (case, backend) pairs not in the table yet, each once."""
     todo: list[tuple[Case, str]] = []
     seen: set[tuple[str, str]] = set()
     for c, b in pairs:
@@ -180,34 +205,49 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
             continue
         seen.add((c.hash, b))
         todo.append((c, b))
-    skipped = len(pairs) - len(todo)
-    counts = Counts(len(todo))
-    if skipped:
-        log(f"{skipped} of {len(pairs)} cases already in {table_path}: skipped")
+    return todo
 
-    def record(case: Case, backend: str, outcome: CaseOutcome | None, row: dict) -> None:
-        with guard:
-            _record(case, backend, outcome, row)
 
-    def _record(case: Case, backend: str, outcome: CaseOutcome | None, row: dict) -> None:
+class _Recorder:
+    """Records a case's row (its result file under cases/, the table line, the counters)
+    whole: Ctrl-C waits until the row is complete (``guard``)."""
+
+    def __init__(self, out: Path, table: Table, counts: Counts,
+                 progress: Callable[[dict, Counts], None] | None, guard: _AtomicRows) -> None:
+        self.out, self.table, self.counts = out, table, counts
+        self.progress, self.guard = progress, guard
+
+    def __call__(self, case: Case, backend: str, outcome: CaseOutcome | None,
+                 row: dict) -> None:
+        with self.guard:
+            self._record(case, backend, outcome, row)
+
+    def _record(self, case: Case, backend: str, outcome: CaseOutcome | None,
+                row: dict) -> None:
         full: dict[str, Any] = {"case": case.index, "hash": case.hash, "backend": backend,
                                 **case.values, **row}
         if outcome is not None and outcome.h5 is not None:
             name = case_file(case.hash, backend)
-            tmp = out / "cases" / f".{name}.tmp"
+            tmp = self.out / "cases" / f".{name}.tmp"
             tmp.write_bytes(outcome.h5)
-            os.replace(tmp, out / "cases" / name)
+            os.replace(tmp, self.out / "cases" / name)
             full["file"] = f"cases/{name}"
-        table.append(full)
-        counts.done += 1
-        counts.failed += full.get("exit_class") != "solved"
-        if progress:
-            progress(full, counts)
+        self.table.append(full)
+        self.counts.done += 1
+        self.counts.failed += full.get("exit_class") != "solved"
+        if self.progress:
+            self.progress(full, self.counts)
 
+
+def _run_all(todo: list[tuple[Case, str]], record: _Recorder, counts: Counts, table: Table,
+             guard: _AtomicRows, scheduler: str | None, workers: int | None,
+             case_function: Callable[..., CaseOutcome],
+             log: Callable[[str], None]) -> tuple[bool, float, int, int]:
+    """Record the invalid cases, warm up, run the rest (here or on Dask), close the table and
+    the cluster: (interrupted, warm-up seconds, libraries it compiled, workers)."""
     interrupted = False
     warm_s, warm_compiled, n_workers = 0.0, 0, 0
     client = cluster = None
-    guard = _AtomicRows()
     try:
         for c, b in [t for t in todo if t[0].error]:
             record(c, b, None, {"exit_class": "invalid", "exit_code": 1, "error": c.error})
@@ -221,13 +261,7 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
             warm_compiled = _warm_many(list(reps.values()))
             if workers == 0:
                 warm_s = time.perf_counter() - t0
-                n_workers = 0
-                counts.started = time.perf_counter()
-                for c, b in runnable:
-                    o = case_function(c.scenario_yaml, b)
-                    if o.row.get("exit_class") == "interrupted":  # Ctrl-C inside the solver
-                        raise KeyboardInterrupt
-                    record(c, b, o, o.row)
+                _run_here(runnable, case_function, record, counts)
             else:
                 client, cluster = _start(scheduler, workers)
                 n_workers = len(client.scheduler_info()["workers"])
@@ -248,17 +282,18 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
             client.close()
         if cluster is not None:
             cluster.close()
-    wall = time.perf_counter() - t_start
-    figure = None
-    if table.rows:
-        from kbplan.sweep.figure import summary_figure
+    return interrupted, warm_s, warm_compiled, n_workers
 
-        figure = summary_figure(table_path, sweep.fields, out / FIGURE, title=sweep.name)
-    by_class: dict[str, int] = {}
-    for r in table.rows:
-        by_class[r.get("exit_class", "")] = by_class.get(r.get("exit_class", ""), 0) + 1
-    return SweepReport(out, table_path, figure, len(pairs), skipped, counts, interrupted, wall,
-                       warm_s, warm_compiled, n_workers, by_class)
+
+def _run_here(runnable: list[tuple[Case, str]], case_function: Callable[..., CaseOutcome],
+              record: _Recorder, counts: Counts) -> None:
+    """The cases in this process, one after the other; Ctrl-C inside a solver stops here."""
+    counts.started = time.perf_counter()
+    for c, b in runnable:
+        o = case_function(c.scenario_yaml, b)
+        if o.row.get("exit_class") == "interrupted":  # Ctrl-C inside the solver
+            raise KeyboardInterrupt
+        record(c, b, o, o.row)
 
 
 class _AtomicRows:
@@ -299,58 +334,77 @@ STARTED = "kbplan-case-started"
 MAX_SUBMISSIONS = 4
 
 
-def _note_start(case_function: Callable[[str, str], CaseOutcome], scenario_yaml: str,
+def _note_start(case_function: Callable[..., CaseOutcome], scenario_yaml: str,
                 backend: str) -> CaseOutcome:
     """On a worker: tell the scheduler this case begins (event ``STARTED`` with the task's
-    key), then run it."""
+    key), then run it on ``WORKER_THREADS``."""
     from distributed import get_worker
 
     worker = get_worker()
     worker.log_event(STARTED, worker.get_current_task())
-    return case_function(scenario_yaml, backend)
+    return case_function(scenario_yaml, backend, threads=WORKER_THREADS)
 
 
 def _run_on_dask(client: Any, runnable: list[tuple[Case, str]],
-                 case_function: Callable[[str, str], CaseOutcome],
+                 case_function: Callable[..., CaseOutcome],
                  record: Callable[[Case, str, CaseOutcome | None, dict], None],
                  counts: Counts) -> bool:
     """Submit every case, record rows as they complete; True when interrupted (Ctrl-C)."""
     from distributed import as_completed
-    from distributed.client import FutureCancelledError
 
+    run = _DaskRun(client, case_function, record)
+    for c, b in runnable:
+        run.submit(c, b)
+    counts.started = time.perf_counter()
+    run.completed = as_completed(list(run.futures))
     try:
-        from distributed import KilledWorker
-    except ImportError:  # pragma: no cover - older distributed
-        from distributed.scheduler import KilledWorker
+        for fut in run.completed:
+            run.handle(fut)
+    except KeyboardInterrupt:
+        run.keep_finished()
+        client.cancel([f for f in run.futures if f.key not in run.handled])
+        return True
+    return False
 
-    by_key: dict[str, tuple[Case, str]] = {}
-    keys_of: dict[tuple[str, str], list[str]] = {}  # a case's keys: the first, resubmissions
-    futures: list[Any] = []
-    run_id = uuid.uuid4().hex[:8]  # this run's keys: events of an earlier run do not count
 
-    def submit(c: Case, b: str) -> Any:
-        keys = keys_of.setdefault((c.hash, b), [])
-        key = f"kbplan-case-{c.hash}-{b}-{run_id}" + (f"-again{len(keys)}" if keys else "")
+class _DaskRun:
+    """The cases of one sweep on Dask: their keys (the first submission and any after a dead
+    worker), their futures, and what became of each."""
+
+    def __init__(self, client: Any, case_function: Callable[..., CaseOutcome],
+                 record: Callable[[Case, str, CaseOutcome | None, dict], None]) -> None:
+        self.client, self.case_function, self.record = client, case_function, record
+        self.by_key: dict[str, tuple[Case, str]] = {}
+        self.keys_of: dict[tuple[str, str], list[str]] = {}  # the first, resubmissions
+        self.futures: list[Any] = []
+        self.handled: set[str] = set()
+        self.completed: Any = None  # as_completed over the futures, resubmissions added
+        self.run_id = uuid.uuid4().hex[:8]  # this run's keys: an earlier run's events differ
+
+    def submit(self, c: Case, b: str) -> Any:
+        keys = self.keys_of.setdefault((c.hash, b), [])
+        key = f"kbplan-case-{c.hash}-{b}-{self.run_id}" + (f"-again{len(keys)}" if keys else "")
         keys.append(key)
-        by_key[key] = (c, b)
-        fut = client.submit(_note_start, case_function, c.scenario_yaml, b, key=key)
-        futures.append(fut)
+        self.by_key[key] = (c, b)
+        fut = self.client.submit(_note_start, self.case_function, c.scenario_yaml, b, key=key)
+        self.futures.append(fut)
         return fut
 
-    for c, b in runnable:
-        submit(c, b)
-    counts.started = time.perf_counter()
-    handled: set[str] = set()
-    ac = as_completed(list(futures))
-
-    def starts(c: Case, b: str) -> int:
+    def starts(self, c: Case, b: str) -> int:
         """How often a worker began this case (``_note_start``'s events, every key of it)."""
-        mine = set(keys_of[(c.hash, b)])
-        return sum(1 for _, k in client.get_events(STARTED) if k in mine)
+        mine = set(self.keys_of[(c.hash, b)])
+        return sum(1 for _, k in self.client.get_events(STARTED) if k in mine)
 
-    def handle(fut: Any) -> None:
-        handled.add(fut.key)
-        c, b = by_key[fut.key]
+    def handle(self, fut: Any) -> None:
+        from distributed.client import FutureCancelledError
+
+        try:
+            from distributed import KilledWorker
+        except ImportError:  # pragma: no cover - older distributed
+            from distributed.scheduler import KilledWorker
+
+        self.handled.add(fut.key)
+        c, b = self.by_key[fut.key]
         try:
             o = fut.result()
         except FutureCancelledError:
@@ -359,32 +413,27 @@ def _run_on_dask(client: Any, runnable: list[tuple[Case, str]],
             # the scheduler counts a death against every case assigned to the worker, the one
             # waiting behind the running one too (two per worker: no idle gap between cases);
             # a case that had not begun twice is submitted again, up to MAX_SUBMISSIONS
-            if starts(c, b) < 2 and len(keys_of[(c.hash, b)]) < MAX_SUBMISSIONS:
-                ac.add(submit(c, b))
+            if self.starts(c, b) < 2 and len(self.keys_of[(c.hash, b)]) < MAX_SUBMISSIONS:
+                self.completed.add(self.submit(c, b))
                 return
-            record(c, b, None, {"exit_class": "lost", "error": "the worker died while running "
-                                "this case, twice (it was retried once)"})
+            self.record(c, b, None, {"exit_class": "lost", "error": "the worker died while "
+                                     "running this case, twice (it was retried once)"})
             return
         except Exception as err:  # noqa: BLE001 - infrastructure, not the case
-            record(c, b, None, {"exit_class": "error", "error": f"{type(err).__name__}: {err}"})
+            self.record(c, b, None, {"exit_class": "error",
+                                     "error": f"{type(err).__name__}: {err}"})
             return
-        record(c, b, o, o.row)
+        self.record(c, b, o, o.row)
 
-    try:
-        for fut in ac:
-            handle(fut)
-    except KeyboardInterrupt:
-        # keep whatever has finished; cancel the rest
-        for fut in futures:
-            if fut.key not in handled and fut.status == "finished":
+    def keep_finished(self) -> None:
+        """After Ctrl-C: record every case that finished but was not handled yet."""
+        for fut in self.futures:
+            if fut.key not in self.handled and fut.status == "finished":
                 try:
                     o = fut.result(timeout=5)
                 except Exception:  # noqa: BLE001
                     continue
                 if o.row.get("exit_class") != "interrupted":
-                    handled.add(fut.key)
-                    c, b = by_key[fut.key]
-                    record(c, b, o, o.row)
-        client.cancel([f for f in futures if f.key not in handled])
-        return True
-    return False
+                    self.handled.add(fut.key)
+                    c, b = self.by_key[fut.key]
+                    self.record(c, b, o, o.row)
