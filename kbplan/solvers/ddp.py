@@ -113,11 +113,6 @@ class _State:
     holds: int = 0  # barrier.hold stages completed (delta shrunk alone)
 
 
-#: at most this many threads for a solve's stage derivatives in this process, whatever
-#: solver.ddp.threads asks (None: no cap). A sweep's worker sets 1 (kbplan/sweep/_plugin.py)
-MAX_THREADS: int | None = None
-
-
 class DDPSolver:
     """DDP on one Problem. Holds compiled, horizon-mapped functions; no per-solve state.
 
@@ -134,8 +129,7 @@ class DDPSolver:
         self.barrier = barrier if barrier is not None else prob.barrier_settings
         self.N = prob.N
         self._scale = prob.v_scale
-        self.threads = self.settings.threads if MAX_THREADS is None else min(
-            self.settings.threads, MAX_THREADS)
+        self.threads = self.settings.threads
         self._backward = iteration_function(prob, self.threads)
         self._roll = rollout_function(prob)
 
