@@ -35,7 +35,7 @@ class Search:
     best: float | None = None  # the shortest horizon that verified, s
     longest_failed: float | None = None
     time_s: float = 0.0
-    floor_s: float = 0.0  # the sway-limited move time (kbplan/travel.py), s; 0: unknown
+    floor_s: float = 0.0  # the sway-limited move time (kbplan/ocp/travel.py), s; 0: unknown
 
     def lines(self) -> list[str]:
         tried = ", ".join(f"{t.horizon_s:g} s {'ok' if t.ok else 'fails'}" for t in self.trials)
@@ -80,7 +80,7 @@ def trial(scenario: Any, horizon_s: float, backend: str = "ddp") -> Trial:
     return Trial(horizon_s, ok, time.perf_counter() - t0, fs[0].text() if fs else "")
 
 
-#: the first trial is at least this times the sway-limited move time (kbplan/travel.py): no
+#: the first trial is at least this times the sway-limited move time (kbplan/ocp/travel.py): no
 #: plan nearer that bound leaves its feedback room
 FLOOR_FACTOR = 1.2
 
@@ -90,7 +90,7 @@ def _floor(scenario: Any) -> float:
     if not hasattr(scenario, "bounds"):
         return 0.0
     from kbplan.ocp.problem import build_problem
-    from kbplan.travel import problem_travel_bound
+    from kbplan.ocp.travel import problem_travel_bound
 
     return problem_travel_bound(build_problem(scenario)).time_s
 

@@ -27,6 +27,7 @@ from kbplan.solvers import BACKENDS, parse_backend, run_backend
 if TYPE_CHECKING:
     from kbplan.sim.execute import Simulation
     from kbplan.sim.robust import RobustRound
+    from kbplan.verdict import Verdict
 
 __all__ = ["BACKENDS", "Planned", "Verified", "build_model", "compare", "execute",
            "parse_backend", "plan", "plan_run", "plan_verified", "run_backend", "verify_runs"]
@@ -120,6 +121,15 @@ class Verified:
     rounds: list[RobustRound] = field(default_factory=list)
     plan_time_s: float = 0.0
     execute_time_s: float = 0.0
+    problem: Problem | None = None  # what the runs were planned on
+
+    def verdict(self, run: str | None = None) -> Verdict:
+        """The verdict in words on one run (default: the first) and its verify cases: which
+        case failed, which constraint, by how much, what to change (``kbplan.verdict``)."""
+        from kbplan.verdict import verdict
+
+        r = self.result.runs[0] if run is None else self.result.run(run)
+        return verdict(self.problem, r, self.sims.get(r.name, []))
 
     @property
     def ok(self) -> bool:
@@ -143,7 +153,7 @@ def verify_runs(problem: Problem, runs: list[Run],
     result = make_result(problem, runs, scenario_yaml)
     t0 = time.perf_counter()
     sims = execute(result, problem, executed)
-    return Verified(result, sims, execute_time_s=time.perf_counter() - t0)
+    return Verified(result, sims, execute_time_s=time.perf_counter() - t0, problem=problem)
 
 
 def plan_verified(problem: Problem | Scenario, backend: str = "ddp",
@@ -155,7 +165,8 @@ def plan_verified(problem: Problem | Scenario, backend: str = "ddp",
     resolved text, stored as given (see ``make_result``).
 
         v = plan_verified(load_scenario("paper_static_obstacles"))
-        v.ok, v.result, v.sims   # solved?, the Result, the executed verify cases"""
+        v.ok, v.result, v.sims   # solved?, the Result, the executed verify cases
+        print("\n".join(v.verdict().lines()))   # the verdict in words"""
     if isinstance(problem, Scenario):
         problem = build_problem(problem)
     t0 = time.perf_counter()

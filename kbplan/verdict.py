@@ -185,16 +185,19 @@ def _next_horizon(h: float, factor: float) -> float:
 
 
 #: a horizon under this multiple of the sway-limited move time is called too short for the
-#: crane in the advice (kbplan/travel.py): its plan rides the sway bound and leaves the
+#: crane in the advice (kbplan/ocp/travel.py): its plan rides the sway bound and leaves the
 #: feedback no room
 TIGHT_RATIO = 1.25
+#: the longer horizon advised is at least this multiple of it: the workspace benchmark's
+#: tasks at 1.5 x or more kept every verify case (docs/workspace.md)
+ADVISE_RATIO = 1.5
 
 
 def _travel(problem: Any) -> Any:
     """The sway-limited move time of a built Problem (None for anything else)."""
     if not hasattr(problem, "model"):
         return None
-    from kbplan.travel import problem_travel_bound
+    from kbplan.ocp.travel import problem_travel_bound
 
     return problem_travel_bound(problem)
 
@@ -208,7 +211,7 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
     tb = _travel(problem)
     to = _next_horizon(h, 2.0 if far else 1.3)
     if tb is not None and tb.time_s > 0:
-        to = max(to, _next_horizon(tb.time_s, TIGHT_RATIO + 0.05))
+        to = max(to, _next_horizon(tb.time_s, ADVISE_RATIO))
     longer = f"a longer task.horizon: {h:g} s -> {to:g} s (or task.horizon: auto)"
     mass = float(sc.crane_params.payload.mass)
     lighter = f"a lighter payload: {mass / 1e3:g} t -> {0.85 * mass / 1e3:.2g} t"
@@ -224,7 +227,7 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
     if tb is not None and tb.time_s > 0 and tb.ratio(h) < TIGHT_RATIO and kinds & timing:
         say(("the task is faster than the crane can move its payload: " if tb.ratio(h) < 1
              else "the task is at the edge of how fast the crane can move its payload: ")
-            + tb.words(h) + f"; give it at least {TIGHT_RATIO:g} x that")
+            + tb.words(h) + f"; give it {ADVISE_RATIO:g} x that or more")
     edge = _goal_at_edge(problem)
     for f in fs:
         if f.kind == "stroke" and edge:

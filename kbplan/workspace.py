@@ -45,7 +45,7 @@ class TaskSpace:
     horizon_s: float = 5.0
     mixed_shapes: bool = True  # False: each task's obstacles are all of one shape
     #: None: every task's horizon is horizon_s (as a user copies it from a shipped scenario);
-    #: F: F x the task's sway-limited move time (kbplan/travel.py), up to 0.5 s, at least
+    #: F: F x the task's sway-limited move time (kbplan/ocp/travel.py), up to 0.5 s, at least
     #: horizon_s (as a user who knows how fast the crane can move a load sizes it)
     horizon_factor: float | None = None
 
@@ -159,10 +159,10 @@ def generate_tasks(seed: int = 2026, count: int = 60, space: TaskSpace | None = 
 
 
 def move_time_s(start: list[float], goal: list[float]) -> float:
-    """The sway-limited move time (kbplan/travel.py) of a payload move under the default
+    """The sway-limited move time (kbplan/ocp/travel.py) of a payload move under the default
     profile's sway bound, s."""
     from kbplan.ocp.profiles import PROFILES
-    from kbplan.travel import travel_bound
+    from kbplan.ocp.travel import travel_bound
 
     phi = float(PROFILES["executable"]["bounds"]["phi_max_deg"])
     return travel_bound(start, goal, phi).time_s

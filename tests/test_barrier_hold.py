@@ -16,7 +16,7 @@ BOUND_WORDS = ("sway ", "d4 ", "d6 ", "d8 ", "slew_torque", "extension_force",
 
 
 def _plan(hold: bool):
-    # 2.5 s for the paper's 9.5 m move: half the sway-limited move time (kbplan/travel.py),
+    # 2.5 s for the paper's 9.5 m move: half the sway-limited move time (kbplan/ocp/travel.py),
     # so the plan presses against the sway and force bounds
     sc = load_scenario("paper_no_obstacles", [
         "task.horizon=2.5", "barrier.schedule=shrink", f"barrier.hold={str(hold).lower()}",

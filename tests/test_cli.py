@@ -611,3 +611,7 @@ def test_the_api_pipeline_is_what_solve_writes(tmp_path: Path) -> None:
             assert np.array_equal(s["x"][()], sm.x, equal_nan=True)
             assert bool(s.attrs["feasible"]) == sm.feasible
     assert not {sm.name: sm.feasible for sm in v.sims[run.name]}["bad"]
+    # the verdict in words names the case that failed, as kbplan solve prints it
+    vd = v.verdict()
+    assert not vd.ok and {f.case for f in vd.findings} >= {"bad"}
+    assert vd.lines()[0] in " ".join(r.output.split())

@@ -86,9 +86,9 @@ def test_a_failing_case_widens_its_margins_a_bounded_number_of_times() -> None:
 
 def test_a_task_faster_than_the_sway_allows_is_not_replanned() -> None:
     """A 2.5 rad slew at 9.5 m in 3 s: the payload moves 17.9 m, which the 10 deg sway bound
-    lets it do in no less than 5.4 s (kbplan/travel.py): the failing plan is not replanned
+    lets it do in no less than 5.4 s (kbplan/ocp/travel.py): the failing plan is not replanned
     with wider margins, and the round says why."""
-    from kbplan.travel import problem_travel_bound
+    from kbplan.ocp.travel import problem_travel_bound
 
     pb = problem([{"name": "nominal", "feedback": "track", "goal_tolerance": 0.001}],
                  slew=2.5)

@@ -1,4 +1,4 @@
-"""The sway-limited minimum move time (kbplan/travel.py) against independent computations."""
+"""The sway-limited minimum move time (kbplan/ocp/travel.py) against independent computations."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from kbplan.crane import symbolic as sym
 from kbplan.ocp.scenario import crane_model, scenario_from_data
-from kbplan.travel import max_tilt_tan, problem_travel_bound, travel_bound
+from kbplan.ocp.travel import max_tilt_tan, problem_travel_bound, travel_bound
 
 
 @pytest.fixture(scope="module")

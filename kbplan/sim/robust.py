@@ -163,9 +163,9 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
 
 def _too_fast(problem: Problem) -> str:
     """Why no margin can make the task executable when its horizon is under the sway-limited
-    move time (kbplan/travel.py): wider margins only slow a plan that is already too slow;
+    move time (kbplan/ocp/travel.py): wider margins only slow a plan that is already too slow;
     '' otherwise."""
-    from kbplan.travel import problem_travel_bound
+    from kbplan.ocp.travel import problem_travel_bound
 
     h = problem.scenario.task.horizon
     tb = problem_travel_bound(problem)
