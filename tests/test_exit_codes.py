@@ -50,10 +50,8 @@ def test_compare_fails_when_one_of_the_runs_fails(tmp_path: Path, short: str,
 
     def run_backend(problem, spec, progress=None):  # noqa: ANN001, ANN202
         if spec == short:
-            problem = copy.copy(problem)
-            sc = problem.scenario
-            problem.scenario = sc.model_copy(update={"solver": sc.solver.model_copy(update={
-                "ddp": sc.solver.ddp.model_copy(update={"max_iter": 3})})})
+            problem = copy.copy(problem)  # the solver reads the settings the problem resolved
+            problem.ddp_settings = problem.ddp_settings.model_copy(update={"max_iter": 3})
         return real(problem, spec, progress)
 
     monkeypatch.setattr(solvers, "run_backend", run_backend)
