@@ -306,6 +306,34 @@ def cached_library(name: str, source: str, source_name: str,
     if lib.exists():
         stats["loaded"] += 1
         return lib
+    with _compiling(cache_dir() / f"{name}.lock"):
+        if lib.exists():  # another process compiled it while this one waited
+            stats["loaded"] += 1
+            return lib
+        return _compile_library(lib, name, source, source_name, command)
+
+
+@contextlib.contextmanager
+def _compiling(lock: Path) -> Iterator[None]:
+    """Holds an exclusive lock on ``lock`` (a file of the cache) for the block: two processes
+    that need the same library (parallel test workers, sweep workers) compile it once, the
+    second waits and loads it. Where file locks do not exist the block runs unlocked (the
+    rename still keeps a parallel build from leaving a broken library)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    with open(lock, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _compile_library(lib: Path, name: str, source: str, source_name: str,
+                     command: Callable[[str, str], list[str]]) -> Path:
     t0 = time.perf_counter()
     size = len(source.encode())
     with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:

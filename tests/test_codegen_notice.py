@@ -107,3 +107,26 @@ def test_an_obstacle_library_is_named_by_its_shape_and_motion() -> None:
                or "on a path of" in w for w in words)
     assert codegen.describe("kbplan_obst_spherep3_zoh_full_0_0") == (
         "the constraint rows of a sphere obstacle on a path of 3 waypoints")
+
+
+def test_two_processes_needing_one_library_compile_it_once(fresh_cache) -> None:
+    """Parallel test workers (pytest -n) and sweep workers share the cache: while one
+    compiles a library, another that needs it waits for it and loads it, no second compile
+    (and never a half-written library)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    runs = fresh_cache / "runs.txt"
+    script = textwrap.dedent(f"""
+        from pathlib import Path
+        from kbplan import codegen
+        slow = lambda src, out: ["sh", "-c", f"echo . >> {runs}; sleep 1; cp {{src}} {{out}}"]
+        lib = codegen.cached_library("kbplan_dyn_lock", "int f;", "lock.c", slow)
+        print(lib.read_text(), codegen.stats["compiled"], codegen.stats["loaded"])
+    """)
+    procs = [subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                              text=True) for _ in range(2)]
+    outs = sorted(p.communicate(timeout=120)[0].split() for p in procs)
+    assert runs.read_text().count(".") == 1  # one compile
+    assert outs == [["int", "f;", "0", "1"], ["int", "f;", "1", "0"]]
