@@ -24,6 +24,29 @@ def model() -> CraneModel:
 
 
 @pytest.fixture
+def uncompiled(monkeypatch: pytest.MonkeyPatch):
+    """CasADi's virtual machine instead of compiled C for one test (``KBPLAN_NO_COMPILE``):
+    for a test whose premise does not depend on compiled code and whose problem structure no
+    other fast test compiles, where gcc takes longer (up to 80 s on an empty cache) than the
+    test's evaluations take uncompiled (the same numbers, slower). What the test builds is
+    remembered apart from the compiled functions (the compile memo and the planner step key
+    on the compiler); the plant steps and the coal library, remembered once per process,
+    are forgotten again when this test was their first user, so later tests get them
+    compiled."""
+    from kbplan.ocp import coal_batch
+    from kbplan.sim import execute
+
+    once = [execute.plant_step, execute.plant_step_forced]
+    fresh = [f for f in once if f.cache_info().currsize == 0]
+    coal = list(coal_batch._lib)
+    monkeypatch.setenv("KBPLAN_NO_COMPILE", "1")
+    yield
+    for f in fresh:
+        f.cache_clear()
+    coal_batch._lib[:] = coal
+
+
+@pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20250607)
 

@@ -337,6 +337,7 @@ def test_detour_starts_displace_the_seen_sphere_only(planned):
         assert not diff.any()
 
 
+@pytest.mark.usefixtures("uncompiled")  # a layout of its own (a box, moving spheres); no solve
 def test_detours_follow_the_obstacle_layout(planned):
     """On a scene of another layout (two spheres of the scenario, one of them with a
     velocity, a box, the ground; two disturbance spheres, one replacing a scenario sphere),
@@ -416,6 +417,7 @@ def test_controller_sway_margin_is_inside_the_planning_bound(planned):
             np.testing.assert_array_equal(got, c.params())
 
 
+@pytest.mark.usefixtures("uncompiled")  # first-order hold with RK4: no other fast test's structure
 def test_hold_goal_is_rest_where_the_crane_is():
     """The safety fallback plans to come to rest at the crane's present configuration, on
     the holding forces there (first-order hold: the forces the cost ends on), with the same
@@ -477,7 +479,7 @@ def test_prediction_chain_equals_step_by_step(planned):
             np.testing.assert_array_equal(x_many, x_one)
 
 
-@pytest.mark.slow  # compiles the finer model (minutes on an empty cache)
+@pytest.mark.usefixtures("uncompiled")  # the finer RK4 model: 100 s of gcc, 2 s uncompiled
 def test_controller_model_substeps(planned):
     """--substeps gives the controller a finer model than the scenario's (its own built
     problem), warm-started from the same offline plan; the plant is unchanged."""
@@ -490,6 +492,7 @@ def test_controller_model_substeps(planned):
         MPCSettings(substeps=0).validate(0.1)
 
 
+@pytest.mark.usefixtures("uncompiled")  # the finer model's structures are this test's own
 def test_finer_model_plans_only_the_short_horizons():
     """The plans of horizons of at most fine_nodes nodes are trajectories of the finer model
     (2 substeps: each planned state is that model's step from the one before under the
@@ -603,6 +606,7 @@ FOH = {**SCENARIO, "name": "mpc_foh", "task": {**SCENARIO["task"], "hold": "foh"
 FOH_EULER = {**FOH, "name": "mpc_foh_euler", "task": {**FOH["task"], "integrator": "euler"}}
 
 
+@pytest.mark.usefixtures("uncompiled")  # as test_hold_goal_is_rest_where_the_crane_is
 def test_foh_mpc_keeps_the_rate_bound_at_every_ms_and_estimates_the_mass():
     """With first-order hold the controller commands continuous forces from its planner
     state (x, u): under a 20 % heavier payload and a gust, the applied forces never change

@@ -17,6 +17,11 @@ from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import scenario_from_data
 from kbplan.sim.robust import CAPS, STEPS, causes, plan_robust
 
+#: the loop's bookkeeping does not depend on compiled code, and this problem's structure
+#: (reduced coordinates, RK4, first-order hold) is no other fast test's: uncompiled, the
+#: file takes seconds, where gcc took 80 s on an empty cache
+pytestmark = pytest.mark.usefixtures("uncompiled")
+
 
 def problem(verify: list[dict], robust: dict | None = None, slew: float = 0.0):
     """The hold-still task, its goal slewed by ``slew`` rad from the start."""

@@ -298,6 +298,7 @@ def holding_plan(offset: float = 0.0):
     return pr, run
 
 
+@pytest.mark.usefixtures("uncompiled")  # holding_plan: see test_robust.py
 def test_a_high_gain_tracker_diverges_against_the_rate_limit_the_shipped_one_holds(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """The mechanism of the diverging executions: a high-gain proportional tracking law
@@ -333,6 +334,7 @@ def test_a_high_gain_tracker_diverges_against_the_rate_limit_the_shipped_one_hol
     assert free.metrics["max_sway_deg"] > 90.0  # unstopped it runs away
 
 
+@pytest.mark.usefixtures("uncompiled")  # holding_plan: see test_robust.py
 def test_the_integral_action_removes_the_offset_of_another_payload_mass(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """Holding still at payload mass x1.1: the holding forces differ by 10 %; a proportional

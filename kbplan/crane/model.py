@@ -9,6 +9,7 @@ State x = (q, q') in R^20, control u in R^4 in physical units (N m, N, N, N).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from functools import cache
 
@@ -247,9 +248,18 @@ def dynamics_tag(integrator: str, substeps: int, hold: str, coordinates: str = "
     return tag + ("_foh" if hold == "foh" else "") + ("_red" if coordinates == "reduced" else "")
 
 
-@cache
 def compiled_steps(integrator: str, substeps: int = 1, hold: str = "zoh",
                    coordinates: str = "full") -> tuple[ca.Function, ca.Function]:
+    """The planner step and its Jacobians, compiled once per process; with
+    ``KBPLAN_NO_COMPILE`` set, CasADi's virtual machine (remembered apart from the compiled
+    ones, so switching it for a while leaves the compiled functions in place)."""
+    return _compiled_steps(integrator, substeps, hold, coordinates,
+                           bool(os.environ.get("KBPLAN_NO_COMPILE")))
+
+
+@cache
+def _compiled_steps(integrator: str, substeps: int, hold: str, coordinates: str,
+                    uncompiled: bool) -> tuple[ca.Function, ca.Function]:
     fs = foh_step_functions if hold == "foh" else step_functions
     step, step_jac = fs(integrator, substeps, coordinates)
     lib = compile_functions("kbplan_dyn_" + dynamics_tag(integrator, substeps, hold,
