@@ -19,6 +19,10 @@ from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import scenario_from_data
 from kbplan.sim import SimSettings, simulate
 
+#: the rate-limited problem below (Euler, first-order hold, 1 s) is no other fast test's
+#: structure, and its solves are small: uncompiled (the same numbers) instead of 18 s of gcc
+pytestmark = pytest.mark.usefixtures("uncompiled")
+
 RATE = 4.0e4  # N/s: binds on the light crane's short move below (it needs 8.8e4 without)
 
 
