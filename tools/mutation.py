@@ -469,6 +469,10 @@ MUTANTS: list[Mutant] = [
       "solved = run.ok and feasible_exec", "solved = run.ok",
       "a sweep row solved though a verify case failed",
       ("tests/test_sweep.py::test_a_row_is_solved_only_when_every_verify_case_held",)),
+    M("cache_lock_skipped", "kbplan/codegen.py",
+      "        fcntl.flock(f, fcntl.LOCK_EX)\n", "",
+      "two processes that need one missing library both compile it",
+      ("tests/test_codegen_notice.py::test_two_processes_needing_one_library_compile_it_once",)),
 ]
 
 
