@@ -33,11 +33,13 @@ def uncompiled(monkeypatch: pytest.MonkeyPatch):
     on the compiler); the plant steps and the coal library, remembered once per process,
     are forgotten again when this test was their first user, so later tests get them
     compiled."""
+    import kbplan.sim.execute  # noqa: F401 - the plant steps' module, wherever they are named
     from kbplan.ocp import coal_batch
-    from kbplan.sim import execute
 
-    once = [execute.plant_step, execute.plant_step_forced]
-    fresh = [f for f in once if f.cache_info().currsize == 0]
+    once = {id(f): f for name, mod in list(sys.modules.items()) if name.startswith("kbplan.")
+            for attr in ("plant_step", "plant_step_forced")
+            if hasattr(f := getattr(mod, attr, None), "cache_info")}
+    fresh = [f for f in once.values() if f.cache_info().currsize == 0]
     coal = list(coal_batch._lib)
     monkeypatch.setenv("KBPLAN_NO_COMPILE", "1")
     yield
