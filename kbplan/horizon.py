@@ -95,6 +95,16 @@ def _floor(scenario: Any) -> float:
     return problem_travel_bound(build_problem(scenario)).time_s
 
 
+def _first(h: float, lo: float | None, floor: float, dt: float) -> tuple[float, float | None]:
+    """The first horizon to try and the longest known to fail, with the sway-limited move
+    time ``floor``: at least ``FLOOR_FACTOR`` x it, and a start under it taken as failing."""
+    if floor > 0 and h < FLOOR_FACTOR * floor:
+        if h < floor:  # below the bound no trial can verify: search above it
+            lo = max(lo or 0.0, _on_grid(math.floor(floor / dt) * dt, dt))
+        h = _on_grid(math.ceil(FLOOR_FACTOR * floor / dt) * dt, dt)
+    return h, lo
+
+
 def search_horizon(scenario: Any, backend: str = "ddp", start: float | None = None,
                    failed: float | None = None, shortest: float = 1.0, longest: float = 30.0,
                    max_trials: int = 12, floor: float | None = None,
@@ -121,11 +131,8 @@ def search_horizon(scenario: Any, backend: str = "ddp", start: float | None = No
 
     lo = _on_grid(failed, dt) if failed is not None else None  # fails
     hi = None  # verifies
-    h = _on_grid(start if start is not None else scenario.task.horizon, dt)
-    if s.floor_s > 0 and h < FLOOR_FACTOR * s.floor_s:
-        if h < s.floor_s:  # below the bound no trial can verify: search above it
-            lo = max(lo or 0.0, _on_grid(math.floor(s.floor_s / dt) * dt, dt))
-        h = _on_grid(math.ceil(FLOOR_FACTOR * s.floor_s / dt) * dt, dt)
+    h, lo = _first(_on_grid(start if start is not None else scenario.task.horizon, dt), lo,
+                   s.floor_s, dt)
     if lo is not None and h <= lo:
         h = _on_grid(lo * 1.4, dt)
     while len(s.trials) < max_trials:
