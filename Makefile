@@ -62,12 +62,15 @@ compare: $(STAMP)
 		--scenario scenarios/paper_ipopt_comparison.yaml
 
 ## tasks across the workspace, as a user writes them, planned and verified on the Dask sweep
-## (long; not in test): SEED, COUNT, WORKERS choose (python -m kbplan.workspace --help)
+## (long; not in test): SEED, COUNT, WORKERS choose (python -m kbplan.workspace --help);
+## HORIZON_FACTOR=1.5: each task's horizon 1.5 x its sway-limited move time instead of 5 s
 SEED    ?= 2026
 COUNT   ?= 60
 WORKERS ?= 2
+HORIZON_FACTOR ?=
 workspace: $(STAMP)
-	$(BIN)/python -m kbplan.workspace --seed $(SEED) --count $(COUNT) --workers $(WORKERS)
+	$(BIN)/python -m kbplan.workspace --seed $(SEED) --count $(COUNT) --workers $(WORKERS) \
+		$(if $(HORIZON_FACTOR),--horizon-factor $(HORIZON_FACTOR))
 
 ## mutation testing: single-line bugs, each in a scratch copy, against pytest (long; not in test)
 mutation: $(STAMP)
