@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shlex
 from types import SimpleNamespace
 
 import numpy as np
@@ -107,6 +108,15 @@ def test_too_short_a_horizon_exits_3_with_the_advice(tmp_path) -> None:
     assert "the move takes at least 3.9 s" in out and "no horizon under 3.9 s can work" in out
     tried = re.findall(r"(\d+(?:\.\d+)?) s (?:ok|fails)", out.split("tried:")[1])
     assert tried and min(map(float, tried)) >= 3.9
+    # the command that plans it at the horizon found, with the user's other settings: it
+    # verifies (exit 0)
+    best = re.search(r"shortest horizon that verifies: (\d+(?:\.\d+)?) s", out).group(1)
+    cmd = re.search(r"plan it: kbplan solve (.*?) \(or task.horizon: auto", out).group(1)
+    args = shlex.split(cmd)
+    assert args[0] == "paper_no_obstacles" and args[-1] == f"task.horizon={best}"
+    again = CliRunner().invoke(app, ["solve", *args, "--no-plots", "-q", "--out",
+                                     str(tmp_path / "again.h5")])
+    assert again.exit_code == 0, again.output
 
 
 def test_a_diverged_case_is_one_finding() -> None:

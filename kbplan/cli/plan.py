@@ -90,7 +90,9 @@ def solve(
         if (code == EXIT_UNSOLVED and not no_horizon_search and not sc._horizon_auto
                 and run.status != "interrupted"):  # Ctrl-C stops, it starts nothing new
             try:  # a fixed horizon that fails: is a longer one executable?
-                horizon_search(sc, backend, quiet, failed=sc.task.horizon)
+                h = horizon_search(sc, backend, quiet, failed=sc.task.horizon)
+                if h is not None:
+                    console.print(escape(_replan_command(scenario, set_ or [], backend, h)))
             except KeyboardInterrupt:
                 raise typer.Exit(code=EXIT_INTERRUPTED) from None
     raise typer.Exit(code=code)
@@ -126,10 +128,22 @@ def _plan(sc: Any, scenario: Path, sets: list[str], backend: str,  # noqa: ANN40
     return v, problem
 
 
+def _replan_command(scenario: Path, sets: list[str], backend: str, h: float) -> str:
+    """The command that plans the same task at the horizon ``h`` the search found."""
+    import shlex
+
+    keep = [x for x in sets if not x.replace(" ", "").startswith("task.horizon=")]
+    args = [str(scenario), *[a for x in keep for a in ("--set", x)], "--set",
+            f"task.horizon={h:g}"] + (["-b", backend] if backend != "ddp" else [])
+    return ("plan it: kbplan solve " + " ".join(shlex.quote(a) for a in args)
+            + "   (or task.horizon: auto in the file)")
+
+
 def horizon_search(sc: Any, backend: str, quiet: bool,  # noqa: ANN401  (a Scenario)
-                   failed: float | None = None) -> float:
+                   failed: float | None = None) -> float | None:
     """Search the shortest horizon that verifies (kbplan/horizon.py), print it; the horizon
-    to plan at (the shortest found, else the longest tried)."""
+    to plan at (the shortest found; else for auto the longest tried, after a ``failed``
+    fixed horizon None)."""
     from kbplan.horizon import search_horizon
 
     what = "auto" if failed is None else f"{failed:g} s is not executable"
@@ -138,6 +152,8 @@ def horizon_search(sc: Any, backend: str, quiet: bool,  # noqa: ANN401  (a Scena
                            log=(lambda t: None) if quiet else console.print)
     for line in found.lines():
         console.print(line)
+    if failed is not None:  # after a failed fixed horizon: the one to plan at, if any
+        return found.best
     return found.best if found.best is not None else found.trials[-1].horizon_s
 
 
