@@ -220,14 +220,8 @@ def _installed(folder: Path) -> bool:
     return "site-packages" in parts or "dist-packages" in parts
 
 
-def run_regression(suite: Path | None = None, include_slow: bool = False, update: bool = False,
-                   baselines: Path | None = None,
-                   console: Console | None = None) -> bool:
-    """Run the suite; True when every case matches its baseline (or baselines were written).
-
-    A suite without a case to run is an error (KbplanError) that says which file was read."""
-    console = console or Console()
-    suite = Path(suite) if suite is not None else default_suite()
+def _cases_to_run(suite: Path, include_slow: bool) -> tuple[list[Case], list[Case]]:
+    """The suite's cases to run and those skipped as slow; an error when none is left."""
     cases = load_suite(suite)
     todo = [c for c in cases if include_slow or not c.slow]
     skipped = [c for c in cases if c not in todo]
@@ -235,6 +229,13 @@ def run_regression(suite: Path | None = None, include_slow: bool = False, update
         raise KbplanError(f"{suite}: no regression case to run (" + (
             f"{len(cases)} case(s), all marked slow: add --all)" if cases
             else "the suite lists no cases)"))
+    return todo, skipped
+
+
+def _baseline_folder(suite: Path, baselines: Path | None, todo: list[Case],
+                     update: bool) -> Path:
+    """The baseline folder to read (or write); refuses, before any case runs (they take
+    minutes), to overwrite the installed baselines or to compare with none at all."""
     given = baselines is not None
     baselines = Path(baselines) if baselines is not None else default_baselines(suite)
     if update and not given and _installed(baselines):
@@ -249,6 +250,48 @@ def run_regression(suite: Path | None = None, include_slow: bool = False, update
         if len(missing) == len(todo):
             raise KbplanError(f"{baselines}: no baseline for any of the {len(todo)} case(s) "
                               f"({', '.join(missing)}); {hint}")
+    return baselines
+
+
+def _read_baseline(path: Path) -> dict:
+    try:
+        base = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise KbplanError(f"{path}: cannot read the baseline ({err})") from None
+    if not isinstance(base, dict):
+        raise KbplanError(f"{path}: a baseline is a JSON object of metrics")
+    return base
+
+
+def _compare_case(case: Case, new: dict, base: dict, console: Console) -> bool:
+    """Print one case's table of metrics against its baseline; True when all are within
+    tolerance."""
+    all_ok = True
+    table = Table(title=f"{case.id}  ({new['_solve_time_s']:.2f} s)", title_justify="left")
+    for col in ("metric", "baseline", "now", "change", "tolerance", "result"):
+        table.add_column(col, justify="left" if col == "metric" else "right")
+    for k, b, n, ok, tol in compare_metrics(base, new):
+        all_ok &= ok
+        change = ""
+        if isinstance(b, int | float) and isinstance(n, int | float) and not isinstance(
+                b, bool):
+            change = f"{n - b:+.3g}"
+        table.add_row(k, _fmt(b), _fmt(n), change, escape(tol),
+                      "[green]ok[/]" if ok else "[red]REGRESSION[/]")
+    print_table(table, console)  # never cut a metric's name
+    return all_ok
+
+
+def run_regression(suite: Path | None = None, include_slow: bool = False, update: bool = False,
+                   baselines: Path | None = None,
+                   console: Console | None = None) -> bool:
+    """Run the suite; True when every case matches its baseline (or baselines were written).
+
+    A suite without a case to run is an error (KbplanError) that says which file was read."""
+    console = console or Console()
+    suite = Path(suite) if suite is not None else default_suite()
+    todo, skipped = _cases_to_run(suite, include_slow)
+    baselines = _baseline_folder(suite, baselines, todo, update)
     console.print(f"suite {suite}, baselines {baselines}")
     all_ok = True
     t0 = time.perf_counter()
@@ -267,24 +310,7 @@ def run_regression(suite: Path | None = None, include_slow: bool = False, update
                           "--update" + (" --baselines FOLDER" if _installed(baselines) else "")
                           + ")")
             continue
-        try:
-            base = json.loads(path.read_text())
-        except (OSError, ValueError) as err:
-            raise KbplanError(f"{path}: cannot read the baseline ({err})") from None
-        if not isinstance(base, dict):
-            raise KbplanError(f"{path}: a baseline is a JSON object of metrics")
-        table = Table(title=f"{case.id}  ({new['_solve_time_s']:.2f} s)", title_justify="left")
-        for col in ("metric", "baseline", "now", "change", "tolerance", "result"):
-            table.add_column(col, justify="left" if col == "metric" else "right")
-        for k, b, n, ok, tol in compare_metrics(base, new):
-            all_ok &= ok
-            change = ""
-            if isinstance(b, int | float) and isinstance(n, int | float) and not isinstance(
-                    b, bool):
-                change = f"{n - b:+.3g}"
-            table.add_row(k, _fmt(b), _fmt(n), change, escape(tol),
-                          "[green]ok[/]" if ok else "[red]REGRESSION[/]")
-        print_table(table, console)  # never cut a metric's name
+        all_ok &= _compare_case(case, new, _read_baseline(path), console)
     for c in skipped:
         console.print(f"skipped (slow; run with --all): {c.id}")
     console.print(f"{len(todo)} case(s) in {time.perf_counter() - t0:.1f} s: "

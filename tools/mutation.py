@@ -208,7 +208,7 @@ MUTANTS: list[Mutant] = [
       "Vx_n = Qx + K.T @ Qu + Qux.T @ d",
       "compiled backward pass drops a term of V_x"),
     M("terminal_violation", "kbplan/solvers/ddp.py",
-      "float(max(0.0, -min(info[:, 2].min(), ti[2]))),",
+      "float(max(0.0, -gmin)),",
       "float(max(0.0, -info[:, 2].min())),",
       "logged violation ignores the terminal state"),
     M("gain_units", "kbplan/ocp/problem.py",
@@ -264,7 +264,7 @@ MUTANTS: list[Mutant] = [
       "            return base == new", "            return True",
       "exact metrics (status, feasible) never compared"),
     M("regress_all_ok", "kbplan/regress.py",
-      "            all_ok &= ok", "            all_ok |= ok",
+      "        all_ok &= ok", "        all_ok |= ok",
       "one regression does not fail the run"),
     # --- CLI -------------------------------------------------------------------------------
     M("exit_any_run", "kbplan/planner.py",

@@ -64,10 +64,8 @@ def _draw_obstacle(ax, top, shape, avoided: bool, j: int, t: float, extent) -> l
     return out
 
 
-def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 100,
-            progress: Callable[[int, int], None] | None = None) -> tuple[Path, int]:
-    """Render ``run`` to ``out`` (.gif or .mp4); returns (path, number of frames)."""
-    out = Path(out)
+def _check_output(out: Path, fps: float) -> None:
+    """Refuse an unknown format, an fps out of range or an MP4 without ffmpeg."""
     if out.suffix.lower() not in FORMATS:
         raise UsageError(f"--out {out}: the animation is a .gif or .mp4 file")
     if not (math.isfinite(fps) and 0 < fps <= 120):
@@ -75,21 +73,23 @@ def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 1
     if out.suffix.lower() == ".mp4" and not writers.is_available("ffmpeg"):
         raise KbplanError(f"{out}: MP4 needs ffmpeg, which is not installed; write a .gif "
                           "instead (--out FILE.gif)")
-    ts = frame_times(np.asarray(run.t), fps)
-    P = _points_at(run, ts)
-    pay = np.asarray(run.payload, dtype=float)
-    shapes = drawn_obstacles(result)
 
-    fig = Figure(figsize=(12, 6), dpi=dpi)
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
-    top = fig.add_subplot(1, 2, 2)
+
+def _scene_box(P: np.ndarray, pay: np.ndarray, shapes: list,
+               ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper corner of the box holding the crane, the payload path and every
+    obstacle (a moving one at the first and the last frame), padded by 5 %."""
     bound = [bounding_points(sh, tt).reshape(-1, 3) for _n, sh, _a in shapes
              for tt in ((ts[0], ts[-1]) if sh.motion.moves else (ts[0],))]
     allp = np.concatenate([P.reshape(-1, 3), pay, *bound])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
     lo, hi = allp.min(0), allp.max(0)
     pad = 0.05 * float((hi - lo).max() or 1.0)
-    lo, hi = lo - pad, hi + pad
+    return lo - pad, hi + pad
+
+
+def _set_up_axes(ax, top, lo: np.ndarray, hi: np.ndarray) -> None:
+    """Limits, labels and the view of the 3D axes and the top view."""
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_zlim(lo[2], hi[2])
@@ -106,14 +106,56 @@ def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 1
     top.set_ylabel("y [m]")
     top.set_title("top view")
     top.grid(alpha=0.3)
-    moving: list[tuple[int, object]] = []  # (index, shape) of the obstacles redrawn per frame
+
+
+def _draw_obstacles(ax, top, shapes: list, t0: float,
+                    extent) -> tuple[dict[int, list], list[tuple[int, object]]]:
+    """Every obstacle at t0 with its legend entry; returns the artists of each (by index) and
+    the (index, shape) of the moving ones, redrawn per frame."""
+    moving: list[tuple[int, object]] = []
     drawn: dict[int, list] = {}
     for j, (name, shape, avoided) in enumerate(shapes):
-        drawn[j] = _draw_obstacle(ax, top, shape, avoided, j, float(ts[0]), (lo, hi))
+        drawn[j] = _draw_obstacle(ax, top, shape, avoided, j, t0, extent)
         top.plot([], [], color=OBSTACLE_COLOURS[j % len(OBSTACLE_COLOURS)] if avoided
                  else "0.5", lw=4, alpha=0.5, label=name if avoided else f"{name} (reported)")
         if shape.motion.moves:
             moving.append((j, shape))
+    return drawn, moving
+
+
+def _save(anim: FuncAnimation, fig: Figure, out: Path, fps: float, dpi: int,
+          progress: Callable[[int, int], None] | None) -> None:
+    """Write the animation through a temporary file beside ``out`` (no half-written file
+    under the final name when it fails or is interrupted)."""
+    writer = PillowWriter(fps=fps) if out.suffix.lower() == ".gif" else FFMpegWriter(fps=fps)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    try:
+        anim.save(str(tmp), writer=writer, dpi=dpi, progress_callback=progress)
+        tmp.replace(out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    finally:
+        fig.clear()
+
+
+def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 100,
+            progress: Callable[[int, int], None] | None = None) -> tuple[Path, int]:
+    """Render ``run`` to ``out`` (.gif or .mp4); returns (path, number of frames)."""
+    out = Path(out)
+    _check_output(out, fps)
+    ts = frame_times(np.asarray(run.t), fps)
+    P = _points_at(run, ts)
+    pay = np.asarray(run.payload, dtype=float)
+    shapes = drawn_obstacles(result)
+
+    fig = Figure(figsize=(12, 6), dpi=dpi)
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    top = fig.add_subplot(1, 2, 2)
+    lo, hi = _scene_box(P, pay, shapes, ts)
+    _set_up_axes(ax, top, lo, hi)
+    drawn, moving = _draw_obstacles(ax, top, shapes, float(ts[0]), (lo, hi))
     ax.plot(pay[:, 0], pay[:, 1], pay[:, 2], color="0.6", lw=1.0, ls="--")
     top.plot(pay[:, 0], pay[:, 1], color="0.6", lw=1.0, ls="--", label="payload path")
     lines3 = [ax.plot([], [], [], color="C0", lw=w, solid_capstyle="round")[0] for w in _WIDTHS]
@@ -140,15 +182,5 @@ def animate(result: Result, run: Run, out: Path, fps: float = 10.0, dpi: int = 1
         return [*lines3, *lines2, dot3, dot2, clock]
 
     anim = FuncAnimation(fig, draw, frames=len(ts), blit=False)
-    writer = PillowWriter(fps=fps) if out.suffix.lower() == ".gif" else FFMpegWriter(fps=fps)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
-    try:
-        anim.save(str(tmp), writer=writer, dpi=dpi, progress_callback=progress)
-        tmp.replace(out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    finally:
-        fig.clear()
+    _save(anim, fig, out, fps, dpi, progress)
     return out, len(ts)
