@@ -238,9 +238,21 @@ def _blocks(prob: Problem, formulation: str) -> tuple[list[_Block], int]:
     if phi_from < N:
         blocks.append(stage_block("stage", list(range(phi_from, N)), True, False))
     blocks = [b for b in blocks if b.idx.shape[1] > 0]
+    term, lo, hi = _terminal_function(prob, formulation, N >= phi_from, (f, lf, gf), x, tk, p)
+    blocks.append(_Block("terminal", term, ix(N)[:, None], lo, hi, times[N:]))
+    return blocks, nl
+
+
+def _terminal_function(prob: Problem, formulation: str, with_phi: bool, fns: tuple,
+                       x: ca.SX, tk: ca.SX, p: ca.DM) -> tuple[ca.Function, np.ndarray,
+                                                               np.ndarray]:
+    """The terminal block's function of (x_N, t_N): its rows (the dae formulation's Phi and
+    Phi_q qd, the goal equalities of task.goal_constraint, the terminal inequalities) and the
+    terminal cost; with the rows' lower and upper bounds."""
+    f, lf, gf = fns
     rows = []
     if formulation == "dae":
-        if N >= phi_from:
+        if with_phi:
             rows.append(f["phi"](x[:sym.NQ], p))
         rows.append(f["phi_q"](x[:sym.NQ], p) @ x[sym.NQ:])
     if "goal_lam" in prob.layout.slots:  # task.goal_constraint: the goal rows as equalities
@@ -250,9 +262,7 @@ def _blocks(prob: Problem, formulation: str) -> tuple[list[_Block], int]:
     n_term = sum(r.shape[0] for r in rows)
     lo = np.zeros(n_term)
     hi = np.where(np.arange(n_term) < n_term_eq, 0.0, np.inf)
-    term = ca.Function("terminal", [x, tk], [ca.vertcat(*rows), lf(x, tk)])
-    blocks.append(_Block("terminal", term, ix(N)[:, None], lo, hi, times[N:]))
-    return blocks, nl
+    return ca.Function("terminal", [x, tk], [ca.vertcat(*rows), lf(x, tk)]), lo, hi
 
 
 def _nz(A: ca.SX) -> ca.SX:
@@ -267,6 +277,51 @@ def _scatter(n_out: int, targets: np.ndarray) -> ca.DM:
     return ca.DM(sp, 1.0)
 
 
+def _block_terms(b: _Block, z: ca.MX, lam_g: ca.MX, lam_f: ca.MX, base: int) -> dict:
+    """One block's share of the NLP: its constraint rows and cost over all its stages, and
+    the values with the (row, column) targets of its gradient, Jacobian and upper Hessian
+    entries (``base``: the block's first row in g)."""
+    ny, n = b.idx.shape
+    nr = b.lo.size
+    y = ca.SX.sym("y", ny)
+    tb = ca.SX.sym("t")
+    r, fb = b.fun(y, tb)
+    sig = ca.SX.sym("sigma")
+    lam = ca.SX.sym("lam", nr)
+    J = ca.jacobian(r, y)
+    gr = ca.gradient(fb, y)
+    H = ca.triu(ca.hessian(sig * fb + ca.dot(lam, r), y)[0])
+    F0 = ca.Function(b.name + "_g", [y, tb], [r, fb]).map(n)
+    Fg = ca.Function(b.name + "_grad", [y, tb], [_nz(gr)]).map(n)
+    Fj = ca.Function(b.name + "_jac", [y, tb], [_nz(J)]).map(n)
+    F2 = ca.Function(b.name + "_d2", [y, lam, sig, tb], [_nz(H)]).map(n)
+    Y = ca.reshape(z[b.idx.ravel(order="F").tolist()], ny, n)
+    T = ca.DM(b.t).T
+    Lam = ca.reshape(lam_g[base:base + nr * n], nr, n)
+    rr, ff = F0(Y, T)
+    out = {"g": ca.vec(rr), "f": ca.sum2(ff), "grad": None}
+    if gr.nnz():
+        grow = np.array(gr.sparsity().row())
+        out["grad"] = (ca.vec(Fg(Y, T)), b.idx[grow, :].ravel(order="F"))
+    jrow, jcol = np.array(J.sparsity().get_triplet())
+    out["jac"] = (ca.vec(Fj(Y, T)),
+                  (base + np.arange(n)[None, :] * nr + jrow[:, None]).ravel(order="F"),
+                  b.idx[jcol, :].ravel(order="F"))
+    hrow, hcol = np.array(H.sparsity().get_triplet())
+    a, c = b.idx[hrow, :], b.idx[hcol, :]
+    out["hess"] = (ca.vec(F2(Y, Lam, lam_f, T)), np.minimum(a, c).ravel(order="F"),
+                   np.maximum(a, c).ravel(order="F"))
+    return out
+
+
+def _sparse(nrow: int, ncol: int, rows: list, cols: list, vals: list) -> ca.MX:
+    """The nrow x ncol sparse MX matrix of the entries vals at (rows, cols) (the lists'
+    parts concatenated); duplicates are summed."""
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    sp, pos = ca.Sparsity.triplet(nrow, ncol, rows.tolist(), cols.tolist(), True)
+    return ca.MX(sp, _scatter(sp.nnz(), np.array(pos)) @ ca.vertcat(*vals))
+
+
 def _assemble(blocks: list[_Block], nz: int) -> tuple[dict, dict, np.ndarray, np.ndarray]:
     """MX problem and exact sparse derivative functions from the blocks."""
     z = ca.MX.sym("x", nz)
@@ -275,60 +330,31 @@ def _assemble(blocks: list[_Block], nz: int) -> tuple[dict, dict, np.ndarray, np
     ng = sum(b.lo.size * b.idx.shape[1] for b in blocks)
     lam_g = ca.MX.sym("lam_g", ng)
     f_tot = 0
-    g_parts, grad_vals, jac_vals, hess_vals = [], [], [], []
-    grad_t, jac_r, jac_c, hess_r, hess_c = [], [], [], [], []
+    g_parts, grad_vals, grad_t = [], [], []
+    jac: tuple[list, list, list] = ([], [], [])  # (values, rows, columns) per block
+    hess: tuple[list, list, list] = ([], [], [])
     base = 0
     for b in blocks:
-        ny, n = b.idx.shape
-        nr = b.lo.size
-        y = ca.SX.sym("y", ny)
-        tb = ca.SX.sym("t")
-        r, fb = b.fun(y, tb)
-        sig = ca.SX.sym("sigma")
-        lam = ca.SX.sym("lam", nr)
-        J = ca.jacobian(r, y)
-        gr = ca.gradient(fb, y)
-        H = ca.triu(ca.hessian(sig * fb + ca.dot(lam, r), y)[0])
-        F0 = ca.Function(b.name + "_g", [y, tb], [r, fb]).map(n)
-        Fg = ca.Function(b.name + "_grad", [y, tb], [_nz(gr)]).map(n)
-        Fj = ca.Function(b.name + "_jac", [y, tb], [_nz(J)]).map(n)
-        F2 = ca.Function(b.name + "_d2", [y, lam, sig, tb], [_nz(H)]).map(n)
-        Y = ca.reshape(z[b.idx.ravel(order="F").tolist()], ny, n)
-        T = ca.DM(b.t).T
-        Lam = ca.reshape(lam_g[base:base + nr * n], nr, n)
-        rr, ff = F0(Y, T)
-        g_parts.append(ca.vec(rr))
-        f_tot += ca.sum2(ff)
-        if gr.nnz():
-            grad_vals.append(ca.vec(Fg(Y, T)))
-            grow = np.array(gr.sparsity().row())
-            grad_t.append(b.idx[grow, :].ravel(order="F"))
-        jac_vals.append(ca.vec(Fj(Y, T)))
-        jrow, jcol = np.array(J.sparsity().get_triplet())
-        jac_r.append((base + np.arange(n)[None, :] * nr + jrow[:, None]).ravel(order="F"))
-        jac_c.append(b.idx[jcol, :].ravel(order="F"))
-        hess_vals.append(ca.vec(F2(Y, Lam, lam_f, T)))
-        hrow, hcol = np.array(H.sparsity().get_triplet())
-        a, c = b.idx[hrow, :], b.idx[hcol, :]
-        hess_r.append(np.minimum(a, c).ravel(order="F"))
-        hess_c.append(np.maximum(a, c).ravel(order="F"))
-        base += nr * n
+        terms = _block_terms(b, z, lam_g, lam_f, base)
+        g_parts.append(terms["g"])
+        f_tot += terms["f"]
+        if terms["grad"] is not None:
+            grad_vals.append(terms["grad"][0])
+            grad_t.append(terms["grad"][1])
+        for parts, new in ((jac, terms["jac"]), (hess, terms["hess"])):
+            for part, value in zip(parts, new, strict=True):
+                part.append(value)
+        base += b.lo.size * b.idx.shape[1]
     g_tot = ca.vertcat(*g_parts)
-
-    def sparse(nrow: int, ncol: int, rows: list, cols: list, vals: list) -> ca.MX:
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
-        sp, pos = ca.Sparsity.triplet(nrow, ncol, rows.tolist(), cols.tolist(), True)
-        return ca.MX(sp, _scatter(sp.nnz(), np.array(pos)) @ ca.vertcat(*vals))
-
-    jac = sparse(ng, nz, jac_r, jac_c, jac_vals)
-    hess = sparse(nz, nz, hess_r, hess_c, hess_vals)
+    jac_g = _sparse(ng, nz, jac[1], jac[2], jac[0])
+    hess_l = _sparse(nz, nz, hess[1], hess[2], hess[0])
     grad = _scatter(nz, np.concatenate(grad_t)) @ ca.vertcat(*grad_vals)
     derivs = {
         "grad_f": ca.Function("nlp_grad_f", [z, p], [f_tot, grad], ["x", "p"],
                               ["f", "grad_f_x"]),
-        "jac_g": ca.Function("nlp_jac_g", [z, p], [g_tot, jac], ["x", "p"],
+        "jac_g": ca.Function("nlp_jac_g", [z, p], [g_tot, jac_g], ["x", "p"],
                              ["g", "jac_g_x"]),
-        "hess_lag": ca.Function("nlp_hess_l", [z, p, lam_f, lam_g], [hess],
+        "hess_lag": ca.Function("nlp_hess_l", [z, p, lam_f, lam_g], [hess_l],
                                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
     }
     lbg = np.concatenate([np.tile(b.lo, b.idx.shape[1]) for b in blocks])
