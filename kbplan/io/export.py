@@ -73,18 +73,10 @@ def columns() -> tuple[list[str], list[str]]:
     return names, units
 
 
-def resample(run: Run, rate_hz: float, payload_fn=None, integrator: str = "rk4"
-             ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """(times, {"q", "qd", "qdd", "u", "payload"}) of ``run`` at ``rate_hz``; ``integrator``
-    the plan's ("euler": piecewise linear q, the step's velocity held; else cubic Hermite)."""
-    if not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise UsageError(f"--rate {rate_hz}: a rate in Hz, > 0")
-    t = np.asarray(run.t, dtype=float)
-    X = np.asarray(run.x, dtype=float)
-    U = np.asarray(run.u, dtype=float)
-    N = len(t) - 1
-    if N < 1 or len(U) < N:
-        raise KbplanError("the run has no trajectory to export")
+def _sample_steps(t: np.ndarray, N: int, rate_hz: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The sample times at ``rate_hz`` over the plan, each one's position in steps, the step
+    it falls in and its fraction of that step."""
     dt = float(t[1] - t[0])
     T = float(t[-1] - t[0])
     n_out = int(math.floor(T * rate_hz + 1e-9)) + 1
@@ -94,27 +86,36 @@ def resample(run: Run, rate_hz: float, payload_fn=None, integrator: str = "rk4"
     s = (ts - t[0]) / dt
     k = np.clip(np.floor(s + 1e-9).astype(int), 0, N - 1)  # the step each sample falls in
     tau = np.clip(s - k, 0.0, 1.0)
-    q0, q1 = X[k, :10], X[k + 1, :10]
-    v0, v1 = X[k, 10:], X[k + 1, 10:]
-    tt = tau[:, None]
-    hold = getattr(run, "hold", "zoh") or "zoh"
-    if integrator == "euler":
-        vel = (X[1:, :10] - X[:-1, :10]) / dt  # (N, 10): each step's velocity, Euler's own
-        q = q0 + tt * (q1 - q0)
-        qd = vel[k]
-        if N >= 1:  # the final sample: the stored end velocity (the plan comes to rest there)
-            end = s >= N - 1e-9
-            qd[end] = X[N, 10:][None, :]
-        acc = (X[1:, 10:] - X[:-1, 10:]) / dt
-        if hold == "foh":
-            Uf = U if len(U) == N + 1 else np.vstack([U[:N], U[N - 1]])
-            u = (1 - tt) * Uf[k] + tt * Uf[k + 1]
-        else:
-            u = U[k]
-        out = {"q": q, "qd": qd, "qdd": acc[k], "u": u}
-        if payload_fn is not None:
-            out["payload"] = np.array([payload_fn(qi) for qi in q]).reshape(-1, 3)
-        return ts, out
+    return ts, s, k, tau
+
+
+def _euler_samples(X: np.ndarray, U: np.ndarray, s: np.ndarray, k: np.ndarray,
+                   tt: np.ndarray, dt: float, hold: str) -> dict[str, np.ndarray]:
+    """q piecewise linear, each step's velocity and mean acceleration held (Euler's own)."""
+    N = len(X) - 1
+    q0, q1 = X[k, sym.Q_PART], X[k + 1, sym.Q_PART]
+    vel = (X[1:, sym.Q_PART] - X[:-1, sym.Q_PART]) / dt  # (N, 10): each step's velocity
+    q = q0 + tt * (q1 - q0)
+    qd = vel[k]
+    if N >= 1:  # the final sample: the stored end velocity (the plan comes to rest there)
+        end = s >= N - 1e-9
+        qd[end] = X[N, sym.QD_PART][None, :]
+    acc = (X[1:, sym.QD_PART] - X[:-1, sym.QD_PART]) / dt
+    if hold == "foh":
+        Uf = U if len(U) == N + 1 else np.vstack([U[:N], U[N - 1]])
+        u = (1 - tt) * Uf[k] + tt * Uf[k + 1]
+    else:
+        u = U[k]
+    return {"q": q, "qd": qd, "qdd": acc[k], "u": u}
+
+
+def _hermite_samples(X: np.ndarray, U: np.ndarray, k: np.ndarray, tt: np.ndarray, dt: float,
+                     hold: str) -> dict[str, np.ndarray]:
+    """q cubic Hermite between the samples' q and qd; with foh the controls linear and qdd
+    the Hermite's, else both held over the step (qdd its mean acceleration)."""
+    N = len(X) - 1
+    q0, q1 = X[k, sym.Q_PART], X[k + 1, sym.Q_PART]
+    v0, v1 = X[k, sym.QD_PART], X[k + 1, sym.QD_PART]
     h00, h10 = 2 * tt**3 - 3 * tt**2 + 1, tt**3 - 2 * tt**2 + tt
     h01, h11 = -2 * tt**3 + 3 * tt**2, tt**3 - tt**2
     q = h00 * q0 + h10 * dt * v0 + h01 * q1 + h11 * dt * v1
@@ -128,12 +129,34 @@ def resample(run: Run, rate_hz: float, payload_fn=None, integrator: str = "rk4"
         e01, e11 = (6 - 12 * tt) / dt**2, (6 * tt - 2) / dt
         qdd = e00 * q0 + e10 * v0 + e01 * q1 + e11 * v1
     else:
-        acc = (X[1:, 10:] - X[:-1, 10:]) / dt  # (N, 10): the mean acceleration of each step
+        acc = (X[1:, sym.QD_PART] - X[:-1, sym.QD_PART]) / dt  # (N, 10): each step's mean
         u, qdd = U[k], acc[k]
     # at the final sample the zoh value is the last step's (held), and the states are x_N
-    out = {"q": q, "qd": qd, "qdd": qdd, "u": u}
+    return {"q": q, "qd": qd, "qdd": qdd, "u": u}
+
+
+def resample(run: Run, rate_hz: float, payload_fn=None, integrator: str = "rk4"
+             ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(times, {"q", "qd", "qdd", "u", "payload"}) of ``run`` at ``rate_hz``; ``integrator``
+    the plan's ("euler": piecewise linear q, the step's velocity held; else cubic Hermite)."""
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise UsageError(f"--rate {rate_hz}: a rate in Hz, > 0")
+    t = np.asarray(run.t, dtype=float)
+    X = np.asarray(run.x, dtype=float)
+    U = np.asarray(run.u, dtype=float)
+    N = len(t) - 1
+    if N < 1 or len(U) < N:
+        raise KbplanError("the run has no trajectory to export")
+    dt = float(t[1] - t[0])
+    ts, s, k, tau = _sample_steps(t, N, rate_hz)
+    tt = tau[:, None]
+    hold = getattr(run, "hold", "zoh") or "zoh"
+    if integrator == "euler":
+        out = _euler_samples(X[:N + 1], U, s, k, tt, dt, hold)
+    else:
+        out = _hermite_samples(X[:N + 1], U, k, tt, dt, hold)
     if payload_fn is not None:
-        out["payload"] = np.array([payload_fn(qi) for qi in q]).reshape(-1, 3)
+        out["payload"] = np.array([payload_fn(qi) for qi in out["q"]]).reshape(-1, 3)
     return ts, out
 
 
@@ -146,7 +169,7 @@ def export_table(result, run: Run, rate_hz: float) -> Table:
     model = crane_model(sc)
     ts, r = resample(run, rate_hz, model.payload_position, sc.task.integrator)
     parts = [ts[:, None]]
-    for j in range(10):
+    for j in range(sym.NQ):
         parts += [r["q"][:, j:j + 1], r["qd"][:, j:j + 1], r["qdd"][:, j:j + 1]]
     parts += [r["payload"], r["u"]]
     names, units = columns()
