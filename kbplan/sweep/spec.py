@@ -199,6 +199,56 @@ def _expand(spec: SweepFile, raw: dict, base: Scenario, source: str) -> list[dic
     return [{k: float(v[i]) for k, v in draws.items()} for i in range(s.count)]
 
 
+def _read_spec(path: Path) -> SweepFile:
+    """The sweep file's fields, validated (ScenarioError with every problem)."""
+    data = read_yaml(path)
+    source = str(path)
+    if not isinstance(data, dict):
+        raise ScenarioError(source, ["(top level): a sweep file is a mapping (name, base, "
+                                     "grid or sample, ...)"])
+    try:
+        return SweepFile.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(source, _pydantic_problems(err)) from None
+
+
+def _spec_problems(spec: SweepFile, varied: list[str]) -> list[str]:
+    """Unknown backends and keys that are no field path (varied ones and ``set``'s)."""
+    problems = []
+    for b in spec.backends:
+        try:
+            parse_backend(b)
+        except KbplanError as err:
+            problems.append(f"backends: {err}")
+    for key in [*varied, *(s.partition("=")[0] for s in spec.set)]:
+        if parse_field_path(key) is None:
+            problems.append(f"{key!r}: not a field path (names joined by '.', list entries as "
+                            "name[0])")
+    return problems
+
+
+def _cases(spec: SweepFile, combos: list[dict], fixed: dict, source: str,
+           folder: Path) -> tuple[list[Case], list[str]]:
+    """One case per combination of varied values, each validated by the scenario loader;
+    returns the cases and the problems of the invalid ones."""
+    cases = []
+    bad: list[str] = []
+    for i, values in enumerate(combos):
+        ovr = [_override(k, v) for k, v in values.items()]
+        case = Case(i, values, [*spec.set, *ovr])
+        try:
+            sc = scenario_from_data(apply_overrides(fixed, ovr, source="sweep"), source, folder)
+        except ScenarioError as err:
+            case.error = "; ".join(err.problems)
+            case.hash = scenario_hash("\n".join(case.overrides))
+            bad.extend(f"case {i} ({', '.join(ovr)}): {p}" for p in err.problems)
+        else:
+            case.scenario_yaml = sc.to_yaml()
+            case.hash = scenario_hash(case.scenario_yaml)
+        cases.append(case)
+    return cases, bad
+
+
 def load_sweep(path: str | Path, sets: list[str] | None = None) -> Sweep:
     """Read a sweep file, expand its cases and validate every one with the scenario loader.
 
@@ -211,27 +261,11 @@ def load_sweep(path: str | Path, sets: list[str] | None = None) -> Sweep:
     from kbplan.shipped import resolve_sweep
 
     path = resolve_sweep(path)  # a shipped sweep by name, or by its path in the repository
-    data = read_yaml(path)
     source = str(path)
-    if not isinstance(data, dict):
-        raise ScenarioError(source, ["(top level): a sweep file is a mapping (name, base, "
-                                     "grid or sample, ...)"])
-    try:
-        spec = SweepFile.model_validate(data)
-    except ValidationError as err:
-        raise ScenarioError(source, _pydantic_problems(err)) from None
-    problems = []
-    for b in spec.backends:
-        try:
-            parse_backend(b)
-        except KbplanError as err:
-            problems.append(f"backends: {err}")
+    spec = _read_spec(path)
     varied = list(spec.grid or {}) or list(spec.sample.fields if spec.sample else {})
     spec.set = [*spec.set, *(sets or [])]  # the command line's --set after the file's own
-    for key in [*varied, *(s.partition("=")[0] for s in spec.set)]:
-        if parse_field_path(key) is None:
-            problems.append(f"{key!r}: not a field path (names joined by '.', list entries as "
-                            "name[0])")
+    problems = _spec_problems(spec, varied)
     base_path = Path(spec.base)
     base_path = base_path if base_path.is_absolute() else path.parent / base_path
     if problems:
@@ -242,22 +276,7 @@ def load_sweep(path: str | Path, sets: list[str] | None = None) -> Sweep:
     fixed = apply_overrides(raw, spec.set, source=f"{source}: set")
     base_sc = scenario_from_data(fixed, f"{base_path} (with the sweep's set)", base_path.parent)
     combos = _expand(spec, fixed, base_sc, source)
-    cases = []
-    bad: list[str] = []
-    for i, values in enumerate(combos):
-        ovr = [_override(k, v) for k, v in values.items()]
-        case = Case(i, values, [*spec.set, *ovr])
-        try:
-            sc = scenario_from_data(apply_overrides(fixed, ovr, source="sweep"), source,
-                                    base_path.parent)
-        except ScenarioError as err:
-            case.error = "; ".join(err.problems)
-            case.hash = scenario_hash("\n".join(case.overrides))
-            bad.extend(f"case {i} ({', '.join(ovr)}): {p}" for p in err.problems)
-        else:
-            case.scenario_yaml = sc.to_yaml()
-            case.hash = scenario_hash(case.scenario_yaml)
-        cases.append(case)
+    cases, bad = _cases(spec, combos, fixed, source, base_path.parent)
     if bad and spec.invalid == "error":
         more = len(bad) - 50
         raise ScenarioError(source, bad[:50] + ([f"... and {more} more"] if more > 0 else []))
