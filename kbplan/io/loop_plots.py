@@ -9,6 +9,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
+from kbplan.crane import symbolic as sym
 from kbplan.io.drawing import DPI, colour, save_figures
 from kbplan.io.result import Run
 
@@ -87,14 +88,14 @@ def executed_figure(run: Run, sims: list, phi_max_deg: float | None = None) -> F
         fig.add_subplot(gs[1, 1])
     top.plot(run.payload[:, 0], run.payload[:, 1], "o", ms=3, color="k", label="plan (nodes)")
     height.plot(run.t, run.payload[:, 2], "o", ms=3, color="k", label="plan")
-    sway.plot(run.t, np.degrees(np.abs(run.x[:, 8:10]).max(axis=1)), "o", ms=3, color="k",
-              label="plan")
+    sway.plot(run.t, np.degrees(np.abs(run.x[:, sym.SWAY_ANGLES]).max(axis=1)), "o", ms=3,
+              color="k", label="plan")
     for i, s in enumerate(sims):
         c = colour(i)
         top.plot(s.payload[:, 0], s.payload[:, 1], "-", lw=1.2, color=c, label=s.name)
         height.plot(s.t, s.payload[:, 2], "-", lw=1.2, color=c, label=s.name)
-        sway.plot(s.t, np.degrees(np.abs(s.x[:, 8:10]).max(axis=1)), "-", lw=1.2, color=c,
-                  label=s.name)
+        sway.plot(s.t, np.degrees(np.abs(s.x[:, sym.SWAY_ANGLES]).max(axis=1)), "-", lw=1.2,
+                  color=c, label=s.name)
     if phi_max_deg is not None:
         sway.axhline(phi_max_deg, color="k", ls="--", lw=1.0, label=f"φ_max = {phi_max_deg:g}°")
     top.set_xlabel("x [m]")

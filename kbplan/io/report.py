@@ -28,6 +28,7 @@ import numpy as np
 from rich.table import Table
 from rich.text import Text
 
+from kbplan.crane import symbolic as sym
 from kbplan.errors import KbplanError
 from kbplan.io.result import Result, Run, read_simulations
 
@@ -301,7 +302,7 @@ def history_figure(result: Result) -> dict:
 def executed_figure(run: Run, sims: list[StoredSimulation], phi_max_deg: float | None) -> dict:
     """Planned against executed: the payload's top view, its height and the sway over time."""
     def sway(x: np.ndarray) -> np.ndarray:
-        return np.degrees(np.abs(np.asarray(x, float)[:, 8:10]).max(axis=1))
+        return np.degrees(np.abs(np.asarray(x, float)[:, sym.SWAY_ANGLES]).max(axis=1))
 
     pay = np.asarray(run.payload, float)
     data = [{"type": "scatter", "mode": "markers", "x": _num(pay[:, 0]), "y": _num(pay[:, 1]),
@@ -445,24 +446,25 @@ def _verdict(result: Result, sims: dict[str, list[StoredSimulation]]) -> tuple[s
            "did not converge (see the tables)", False
 
 
-def report_html(result: Result, sims: dict[str, list[StoredSimulation]],
-                tables: list[Table], source: str = "", phi_max_deg: float | None = None,
-                figures: bool = True) -> str:
-    """The report page of ``result`` (``sims``: run name -> its stored simulations; ``tables``:
-    those the command line prints, shown as they are)."""
-    charts: list[dict] = []
-    parts: list[str] = []
-    text, ok = _verdict(result, sims)
+def _head(result: Result, sims: dict[str, list[StoredSimulation]], source: str) -> list[str]:
+    """The title, where the result comes from, the verdict and the list of console errors."""
     e = html.escape
-    parts.append(f"<h1>kbplan report: {e(result.scenario_name)}</h1>")
+    text, ok = _verdict(result, sims)
     meta = [f"from {e(source)}" if source else "", f"planned {e(result.created)}",
             ", ".join(f"{k.removesuffix('_version')} {e(v)}"
                       for k, v in sorted(result.versions.items()))]
-    parts.append(f'<p class="meta">{" &middot; ".join(m for m in meta if m)}</p>')
-    parts.append(f'<p class="verdict {"ok" if ok else "no"}" id="verdict">{e(text)}</p>')
-    parts.append('<ul id="console-errors"></ul>')
-    # the first run's 3D scene beside the summary table (what a screenshot of the page shows)
-    parts.append('<div class="top"><div>')
+    return [f"<h1>kbplan report: {e(result.scenario_name)}</h1>",
+            f'<p class="meta">{" &middot; ".join(m for m in meta if m)}</p>',
+            f'<p class="verdict {"ok" if ok else "no"}" id="verdict">{e(text)}</p>',
+            '<ul id="console-errors"></ul>']
+
+
+def _summary(result: Result, sims: dict[str, list[StoredSimulation]], tables: list[Table],
+             charts: list[dict]) -> list[str]:
+    """The 3D scene of each run beside the summary table, the other tables and the
+    violations (the scenes appended to ``charts``)."""
+    e = html.escape
+    parts = ['<div class="top"><div>']
     for i, r in enumerate(result.runs):
         cid = f"scene{i}"
         parts.append(f'<div class="scene3d" id="{cid}"></div>')
@@ -478,6 +480,45 @@ def report_html(result: Result, sims: dict[str, list[StoredSimulation]],
     for r in result.runs:
         for v in r.violations:
             parts.append(f'<p class="bad">{e(r.name)}: {e(v)}</p>')
+    return parts
+
+
+def _figures(result: Result) -> list[str]:
+    """The figures of kbplan plot as embedded PNG images."""
+    from kbplan.io.plots import make_figures
+
+    e = html.escape
+    parts = ["<h2>Figures</h2>"]
+    for name, fig in make_figures(result).items():
+        parts.append(f'<div class="fig"><img alt="{e(name)}" id="fig-{e(name)}" '
+                     f'src="{_png(fig)}"></div>')
+    return parts
+
+
+def _page(title: str, parts: list[str], charts: list[dict]) -> str:
+    """The whole page: styles, scripts (plotly inlined), the parts and the charts' data."""
+    payload = json.dumps(charts, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    js = plotly_js().replace("</script", "<\\/script")
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>kbplan report: {html.escape(title)}</title>"
+            f"<style>{_CSS}</style>\n<script>{_CHECK_JS}</script>\n"
+            f"<script>{js}</script>\n"
+            "</head><body>\n" + "\n".join(parts)
+            + "\n<script id=\"kbplan-data\" type=\"application/json\">"
+            + payload + "</script>\n"
+            "<script>kbplanCharts(JSON.parse(document.getElementById('kbplan-data')"
+            ".textContent));</script>\n</body></html>\n")
+
+
+def report_html(result: Result, sims: dict[str, list[StoredSimulation]],
+                tables: list[Table], source: str = "", phi_max_deg: float | None = None,
+                figures: bool = True) -> str:
+    """The report page of ``result`` (``sims``: run name -> its stored simulations; ``tables``:
+    those the command line prints, shown as they are)."""
+    charts: list[dict] = []
+    parts = _head(result, sims, source)
+    # the first run's 3D scene beside the summary table (what a screenshot of the page shows)
+    parts += _summary(result, sims, tables, charts)
     executed = [(r, sims[r.name]) for r in result.runs if sims.get(r.name)]
     if executed:
         parts.append("<h2>Executed motions beside the plan</h2>")
@@ -488,25 +529,10 @@ def report_html(result: Result, sims: dict[str, list[StoredSimulation]],
     parts.append("<h2>Solver history</h2><div class=\"chart\" id=\"history\"></div>")
     charts.append({"id": "history", "fig": history_figure(result)})
     if figures:
-        from kbplan.io.plots import make_figures
-
-        parts.append("<h2>Figures</h2>")
-        for name, fig in make_figures(result).items():
-            parts.append(f'<div class="fig"><img alt="{e(name)}" id="fig-{e(name)}" '
-                         f'src="{_png(fig)}"></div>')
+        parts += _figures(result)
     parts.append("<h2>Scenario</h2>")
-    parts.append(f'<pre id="scenario">{e(result.scenario_yaml)}</pre>')
-    payload = json.dumps(charts, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
-    js = plotly_js().replace("</script", "<\\/script")
-    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-            f"<title>kbplan report: {e(result.scenario_name)}</title>"
-            f"<style>{_CSS}</style>\n<script>{_CHECK_JS}</script>\n"
-            f"<script>{js}</script>\n"
-            "</head><body>\n" + "\n".join(parts)
-            + "\n<script id=\"kbplan-data\" type=\"application/json\">"
-            + payload + "</script>\n"
-            "<script>kbplanCharts(JSON.parse(document.getElementById('kbplan-data')"
-            ".textContent));</script>\n</body></html>\n")
+    parts.append(f'<pre id="scenario">{html.escape(result.scenario_yaml)}</pre>')
+    return _page(result.scenario_name, parts, charts)
 
 
 def write_report(html_text: str, out: Path) -> Path:
