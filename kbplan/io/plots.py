@@ -312,57 +312,74 @@ def _cost_curves(ax: Any, groups: list[tuple[Result, bool]],  # noqa: ANN401
 
 
 # -- 4. controls -------------------------------------------------------------------------------
+def _split_bounds(d: np.ndarray, bounds: tuple[float, float]) -> tuple[list, list]:
+    """The finite bounds drawn (within BOUND_RANGE_FACTOR times the data's span of it) and
+    those only named, off scale."""
+    lo, hi = (d.min(), d.max()) if len(d) else (0.0, 0.0)
+    span = max(hi - lo, 1e-9 * max(abs(lo), abs(hi), 1.0))
+    drawn, off_scale = [], []
+    for b in bounds:
+        if not math.isfinite(b):
+            continue
+        if max(hi, b) - min(lo, b) <= BOUND_RANGE_FACTOR * span:
+            drawn.append(b)
+        else:
+            off_scale.append(b)
+    return drawn, off_scale
+
+
+def _plot_control(ax, runs: list, j: int, k: float) -> None:
+    """Control j of every run, scaled by k: linear between the nodes (foh) or held over each
+    step (zoh, markers at the middle of the steps)."""
+    for i, run in enumerate(runs):
+        u = k * np.asarray(run.u, dtype=float)[:, j]
+        t = np.asarray(run.t, dtype=float)
+        st = curve_style(i, len(runs), len(u))
+        if getattr(run, "hold", "zoh") == "foh":  # linear between the nodes
+            ax.plot(t[: len(u)], u, label=run_label(run), **st)
+            continue
+        marker = {m: st.pop(m) for m in ("marker", "ms", "mfc", "mew", "markevery")
+                  if m in st}
+        ax.stairs(u, t[: len(u) + 1], baseline=None, label=run_label(run),
+                  **{kk: v for kk, v in st.items() if kk != "marker"})
+        if marker:  # held values: markers at the middle of the steps
+            mid = 0.5 * (t[: len(u)] + t[1: len(u) + 1])
+            ax.plot(mid, u, ls="none", color=st["color"], label="_nolegend_",
+                    gid="markers", **marker)
+
+
+def _control_title(j: int, name: str, off_scale: list) -> str:
+    """The panel's title: the control, and its bounds when they are off scale."""
+    title = f"u{j + 1}: {name}"
+    if off_scale:
+        ko, uo = unit_scale(sym.U_UNITS[j], np.asarray(off_scale))
+        if len(off_scale) == 2 and off_scale[0] == -off_scale[1]:
+            txt = f"±{abs(ko * off_scale[1]):g}"
+        else:
+            txt = ", ".join(f"{ko * b:g}" for b in off_scale)
+        return title + f"\n(bound {txt} {uo} off scale)"
+    return title + "\n(dashed: bounds)"
+
+
 def _fig_controls(result: Result) -> Figure:
     fig = Figure(figsize=(11, 6.5), dpi=DPI, layout="constrained")
     axs = fig.subplots(2, 2, sharex=True).ravel()
     lim = result.limits or {}
-    u_min = np.asarray(lim.get("u_min", np.full(4, np.nan)), dtype=float).reshape(-1)
-    u_max = np.asarray(lim.get("u_max", np.full(4, np.nan)), dtype=float).reshape(-1)
+    u_min = np.asarray(lim.get("u_min", np.full(sym.NU, np.nan)), dtype=float).reshape(-1)
+    u_max = np.asarray(lim.get("u_max", np.full(sym.NU, np.nan)), dtype=float).reshape(-1)
     runs = [r for r in result.runs if np.asarray(r.u).shape[0]]
     for j, ax in enumerate(axs):
         name = sym.U_NAMES[j].replace("_", " ")
         d = np.concatenate([np.asarray(r.u, dtype=float)[:, j] for r in runs]) if runs \
             else np.zeros(0)
         d = d[np.isfinite(d)]
-        lo, hi = (d.min(), d.max()) if len(d) else (0.0, 0.0)
-        span = max(hi - lo, 1e-9 * max(abs(lo), abs(hi), 1.0))
-        drawn, off_scale = [], []
-        for b in (u_min[j] if j < len(u_min) else np.nan, u_max[j] if j < len(u_max) else np.nan):
-            if not math.isfinite(b):
-                continue
-            if max(hi, b) - min(lo, b) <= BOUND_RANGE_FACTOR * span:
-                drawn.append(b)
-            else:
-                off_scale.append(b)
+        drawn, off_scale = _split_bounds(d, (u_min[j] if j < len(u_min) else np.nan,
+                                             u_max[j] if j < len(u_max) else np.nan))
         k, unit = unit_scale(sym.U_UNITS[j], np.r_[d, drawn])
-        for i, run in enumerate(runs):
-            u = k * np.asarray(run.u, dtype=float)[:, j]
-            t = np.asarray(run.t, dtype=float)
-            st = curve_style(i, len(runs), len(u))
-            if getattr(run, "hold", "zoh") == "foh":  # linear between the nodes
-                ax.plot(t[: len(u)], u, label=run_label(run), **st)
-                continue
-            marker = {m: st.pop(m) for m in ("marker", "ms", "mfc", "mew", "markevery")
-                      if m in st}
-            ax.stairs(u, t[: len(u) + 1], baseline=None, label=run_label(run),
-                      **{kk: v for kk, v in st.items() if kk != "marker"})
-            if marker:  # held values: markers at the middle of the steps
-                mid = 0.5 * (t[: len(u)] + t[1: len(u) + 1])
-                ax.plot(mid, u, ls="none", color=st["color"], label="_nolegend_",
-                        gid="markers", **marker)
+        _plot_control(ax, runs, j, k)
         for b in drawn:
             ax.axhline(k * b, color="k", ls="--", lw=1.0, label="_bound", gid="bound")
-        title = f"u{j + 1}: {name}"
-        if off_scale:
-            ko, uo = unit_scale(sym.U_UNITS[j], np.asarray(off_scale))
-            if len(off_scale) == 2 and off_scale[0] == -off_scale[1]:
-                txt = f"±{abs(ko * off_scale[1]):g}"
-            else:
-                txt = ", ".join(f"{ko * b:g}" for b in off_scale)
-            title += f"\n(bound {txt} {uo} off scale)"
-        else:
-            title += "\n(dashed: bounds)"
-        ax.set_title(title, fontsize="medium")
+        ax.set_title(_control_title(j, name, off_scale), fontsize="medium")
         ax.set_ylabel(f"{name} [{unit}]")
         ax.ticklabel_format(axis="y", style="plain", useOffset=False)
         ax.grid(alpha=0.3)
