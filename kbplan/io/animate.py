@@ -17,6 +17,7 @@ from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter, writ
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
+from kbplan.crane import symbolic as sym
 from kbplan.errors import KbplanError, UsageError
 from kbplan.io.drawing import OBSTACLE_COLOURS, drawn_obstacles
 from kbplan.io.result import Result, Run
@@ -24,7 +25,7 @@ from kbplan.ocp.constraints.shapes import bounding_points, surfaces
 
 FORMATS = (".gif", ".mp4")
 # point indices in Run.crane_points (POINT_NAMES order)
-_BASE, _PIVOT, _KNUCKLE, _EXT, _TIP, _PAYLOAD, _ICB, _ICE, _OCB, _OCE = range(10)
+_BASE, _PIVOT, _KNUCKLE, _EXT, _TIP, _PAYLOAD, _ICB, _ICE, _OCB, _OCE = range(len(sym.POINT_NAMES))
 _CHAINS = ([_BASE, _PIVOT], [_PIVOT, _KNUCKLE, _EXT, _TIP], [_ICB, _ICE], [_OCB, _OCE],
            [_TIP, _PAYLOAD])
 _WIDTHS = (3.0, 3.0, 1.6, 1.6, 0.8)

@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
+from kbplan.crane import symbolic as sym
 from kbplan.io.result import Result, Run
 from kbplan.ocp.constraints import obstacle_shapes
 from kbplan.ocp.scenario import Obstacles
@@ -31,7 +32,7 @@ DPI = 120
 
 # point indices in Run.crane_points (result.POINT_NAMES order)
 (PT_BASE, PT_PIVOT, PT_KNUCKLE, PT_EXT, PT_TIP, PT_PAYLOAD, PT_ICB, PT_ICE, PT_OCB,
- PT_OCE) = range(10)
+ PT_OCE) = range(len(sym.POINT_NAMES))
 
 #: sphere colours (ColorBrewer Set2), apart from the run colours C0..C9
 OBSTACLE_COLOURS = ("#fc8d62", "#66c2a5", "#8da0cb", "#e78ac3", "#a6d854", "#ffd92f")

@@ -203,14 +203,14 @@ def _fig_sway(result: Result) -> Figure:
     for j, ax in enumerate(axs):
         n = len(result.runs)
         for i, run in enumerate(result.runs):
-            ax.plot(run.t, np.degrees(run.x[:, 8 + j]), label=run_label(run),
+            ax.plot(run.t, np.degrees(run.x[:, sym.SWAY[j]]), label=run_label(run),
                     **curve_style(i, n, len(run.t)))
         if math.isfinite(phi_max):
             for s in (1, -1):
                 ax.axhline(s * phi_max, color="k", ls="--", lw=1.0,
                            label=f"±φ_max = ±{phi_max:g}°" if s > 0 else "_nolegend_",
                            gid="phi_max" if s > 0 else "-phi_max")
-            peak = max((np.nanmax(np.abs(np.degrees(r.x[:, 8 + j]))) for r in result.runs
+            peak = max((np.nanmax(np.abs(np.degrees(r.x[:, sym.SWAY[j]]))) for r in result.runs
                         if len(r.x)), default=0.0)
             top = max(1.15 * phi_max, 1.05 * peak) if math.isfinite(peak) else 1.15 * phi_max
             ax.set_ylim(-top, top)

@@ -35,7 +35,7 @@ from kbplan.io.result import Result, Run, read_simulations
 #: frames of the 3D scene's slider at most (evenly spaced plan samples, the last included)
 MAX_FRAMES = 120
 #: point indices in Run.crane_points (POINT_NAMES order)
-_BASE, _PIVOT, _KNUCKLE, _EXT, _TIP, _PAYLOAD, _ICB, _ICE, _OCB, _OCE = range(10)
+_BASE, _PIVOT, _KNUCKLE, _EXT, _TIP, _PAYLOAD, _ICB, _ICE, _OCB, _OCE = range(len(sym.POINT_NAMES))
 #: the crane's drawn polylines: (name, chains, colour, width)
 _CRANE = (("column and booms", ([_BASE, _PIVOT], [_PIVOT, _KNUCKLE, _EXT, _TIP]), "#1f4e79", 9),
           ("cylinders", ([_ICB, _ICE], [_OCB, _OCE]), "#5b9bd5", 5),

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from kbplan.crane import symbolic as sym
 from kbplan.crane.params import CraneParams, JointLimits
 from kbplan.errors import UnreachableError
 from kbplan.ocp.schema import Pose, Scenario
@@ -96,7 +97,7 @@ def _pose_clearance_problems(sc: Scenario, model: CraneModel, x: np.ndarray,
     from kbplan.crane.model import POINT_NAMES
     from kbplan.ocp.constraints import obstacles  # lazy: casadi import
 
-    P = np.array(list(model.crane_points(x[:10]).values()))
+    P = np.array(list(model.crane_points(x[sym.Q_PART]).values()))
     pts = {n: P[None, i] for i, n in enumerate(POINT_NAMES)}
     t = np.array([0.0 if which == "start" else sc.task.horizon])
     out = []

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from kbplan.crane import symbolic as sym
 from kbplan.ocp.problem import Problem
 
 
@@ -67,8 +68,8 @@ def tracking_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarr
     n = problem.n_state // 2  # the planner's coordinates: 10, or 6 in reduced coordinates
     q = np.concatenate([np.full(n, TRACK_Q_POS), np.full(n, TRACK_Q_VEL)])
     if problem.foh:
-        q = np.concatenate([q, np.full(4, TRACK_Q_U)])
-    return q, TRACK_TERMINAL * q, np.full(4, TRACK_R)
+        q = np.concatenate([q, np.full(sym.NU, TRACK_Q_U)])
+    return q, TRACK_TERMINAL * q, np.full(sym.NU, TRACK_R)
 
 
 def tvlqr_gains(problem: Problem, X: np.ndarray, U: np.ndarray,
