@@ -149,3 +149,38 @@ def test_every_backend_is_a_module_with_the_same_solve() -> None:
         assert list(sig.parameters) == ["problem", "variant", "progress"], name
         assert sig.return_annotation in ("Run", "kbplan.ocp.evaluate.Run"), name
         assert variants, name
+
+
+#: the most lines a function may have, its docstring not counted (issue 21: longer ones are
+#: split into named helpers, so each step can be read and changed on its own)
+MAX_FUNCTION_LINES = 60
+
+
+def long_functions(root: Path, limit: int = MAX_FUNCTION_LINES) -> list[str]:
+    """'path:line name (n lines)' of every function longer than ``limit`` lines without its
+    docstring (a nested function counts within its parent and on its own)."""
+    out = []
+    for f in sorted(root.rglob("*.py")):
+        for n in ast.walk(ast.parse(f.read_text(), str(f))):
+            if not isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            lines = n.end_lineno - n.lineno + 1
+            if ast.get_docstring(n) is not None:
+                lines -= n.body[0].end_lineno - n.body[0].lineno + 1
+            if lines > limit:
+                out.append(f"{f.relative_to(root.parent)}:{n.lineno} {n.name} ({lines} lines)")
+    return out
+
+
+def test_no_function_is_longer_than_the_limit() -> None:
+    assert long_functions(ROOT) == []
+
+
+def test_length_checker_counts_code_not_docstrings(tmp_path: Path) -> None:
+    def source(name: str, code_lines: int, doc_lines: int = 0) -> str:
+        doc = ['    """' + "\n".join(["d"] * doc_lines) + '"""'] if doc_lines else []
+        return "\n".join([f"def {name}():", *doc, *["    x = 1"] * (code_lines - 1)])
+
+    root = _plant(tmp_path, {"m.py": "\n\n".join([
+        source("at_limit", 60), source("over", 61), source("long_docstring", 50, 30)])})
+    assert long_functions(root) == ["kbplan/m.py:62 over (61 lines)"]
