@@ -184,3 +184,48 @@ def test_length_checker_counts_code_not_docstrings(tmp_path: Path) -> None:
     root = _plant(tmp_path, {"m.py": "\n\n".join([
         source("at_limit", 60), source("over", 61), source("long_docstring", 50, 30)])})
     assert long_functions(root) == ["kbplan/m.py:62 over (61 lines)"]
+
+
+#: (start, stop) of the state's parts written as numbers: q, qd, the sway angles and rates
+STATE_SLICES = {(None, 10), (0, 10), (10, None), (10, 20), (None, 20), (8, 10), (18, 20)}
+
+
+def literal_state_slices(root: Path) -> list[str]:
+    """'path:line' of every slice of the state by number (``x[:10]``, ``X[:, 8:10]``) outside
+    kbplan/crane/, which names them (``sym.Q_PART``, ``sym.SWAY_ANGLES``, ...); a hash's
+    prefix (``hexdigest()[:20]``) is no state."""
+    out = []
+    for f in sorted(root.rglob("*.py")):
+        if f.relative_to(root).parts[0] == "crane":
+            continue
+        for n in ast.walk(ast.parse(f.read_text(), str(f))):
+            if not isinstance(n, ast.Subscript) or _is_digest(n.value):
+                continue
+            parts = n.slice.elts if isinstance(n.slice, ast.Tuple) else [n.slice]
+            for s in parts:
+                if isinstance(s, ast.Slice) and s.step is None and (
+                        _const(s.lower), _const(s.upper)) in STATE_SLICES:
+                    out.append(f"{f.relative_to(root.parent)}:{n.lineno}")
+    return out
+
+
+def _is_digest(node: ast.expr) -> bool:
+    return (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+            and node.func.attr == "hexdigest")
+
+
+def _const(node: ast.expr | None) -> object:
+    return node.value if isinstance(node, ast.Constant) else None if node is None else "?"
+
+
+def test_state_parts_are_named_outside_crane() -> None:
+    assert literal_state_slices(ROOT) == []
+
+
+def test_slice_checker_finds_numbered_state_parts(tmp_path: Path) -> None:
+    root = _plant(tmp_path, {
+        "io/a.py": "q = x[:10]\nsway = np.abs(f(x))[:, 8:10]\nkey = h.hexdigest()[:20]\n"
+                    "first = x[:3]\n",
+        "crane/b.py": "q = x[:10]\n",
+    })
+    assert literal_state_slices(root) == ["kbplan/io/a.py:1", "kbplan/io/a.py:2"]
