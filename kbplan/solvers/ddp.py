@@ -111,6 +111,7 @@ class _State:
     goal_prev: float = math.inf  # the goal rows' largest magnitude at the last stage's end
     stages: int = 0  # barrier stages and goal updates completed
     holds: int = 0  # barrier.hold stages completed (delta shrunk alone)
+    before_hold: tuple | None = None  # (iterate, w, iteration) of the plan the hold began at
 
 
 class DDPSolver:
@@ -255,6 +256,12 @@ class DDPSolver:
     def _iterate(self, st: _State, log: Callable[[float], None]) -> tuple[str, str] | None:
         """One backward pass and line search, updating ``st``; (status, message) at the end."""
         s = self.settings
+        if st.before_hold is not None and st.it - st.before_hold[2] >= self.barrier.hold_max_iter:
+            st.cur, st.w = st.before_hold[0], st.before_hold[1]  # the plan the hold began at
+            return "converged", ("converged: cost change and expected decrease below tol; "
+                                 f"barrier.hold gave up after {self.barrier.hold_max_iter} "
+                                 "iterations (a row stays below delta: the plan may ride a "
+                                 "planning bound by the relaxed barrier's amount)")
         one = self.step(st.cur, st.w, st.mu)
         if one.K is None:
             st.mu = reg_increase(st.mu, s)
@@ -292,9 +299,12 @@ class DDPSolver:
             return None
         if last and goal_met:
             msg = "converged: cost change and expected decrease below tol"
-            if st.holds:
+            if st.holds and st.cur.gmin >= self._delta(st.w):
                 msg += (f", every row above delta = {self._delta(st.w):.3g} after {st.holds} "
                         "hold stage(s)")
+            elif st.holds:
+                msg += (f"; after {st.holds} hold stage(s) a row is still below delta = "
+                        f"{self._delta(st.w):.3g}")
             if self.goal_rows:
                 msg += f", goal rows below solver.ddp.goal_tol = {s.goal_tol:g}"
             return "converged", msg
@@ -314,6 +324,8 @@ class DDPSolver:
         omega, delta = self.prob.barrier(st.w)
         if not b.hold or st.holds >= b.hold_stages or st.cur.gmin >= delta:
             return False
+        if st.before_hold is None:
+            st.before_hold = (st.cur, st.w, st.it)
         st.w = st.w.copy()
         self.prob.set_barrier(st.w, omega, delta * b.hold_factor)
         st.holds += 1

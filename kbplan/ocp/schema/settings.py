@@ -92,6 +92,9 @@ class Barrier(Strict):
         "relaxed barrier lets a plan ride past them")
     hold_factor: Number(gt=0, lt=1) = Field(0.1, description="hold: delta's factor per stage")
     hold_stages: int = Field(4, ge=0, le=20, description="hold: at most this many stages")
+    hold_max_iter: int = Field(
+        300, ge=1, description="hold: the hold stages together take at most this many "
+        "iterations; past it the plan the hold began at is kept (and said so)")
 
 
 Fraction = Number(gt=0, le=1)
