@@ -44,6 +44,7 @@ margins:                       # planning only; execution is judged against the 
   sway_deg: 1.0
   force_fraction: 0.1          # headroom for the feedback at +10 % payload
   rate_fraction: 0.25          # the plan uses up to 1.5 MN/s, the feedback the rest
+  stroke_m: 0.02               # inside both ends of d4, d6, d8: room for the tracking error
 weights:
   preset: smooth               # stage terms as time integrals, goal at the end
   # per second: inner/outer boom angle and extension 10 (they start and end alike, so the
@@ -60,6 +61,7 @@ barrier:
   delta: 0.01
   schedule: shrink
   omega_min: 1.0e-3
+  hold: true                   # end with every row in the log region: the margins kept
 solver:
   # the stages before the last converge to 3e-2 only (they only start the next one), and
   # full steps that beat the model's decrease are lengthened up to 4x (the Gauss-Newton

@@ -6,7 +6,8 @@ whatever the file gives wins, key by key (a list, e.g. ``verify``, as a whole). 
 
 - ``executable`` (the default of a scenario that names none): the settings of
   ``scenarios/static_obstacles_executable.yaml`` - RK4, first-order hold with the valve's
-  force-rate bound, reduced coordinates, the smooth cost, planning margins, verify cases
+  force-rate bound, reduced coordinates, the smooth cost, planning margins the plan keeps
+  exactly (``barrier.hold``), verify cases
   for payload mass x0.9 .. x1.1 and a 0.1 s control delay with prediction, and the robust
   loop that replans with wider margins when a case fails (``robust: {method: tighten}``);
 - ``paper``: nothing laid under the file: the schema's own defaults, which are the paper's
@@ -35,13 +36,14 @@ PROFILES: dict[str, dict[str, Any]] = {
                    "u_min": [-1.0e6, -1.0e6, -1.0e6, -1.0e6],
                    "u_max": [1.0e6, 1.0e6, 1.0e6, 1.0e6], "u_rate_max": "valve"},
         "margins": {"clearance_m": 0.05, "sway_deg": 1.0, "force_fraction": 0.1,
-                    "rate_fraction": 0.25},
+                    "rate_fraction": 0.25, "stroke_m": 0.02},
         "weights": {"preset": "smooth",
                     "Q": [0, 10, 10, 10, 0, 0, 0, 0, 20, 20, 0.1, 0.1, 0.1, 0.1, 0, 0, 0, 0,
                           1, 1],
                     "Qf": 10000.0, "Qf_u": 1000.0, "R": 0.1, "R_rate": 0.01},
         "baumgarte": {"xi1": 10.0, "xi2": 20.0},
-        "barrier": {"omega": 0.1, "delta": 0.01, "schedule": "shrink", "omega_min": 1.0e-3},
+        "barrier": {"omega": 0.1, "delta": 0.01, "schedule": "shrink", "omega_min": 1.0e-3,
+                    "hold": True},
         "solver": {"ddp": {"max_iter": 2000, "tol": 1.0e-6, "line_search": "backtracking",
                            "reg_init": 1.0e-5, "tol_stage": 3.0e-2, "max_alpha": 4.0,
                            "warm_start": False, "threads": 2},
