@@ -7,6 +7,7 @@ what it widens, how far, how often and which plan it keeps, is checked without a
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -138,10 +139,14 @@ def test_the_stroke_margin_is_planned_inside_the_range_and_judged_on_it() -> Non
     from kbplan.ocp.constraints import StateBound
     from kbplan.ocp.constraints.base import Trajectory
 
-    plain, tight = problem([]), problem([])
-    data_tight = tight.scenario.model_dump(mode="json")
-    data_tight["margins"]["stroke_m"] = 0.02
-    tight = build_problem(scenario_from_data(data_tight, "<test>"))
+    base = problem([]).scenario.model_dump(mode="json")
+
+    def with_stroke(m: float):
+        data = copy.deepcopy(base)
+        data["margins"]["stroke_m"] = m
+        return build_problem(scenario_from_data(data, "<test>"))
+
+    plain, tight = with_stroke(0.0), with_stroke(0.02)
     assert tight.code_key == plain.code_key
     d6 = next(c for c in tight.constraints if isinstance(c, StateBound) and c.name == "d6")
     assert d6.params() == pytest.approx([0.02, 1.98])
