@@ -18,8 +18,9 @@ from typer.testing import CliRunner
 
 from kbplan import load_scenario, plan
 from kbplan.cli import app
-from kbplan.io.report import StoredSimulation, frame_indices, report_html, scene_figure
+from kbplan.io.report import StoredSimulation, report_html
 from kbplan.io.result import Result, read_result, write_result
+from kbplan.io.scene import frame_indices, scene_figure
 
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
