@@ -218,11 +218,11 @@ MUTANTS: list[Mutant] = [
       "then.iterations += first.iterations", "then.iterations = then.iterations",
       "warm-start iterations not counted"),
     # --- Ipopt ---------------------------------------------------------------------------
-    M("ipopt_inequality_bound", "kbplan/solvers/ipopt.py",
+    M("ipopt_inequality_bound", "kbplan/solvers/ipopt_nlp.py",
       "hi = np.where(np.arange(lo.size) < lo.size - n_in, 0.0, np.inf)",
       "hi = np.where(np.arange(lo.size) < lo.size - n_in - 1, 0.0, np.inf)",
       "an equality row of the stages loses its upper bound"),
-    M("ipopt_terminal_bound", "kbplan/solvers/ipopt.py",
+    M("ipopt_terminal_bound", "kbplan/solvers/ipopt_nlp.py",
       "lo = np.zeros(n_term)", "lo = np.full(n_term, -np.inf)",
       "terminal inequality rows lose their lower bound"),
     M("ipopt_max_iter_status", "kbplan/solvers/ipopt.py",
