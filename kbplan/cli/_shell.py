@@ -82,15 +82,19 @@ def kept_note(asked: Path | None, what: str = "overwrites") -> str:
     return f" ({asked} exists and is kept; --force {what})" if asked else ""
 
 
-def pick_run(res: Any, name: str | None) -> Any:  # noqa: ANN401  (a Result, its Run)
-    """The run ``--run`` names in a result file (default: the first)."""
+def pick_run(res: Any, name: str | None,  # noqa: ANN401  (a Result, its Run)
+             path: Path | None = None) -> Any:  # noqa: ANN401
+    """The run ``--run`` names in a result file (default: the first). An unknown name is a
+    usage error; with ``path`` an input error naming the file (``kbplan simulate``)."""
     if name is None:
         return res.runs[0]
     try:
         return res.run(name)
     except KeyError:
-        raise UsageError(f"--run {name!r}: not in this file; runs: "
-                         + ", ".join(r.name for r in res.runs)) from None
+        runs = ", ".join(r.name for r in res.runs)
+        if path is not None:
+            raise KbplanError(f"--run {name!r}: no such run in {path}; runs: {runs}") from None
+        raise UsageError(f"--run {name!r}: not in this file; runs: {runs}") from None
 
 
 ScenarioArg = Annotated[Path, typer.Argument(

@@ -28,6 +28,7 @@ from kbplan.cli._shell import (
     fail,
     force_opt,
     kept_note,
+    pick_run,
     print_table,
     scenario_path,
     warn_implausible,
@@ -91,7 +92,7 @@ def simulate(
 
     try:
         res = read_result(result)
-        r = _run_of(res, run, result)
+        r = pick_run(res, run, result)
         settings = SimSettings(feedback=feedback.strip().lower(), mass_scale=mass_scale,
                                cable_scale=cable_scale, delay_s=delay, dt=dt, saturate=saturate,
                                predict=predict, name=name or "")
@@ -118,16 +119,6 @@ def simulate(
                   else "[red]NOT executable[/] under these settings: the executed motion breaks "
                   "a hard constraint")
     raise typer.Exit(code=EXIT_OK if sim.feasible else EXIT_UNSOLVED)
-
-
-def _run_of(res: Any, run: str | None, path: Path) -> Any:  # noqa: ANN401  (a Result, Run)
-    if run is None:
-        return res.runs[0]
-    try:
-        return res.run(run)
-    except KeyError:
-        raise KbplanError(f"--run {run!r}: no such run in {path}; runs: "
-                          + ", ".join(x.name for x in res.runs)) from None
 
 
 def _free_name(sim: Any, path: Path, run_name: str) -> None:  # noqa: ANN401  (a Simulation)
