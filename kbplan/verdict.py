@@ -188,8 +188,8 @@ def _next_horizon(h: float, factor: float) -> float:
 #: crane in the advice (kbplan/ocp/travel.py): its plan rides the sway bound and leaves the
 #: feedback no room
 TIGHT_RATIO = 1.25
-#: the longer horizon advised is at least this multiple of it: the workspace benchmark's
-#: tasks at 1.5 x or more kept every verify case (docs/workspace.md)
+#: the longer horizon advised is at least this multiple of it (the margin of time the
+#: workspace benchmark's executable tasks had, docs/workspace.md)
 ADVISE_RATIO = 1.5
 
 
