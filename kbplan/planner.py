@@ -150,7 +150,12 @@ def verify_runs(problem: Problem, runs: list[Run],
                 scenario_yaml: str | None = None) -> Verified:
     """The Result of ``runs`` on ``problem`` (``make_result``), executed on the continuous
     crane (:func:`execute`; ``executed``: verify cases already run) and judged."""
+    # the cases already run are keyed by each run's name as it was planned (a plan is
+    # unnamed, ''), and make_result names the runs: carry them over by position
+    done = [(executed or {}).get(r.name) for r in runs]
     result = make_result(problem, runs, scenario_yaml)
+    executed = {r.name: d for r, d in zip(result.runs, done, strict=True)
+                if d is not None}
     t0 = time.perf_counter()
     sims = execute(result, problem, executed)
     return Verified(result, sims, execute_time_s=time.perf_counter() - t0, problem=problem)

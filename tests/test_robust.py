@@ -215,3 +215,35 @@ def test_solve_sweep_and_api_plan_through_the_robust_loop(monkeypatch) -> None:
     monkeypatch.setattr(planner, "plan_run", spy)
     row = case.run_case(pb.scenario.to_yaml(), "ddp").row
     assert seen == ["tighten"] and "error" not in row, row
+
+
+def test_plan_verified_executes_each_verify_case_once(monkeypatch) -> None:
+    """The verify cases the robust loop executed on the kept plan are the ones judged:
+    plan_verified does not execute them a second time (the plan is unnamed until the
+    Result names it), and the cases it reports are those simulations."""
+    import kbplan.planner as planner
+    import kbplan.sim.execute as ex
+
+    hold, _ = holding()
+
+    def backend(p, name, progress=None):  # noqa: ANN001, ANN202
+        run = hold(p)
+        run.name = ""  # as a backend returns it
+        return run
+
+    monkeypatch.setattr(planner, "run_backend", backend)
+    runs: list[str] = []
+    real = ex.simulate
+
+    def counted(run, pb, settings, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+        runs.append(settings.name)
+        return real(run, pb, settings, *a, **k)
+
+    monkeypatch.setattr(ex, "simulate", counted)
+    pb = problem([{"name": "nominal", "feedback": "track"},
+                  {"name": "mass1.1", "feedback": "track", "mass_scale": 1.1}],
+                 {"method": "tighten", "rounds": 0})
+    v = planner.plan_verified(pb, "ddp")
+    assert len(runs) == 2, runs  # one round of two cases, none executed again
+    assert [s.name for s in v.sims[v.result.runs[0].name]] == ["nominal", "mass1.1"]
+    assert v.cases == 2
