@@ -156,6 +156,9 @@ def verify_runs(problem: Problem, runs: list[Run],
     result = make_result(problem, runs, scenario_yaml)
     executed = {r.name: d for r, d in zip(result.runs, done, strict=True)
                 if d is not None}
+    for name, ss in executed.items():
+        for s in ss:
+            s.run_name = name  # the name the result file stores the run under
     t0 = time.perf_counter()
     sims = execute(result, problem, executed)
     return Verified(result, sims, execute_time_s=time.perf_counter() - t0, problem=problem)

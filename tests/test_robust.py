@@ -247,3 +247,8 @@ def test_plan_verified_executes_each_verify_case_once(monkeypatch) -> None:
     assert len(runs) == 2, runs  # one round of two cases, none executed again
     assert [s.name for s in v.sims[v.result.runs[0].name]] == ["nominal", "mass1.1"]
     assert v.cases == 2
+    name = v.result.runs[0].name
+    assert name and all(s.run_name == name for s in v.sims[name])
+    from kbplan.sweep.case import case_bytes
+
+    assert case_bytes(v.result, v.sims)  # the result file stores the cases under their run
