@@ -252,3 +252,30 @@ def test_plan_verified_executes_each_verify_case_once(monkeypatch) -> None:
     from kbplan.sweep.case import case_bytes
 
     assert case_bytes(v.result, v.sims)  # the result file stores the cases under their run
+
+
+def test_a_widened_plan_that_breaks_its_own_constraints_ends_the_loop() -> None:
+    """Round 0 keeps its own constraints and fails a case; the widened round 1 rides a
+    stroke past its range (a violation the margins could mend): wider margins only make
+    the task harder, so the loop stops there, keeps round 0's plan with its executed cases,
+    and says why; round 1 is not executed."""
+    from kbplan.ocp.evaluate import Run
+
+    pb = problem([{"name": "nominal", "feedback": "track", "goal_tolerance": 0.001}],
+                 slew=0.02)
+    hold, seen = holding()
+    plans: list[Run] = []
+
+    def solve(p):  # noqa: ANN001, ANN202
+        run = hold(p)
+        if plans:
+            run.violations.append("d6 leaves [0.0, 2.0] m: range 0.9 .. 2.003")
+        plans.append(run)
+        return run
+
+    run, planned, sims, rounds = plan_robust(pb, solve, 3)
+    assert len(seen) == 2 and len(rounds) == 2
+    assert run is plans[0] and planned is pb and [s.name for s in sims] == ["nominal"]
+    assert rounds[0].failed == ["nominal"] and rounds[0].widened
+    assert not rounds[1].plan_ok and rounds[1].failed == []
+    assert "kept the plan of round 0" in rounds[1].describe(1)

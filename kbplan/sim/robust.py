@@ -18,7 +18,8 @@ Each margin grows by a fixed step up to a cap (``STEPS``, ``CAPS``): the margins
 of the planner's parameter vector, so a replan compiles nothing. The loop keeps the plan that
 fails the fewest cases; it stops when every case holds, when the plan itself fails its
 constraints (other than by a stroke, the sway or the goal, which the margins mend: that is reported
-as the plan's own failure), when
+as the plan's own failure), when a widened plan fails its own constraints after a narrower one
+kept them (wider margins only make such a task harder: the narrower plan is kept), when
 nothing can be widened further, or after R rounds. Every round is reported
 (``RobustRound``), and the executed cases are judged against the scenario's bounds, never the
 tightened ones.
@@ -133,18 +134,23 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
     for i in range(rounds + 1):
         t0 = time.perf_counter()
         run = solve(pb)
-        sims = run_verify(run, problem)
+        broke = not run.ok and best is not None  # an earlier, narrower plan kept its own
+        sims = [] if broke else run_verify(run, problem)  # the kept plan's are judged
         failed = [s.name for s in sims if not s.feasible]
         rd = RobustRound(_margins(pb.scenario), failed, plan_ok=run.ok)
         report.append(rd)
         score = (not run.ok, len(failed))
         if run.ok and (best is None or score < best[0]):
-            best = (score, run, pb, sims)
+            best = (score, run, pb, sims, i)
         mend = not run.ok and run.violations and all(v.startswith(MENDABLE)
                                                       for v in run.violations)
         if too_fast and not verified(run, sims):
             rd.stop = too_fast
-        if (not run.ok and not mend) or verified(run, sims) or i == rounds or too_fast:
+        if broke:
+            rd.stop = ("with these margins the plan breaks its own constraints; kept the "
+                       f"plan of round {best[4]}")
+        if (not run.ok and not mend) or verified(run, sims) or i == rounds or too_fast \
+                or broke:
             rd.time_s = time.perf_counter() - t0
             break
         want = causes([s for s in sims if not s.feasible])
@@ -157,7 +163,7 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
         pb = build_problem(sc)  # the same code (margins are numbers in w): nothing compiled
     if best is None:  # the first plan already failed its own constraints: keep it as it is
         return run, pb, sims, report
-    _, run, pb, sims = best
+    _, run, pb, sims, _ = best
     return run, pb, sims, report
 
 
