@@ -216,7 +216,11 @@ class ClosedLoop:
             self.issued[i0 + j + nd] = self.u_cmd
 
     def _advance(self, i0: int) -> bool:
-        """The plant over this period (the gusts on its payload); False when it diverged."""
+        """The plant over this period (the gusts on its payload); False when it diverged.
+        Without gusts the period's steps are one call of the chained plant (``Plant.run``,
+        bit for bit the steps one by one)."""
+        if not self.s.gusts:
+            return self._advance_chained(i0)
         plant, X = self.plant, self.X
         for i in range(i0, i0 + self.nP):
             ua = self.issued[i]
@@ -232,6 +236,28 @@ class ClosedLoop:
                 X[i + 1:] = np.nan
                 self.diverged = True
                 return False
+        return True
+
+    def _advance_chained(self, i0: int) -> bool:
+        """``_advance`` without gusts: the period's controls (clipped as the plant applies
+        them) and one chained run of its steps."""
+        plant, X, i1 = self.plant, self.X, i0 + self.nP
+        ua = self.issued[i0:i1]
+        ub = self.issued[i0 + 1:i1 + 1] if self.foh else ua
+        if plant.saturate:
+            uc, ub = plant.clip(ua), plant.clip(ub)
+            self.clipped += int(np.sum(np.any(uc != ua, axis=1)))
+            ua = uc
+        before = self.U[i0:i1].copy()
+        self.U[i0:i1] = ua
+        X[i0 + 1:i1 + 1] = plant.run(X[i0], ua, ub)
+        bad = ~np.all(np.isfinite(X[i0 + 1:i1 + 1]), axis=1)
+        if bad.any():  # as step by step: nothing applied after the step that diverged
+            j = int(np.argmax(bad))
+            self.U[i0 + j + 1:i1] = before[j + 1:]
+            X[i0 + 1 + j:] = np.nan
+            self.diverged = True
+            return False
         return True
 
     def result(self, truth: Problem, offline: Run) -> MPCRun:
