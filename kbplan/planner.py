@@ -46,6 +46,7 @@ class Planned:
     run: Run
     executed: dict[str, list[Simulation]] | None = None
     rounds: list[RobustRound] = field(default_factory=list)
+    fallback: str = ""  # what the ``robust.fallback`` execution found, in words ('' none)
 
 
 def plan_run(problem: Problem, backend: str = "ddp",
@@ -68,7 +69,33 @@ def plan_run(problem: Problem, backend: str = "ddp",
     run.metrics["robust_rounds"] = float(len(rounds) - 1)
     run.metrics.update({f"robust_{k}": float(getattr(planned.scenario.margins, k))
                         for k in STEPS})  # the kept plan's margins
-    return Planned(run, {run.name: sims}, rounds)
+    sims, said = _fallback(problem, run, sims)
+    return Planned(run, {run.name: sims}, rounds, said)
+
+
+def _fallback(problem: Problem, run: Run, sims: list[Simulation]
+              ) -> tuple[list[Simulation], str]:
+    """``robust.fallback: mpc``: a plan that keeps its own constraints but whose tracking law
+    fails a verify case is executed under every case with the closed loop of ``kbplan mpc``;
+    when that keeps them all, those are its cases. Returns the cases that stand and what was
+    found, in words ('' when nothing was tried)."""
+    from kbplan.sim.verify import run_verify_mpc, verified
+
+    if problem.scenario.robust.fallback != "mpc" or not run.ok or verified(run, sims):
+        return sims, ""
+    t0 = time.perf_counter()
+    failed = [s.name for s in sims if not s.feasible]
+    mpc = run_verify_mpc(run, problem)
+    run.metrics["mpc_fallback"] = 1.0
+    took = f"({time.perf_counter() - t0:.2f} s)"
+    if all(s.feasible for s in mpc):
+        run.metrics["mpc_fallback_kept"] = 1.0
+        return mpc, (f"the tracking law fails {', '.join(failed)}; executed with replanning "
+                     f"every 0.1 s (kbplan mpc), every case holds: run the crane so {took}")
+    run.metrics["mpc_fallback_kept"] = 0.0
+    bad = next(s for s in mpc if not s.feasible)
+    return sims, (f"the tracking law fails {', '.join(failed)}; executed with replanning "
+                  f"(kbplan mpc) '{bad.name}' fails too: {bad.violations[0]} {took}")
 
 
 def plan(scenario: Scenario, backend: str = "ddp",
@@ -122,6 +149,7 @@ class Verified:
     plan_time_s: float = 0.0
     execute_time_s: float = 0.0
     problem: Problem | None = None  # what the runs were planned on
+    fallback: str = ""  # what the robust.fallback execution found ('' nothing tried)
 
     def verdict(self, run: str | None = None) -> Verdict:
         """The verdict in words on one run (default: the first) and its verify cases: which
@@ -181,5 +209,5 @@ def plan_verified(problem: Problem | Scenario, backend: str = "ddp",
     planned = plan_run(problem, backend, progress)
     plan_time_s = time.perf_counter() - t0
     out = verify_runs(problem, [planned.run], planned.executed, scenario_yaml)
-    out.rounds, out.plan_time_s = planned.rounds, plan_time_s
+    out.rounds, out.plan_time_s, out.fallback = planned.rounds, plan_time_s, planned.fallback
     return out

@@ -166,8 +166,14 @@ class Verdict:
     ok: bool
     findings: list[Finding] = field(default_factory=list)
     advice: list[str] = field(default_factory=list)
+    by_mpc: bool = False  # the verify cases were executed with the closed loop of kbplan mpc
 
     def lines(self) -> list[str]:
+        if self.ok and self.by_mpc:
+            return ["verdict: executable with replanning - the plan and every verify case, "
+                    "executed with the closed loop of kbplan mpc (replanning every 0.1 s), "
+                    "keep every constraint; its tracking law alone does not: run the crane "
+                    "with kbplan mpc"]
         if self.ok:
             return ["verdict: executable - the plan and every verify case keep every "
                     "constraint"]
@@ -276,4 +282,5 @@ def _goal_at_edge(problem: Any) -> str:
 def verdict(problem: Any, run: Any, sims: list[Any]) -> Verdict:
     """The verdict on ``run`` of ``problem`` and its executed verify cases ``sims``."""
     fs = findings(run, sims)
-    return Verdict(ok=not fs, findings=fs, advice=advice(problem, fs) if fs else [])
+    return Verdict(ok=not fs, findings=fs, advice=advice(problem, fs) if fs else [],
+                   by_mpc=any(getattr(s, "gains_source", "") == "mpc" for s in sims))

@@ -245,6 +245,9 @@ class Summary:
     cpu: list[float] = field(default_factory=list)  # the whole case's CPU time, s
     #: horizon / sway-limited move time class -> [kept, tasks]
     by_ratio: dict[str, list[int]] = field(default_factory=dict)
+    #: tasks whose tracker failed a case and were executed with MPC (robust.fallback), and
+    #: of those the ones MPC kept every case of
+    mpc: list[int] = field(default_factory=lambda: [0, 0])
 
     def lines(self) -> list[str]:
         med = statistics.median(self.times) if self.times else float("nan")
@@ -258,6 +261,9 @@ class Summary:
         if self.cpu:
             out.append(f"CPU per case [s], median / max     {statistics.median(self.cpu):.2f} / "
                        f"{max(self.cpu):.2f}")
+        if self.mpc[0]:
+            out.append(f"executed with MPC (fallback)       {self.mpc[0]}, of which kept "
+                       f"{self.mpc[1]}")
         if self.by_ratio:
             out.append("kept, by horizon / sway-limited move time: " + ", ".join(
                 f"{k} {v[0]} of {v[1]}" for k, v in self.by_ratio.items() if v[1]))
@@ -278,6 +284,7 @@ def summarize(rows: list[dict[str, Any]], out: Path) -> Summary:
     reasons: Counter = Counter()
     failing: Counter = Counter()
     by_ratio = {k: [0, 0] for k in RATIO_CLASSES}
+    mpc = [0, 0]
     for r in rows:
         cls = r.get("exit_class")
         if cls in ("invalid", "error", "lost"):
@@ -287,6 +294,9 @@ def summarize(rows: list[dict[str, Any]], out: Path) -> Summary:
         if str(r.get("status")) == "converged" and _true(r.get("feasible")):
             planned += 1
         kept += cls == "solved"
+        if _float(r.get("metric_mpc_fallback")) == 1.0:
+            mpc[0] += 1
+            mpc[1] += cls == "solved" and _float(r.get("metric_mpc_fallback_kept")) == 1.0
         q = _float(r.get("horizon_ratio"))
         if not math.isnan(q):
             c = by_ratio[ratio_class(q)]
@@ -303,7 +313,7 @@ def summarize(rows: list[dict[str, Any]], out: Path) -> Summary:
         if cls != "solved" and r.get("file"):
             reasons.update(set(_reasons(out / str(r["file"]))))
     return Summary(len(rows), planned, kept, invalid, times, reasons, failing, cpu,
-                   {k: v for k, v in by_ratio.items() if v[1]})
+                   {k: v for k, v in by_ratio.items() if v[1]}, mpc)
 
 
 #: the classes of horizon / sway-limited move time the summary counts

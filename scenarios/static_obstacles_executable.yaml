@@ -73,8 +73,9 @@ solver:
   # in docs/speed.md). MPC cycles and sweep workers use one
   ipopt: {formulation: baumgarte, tol: 1.0e-6}
 # a plan whose verify cases fail is replanned with the margins of what failed widened, at
-# most 3 times (docs/robust.md)
-robust: {method: tighten, rounds: 3}
+# most 3 times; a kept plan whose tracking law still fails a case is executed again with the
+# closed loop of kbplan mpc, which then stands for it when it keeps every case (docs/robust.md)
+robust: {method: tighten, rounds: 3, fallback: mpc}
 verify:                        # tracking TV-LQR on the rates (kbplan/sim/lqr.py), 1 ms RK4
   - {name: mass0.9, feedback: track, mass_scale: 0.9}
   - {name: nominal, feedback: track}

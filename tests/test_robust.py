@@ -279,3 +279,76 @@ def test_a_widened_plan_that_breaks_its_own_constraints_ends_the_loop() -> None:
     assert rounds[0].failed == ["nominal"] and rounds[0].widened
     assert not rounds[1].plan_ok and rounds[1].failed == []
     assert "kept the plan of round 0" in rounds[1].describe(1)
+
+
+def test_mpc_executes_the_verify_cases_with_their_uncertainty() -> None:
+    """run_verify_mpc runs each verify case with the closed loop of kbplan mpc: the case's
+    payload mass on the plant, its name and goal tolerance, the settings it ran with in the
+    file; a plan that holds the crane where it is stays feasible under it."""
+    from kbplan.sim.verify import run_verify_mpc
+
+    pb = problem([{"name": "heavy", "feedback": "track", "mass_scale": 1.1,
+                   "goal_tolerance": 0.01}])
+    hold, _ = holding()
+    run = hold(pb)
+    (sim,) = run_verify_mpc(run, pb)
+    assert sim.name == "heavy" and sim.gains_source == "mpc" and sim.run_name == "ddp"
+    assert sim.settings.feedback == "mpc" and sim.settings.mass_scale == 1.1
+    assert sim.metrics["mass_true_kg"] == pytest.approx(1.1 * 6000.0)
+    assert sim.t[-1] == pytest.approx(pb.scenario.task.horizon)
+    assert sim.feasible, sim.violations
+    assert sim.metrics["terminal_error_m"] < 0.01
+    # timed by a clock that stands still: no cycle overruns on any machine, under any load
+    assert sim.metrics["overruns"] == 0.0 and sim.metrics["solve_time_max_s"] == 0.0
+
+
+def _fallback_problem(fallback: str):
+    """A plan 19 cm round from the goal: its tracker misses a 1 mm goal tolerance."""
+    return problem([{"name": "nominal", "feedback": "track", "goal_tolerance": 0.001}],
+                   {"method": "tighten", "rounds": 0, "fallback": fallback}, slew=0.02)
+
+
+@pytest.mark.parametrize("mpc_holds", [True, False])
+def test_the_mpc_fallback_stands_only_when_it_keeps_every_case(monkeypatch, mpc_holds) -> None:
+    """robust.fallback: mpc executes a plan that keeps its own constraints and fails a
+    tracker case again with MPC: when MPC keeps every case those are the plan's cases and
+    the verdict says the crane must run so; when it fails, the tracker's cases stand and the
+    message names MPC's failure. Without the fallback MPC is never run."""
+    import kbplan.planner as planner
+    import kbplan.sim.verify as sv
+    from kbplan.verdict import verdict
+
+    hold, _ = holding()
+
+    def backend(p, name, progress=None):  # noqa: ANN001, ANN202
+        run = hold(p)
+        run.name = ""
+        return run
+
+    monkeypatch.setattr(planner, "run_backend", backend)
+    asked: list[int] = []
+
+    def fake_mpc(run, pb):  # noqa: ANN001, ANN202
+        sims = sv.run_verify(run, pb)
+        asked.append(len(sims))
+        for s in sims:
+            s.gains_source = "mpc"
+            s.violations = [] if mpc_holds else ["sway 10.5 deg exceeds 10.0 deg"]
+        return sims
+
+    monkeypatch.setattr(sv, "run_verify_mpc", fake_mpc)
+    pb = _fallback_problem("mpc")
+    out = planner.plan_run(pb, "ddp")
+    sims = out.executed[out.run.name]
+    assert asked == [1] and out.run.metrics["mpc_fallback"] == 1.0
+    assert out.run.metrics["mpc_fallback_kept"] == float(mpc_holds)
+    v = verdict(pb, out.run, sims)
+    if mpc_holds:
+        assert [s.gains_source for s in sims] == ["mpc"] and v.ok and v.by_mpc
+        assert "every case holds" in out.fallback and "kbplan mpc" in v.lines()[0]
+    else:
+        assert sims[0].gains_source != "mpc" and not v.ok
+        assert "'nominal' fails too: sway 10.5 deg" in out.fallback
+    asked.clear()
+    none = planner.plan_run(_fallback_problem("none"), "ddp")
+    assert asked == [] and none.fallback == "" and "mpc_fallback" not in none.run.metrics

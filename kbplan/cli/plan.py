@@ -121,6 +121,8 @@ def _plan(sc: Any, scenario: Path, sets: list[str], backend: str,  # noqa: ANN40
         for i, rd in enumerate(v.rounds):
             console.print(f"robust ({sc.robust.method}): {escape(rd.describe(i))} "
                           f"({rd.time_s:.2f} s)")
+        if v.fallback:
+            console.print(f"robust (fallback {sc.robust.fallback}): {escape(v.fallback)}")
         prog.flush()
     except KeyboardInterrupt:
         err_console.print("interrupted before a result existed; nothing written")

@@ -5,6 +5,7 @@ constraint)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -33,6 +34,33 @@ def run_verify(run: Run, problem: Problem) -> list[Simulation]:
     from kbplan.sim.execute import simulate
 
     return [simulate(run, problem, s) for s in verify_settings(problem)]
+
+
+def _no_time() -> float:
+    """The clock of a verify case's closed loop: every cycle takes no time, so none overruns
+    its period and the case is the same on any machine under any load (the controller's
+    latency is the case's delay; its real-time budget is ``kbplan mpc``'s to measure)."""
+    return 0.0
+
+
+def run_verify_mpc(run: Run, problem: Problem) -> list[Simulation]:
+    """Execute ``run`` under every verify case of its scenario with the closed loop of
+    ``kbplan mpc`` instead of the case's feedback (``kbplan.sim.mpc.run_mpc``, its default
+    settings: one DDP iteration every 0.1 s from the measured state, predicted over the
+    case's delay; timed by ``_no_time``): the case's payload mass, cable length, delay, plant
+    step, saturation and goal tolerance; each simulation named as its case."""
+    from kbplan.sim.mpc import MPCSettings, run_mpc
+
+    out = []
+    for c in verify_settings(problem):
+        ms = MPCSettings(mass_scale=c.mass_scale, cable_scale=c.cable_scale,
+                         delay_s=c.delay_s, dt=c.dt, saturate=c.saturate,
+                         goal_tolerance=c.goal_tolerance, name=c.name)
+        sim = run_mpc(problem, run, ms, clock=_no_time).sim
+        sim.name = c.name or ms.default_name()
+        sim.settings = replace(c, feedback="mpc", predict=c.delay_s > 0)  # as executed
+        out.append(sim)
+    return out
 
 
 def verified(run: Run, sims: list[Simulation]) -> bool:

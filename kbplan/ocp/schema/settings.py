@@ -195,3 +195,9 @@ class Robust(Strict):
         "of what failed widened, up to `rounds` times; headroom: replan once with the force "
         "and rate margins the feedback used in the verify cases")
     rounds: Count(ge=0, le=10) = Field(3, description="tighten: at most this many replans")
+    fallback: Literal["none", "mpc"] = Field(
+        "none", description="mpc: when the kept plan keeps its own constraints but its "
+        "tracking law fails a verify case, execute every case again with the closed loop of "
+        "`kbplan mpc` (replanning every 0.1 s from the measured state); when that keeps "
+        "every case, those are the plan's verify cases and the verdict says the crane must "
+        "run it so. none: the tracking law's cases are the verdict")

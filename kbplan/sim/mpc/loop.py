@@ -273,7 +273,8 @@ class ClosedLoop:
                          self.plant.p)
         payload[~finite] = np.nan
         sim = judge(truth, offline, X, self.U, t, self.plant.p, self.n_node,
-                    clearance=truth.clearance(payload, t), task_end=True)
+                    clearance=truth.clearance(payload, t), task_end=True,
+                    goal_tolerance=s.goal_tolerance)
         judge_whole_crane(truth, sim, t, X)
         sim.name = s.name or s.default_name()
         sim.run_name = offline.name

@@ -67,6 +67,8 @@ class MPCSettings:
     dt: float = 1e-3  # plant RK4 step, s
     saturate: bool = True
     name: str = ""
+    goal_tolerance: float | None = None  # m: the terminal error the run may end with
+    # (None: task.goal_tolerance), as a verify case's
 
     def validate(self, dt_plan: float) -> None:
         if self.mode not in MODES:
