@@ -24,6 +24,8 @@ task:
   hold: foh                    # forces linear between nodes, their rates the decisions
   coordinates: reduced         # plan in theta1, theta2, theta3, d4, phi1, phi2 (state 16
                                # instead of 24, exact loop closures): a faster solve
+  goal_constraint: true        # the plan ends at the goal and at rest, whatever the weights
+                               # (an augmented Lagrangian on the terminal state)
 obstacles:
   d_safe: 0.1
   spheres:

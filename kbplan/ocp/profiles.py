@@ -6,8 +6,8 @@ whatever the file gives wins, key by key (a list, e.g. ``verify``, as a whole). 
 
 - ``executable`` (the default of a scenario that names none): the settings of
   ``scenarios/static_obstacles_executable.yaml`` - RK4, first-order hold with the valve's
-  force-rate bound, reduced coordinates, the smooth cost, planning margins the plan keeps
-  exactly (``barrier.hold``), verify cases
+  force-rate bound, reduced coordinates, the goal as a constraint (``task.goal_constraint``),
+  the smooth cost, planning margins the plan keeps exactly (``barrier.hold``), verify cases
   for payload mass x0.9 .. x1.1 and a 0.1 s control delay with prediction, and the robust
   loop that replans with wider margins when a case fails (``robust: {method: tighten}``);
 - ``paper``: nothing laid under the file: the schema's own defaults, which are the paper's
@@ -30,7 +30,7 @@ PROFILES: dict[str, dict[str, Any]] = {
     "paper": {},
     "executable": {
         "task": {"dt": 0.1, "integrator": "rk4", "substeps": 1, "hold": "foh",
-                 "coordinates": "reduced"},
+                 "coordinates": "reduced", "goal_constraint": True},
         "obstacles": {"d_safe": 0.1},
         "bounds": {"d4": [0.0, 5.0], "d6": [0.0, 2.0], "d8": [0.0, 1.6], "phi_max_deg": 10.0,
                    "u_min": [-1.0e6, -1.0e6, -1.0e6, -1.0e6],
