@@ -56,8 +56,7 @@ def run_verify_mpc(run: Run, problem: Problem) -> list[Simulation]:
         ms = MPCSettings(mass_scale=c.mass_scale, cable_scale=c.cable_scale,
                          delay_s=c.delay_s, dt=c.dt, saturate=c.saturate,
                          goal_tolerance=c.goal_tolerance, name=c.name)
-        sim = run_mpc(problem, run, ms, clock=_no_time).sim
-        sim.name = c.name or ms.default_name()
+        sim = run_mpc(problem, run, ms, clock=_no_time).sim  # named by ms, as the case
         sim.settings = replace(c, feedback="mpc", predict=c.delay_s > 0)  # as executed
         out.append(sim)
     return out

@@ -217,45 +217,30 @@ class ClosedLoop:
 
     def _advance(self, i0: int) -> bool:
         """The plant over this period (the gusts on its payload); False when it diverged.
-        Without gusts the period's steps are one call of the chained plant (``Plant.run``,
-        bit for bit the steps one by one)."""
-        if not self.s.gusts:
-            return self._advance_chained(i0)
-        plant, X = self.plant, self.X
-        for i in range(i0, i0 + self.nP):
-            ua = self.issued[i]
-            ub = self.issued[i + 1] if self.foh else ua
-            if plant.saturate:
-                uc, ub = plant.clip(ua), plant.clip(ub)
-                self.clipped += int(np.any(uc != ua))
-                ua = uc
-            self.U[i] = ua
-            f = sum((g.at(i * self.h) for g in self.s.gusts), np.zeros(3))
-            X[i + 1] = plant.step(X[i], ua, ub, f)
-            if not np.all(np.isfinite(X[i + 1])):
-                X[i + 1:] = np.nan
-                self.diverged = True
-                return False
-        return True
-
-    def _advance_chained(self, i0: int) -> bool:
-        """``_advance`` without gusts: the period's controls (clipped as the plant applies
-        them) and one chained run of its steps."""
+        The period's controls are all issued before it runs, so without gusts its steps are
+        one call of the chained plant (``Plant.run``, bit for bit the steps one by one)."""
         plant, X, i1 = self.plant, self.X, i0 + self.nP
         ua = self.issued[i0:i1]
         ub = self.issued[i0 + 1:i1 + 1] if self.foh else ua
+        hit = np.zeros(self.nP, dtype=bool)
         if plant.saturate:
             uc, ub = plant.clip(ua), plant.clip(ub)
-            self.clipped += int(np.sum(np.any(uc != ua, axis=1)))
+            hit = np.any(uc != ua, axis=1)
             ua = uc
-        before = self.U[i0:i1].copy()
-        self.U[i0:i1] = ua
-        X[i0 + 1:i1 + 1] = plant.run(X[i0], ua, ub)
+        if not self.s.gusts:
+            X[i0 + 1:i1 + 1] = plant.run(X[i0], ua, ub)
+        else:  # the gusts' force changes every step
+            for j, i in enumerate(range(i0, i1)):
+                f = sum((g.at(i * self.h) for g in self.s.gusts), np.zeros(3))
+                X[i + 1] = plant.step(X[i], ua[j], ub[j], f)
+                if not np.all(np.isfinite(X[i + 1])):
+                    break
         bad = ~np.all(np.isfinite(X[i0 + 1:i1 + 1]), axis=1)
-        if bad.any():  # as step by step: nothing applied after the step that diverged
-            j = int(np.argmax(bad))
-            self.U[i0 + j + 1:i1] = before[j + 1:]
-            X[i0 + 1 + j:] = np.nan
+        m = int(np.argmax(bad)) + 1 if bad.any() else self.nP  # the steps applied
+        self.clipped += int(hit[:m].sum())
+        self.U[i0:i0 + m] = ua[:m]
+        if bad.any():  # nothing after the step that diverged is a state
+            X[i0 + m:] = np.nan
             self.diverged = True
             return False
         return True
