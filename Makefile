@@ -34,17 +34,16 @@ report-check: $(STAMP)
 	$(BIN)/python tools/report_check.py results/paper_static_obstacles/ddp.h5 \
 		--page results/paper_static_obstacles/report.html
 
-## the test suite (physics, solver, CLI, bad input) and the CI regression suite; the tests
-## run on TEST_JOBS processes, a test file each at a time (its module fixtures solve once)
+## the test suite (physics, solver, CLI, bad input) and the CI regression suite (a test per
+## case, tests/test_regression_cases.py); the tests run on TEST_JOBS processes, a test file
+## each at a time (its module fixtures solve once)
 TEST_JOBS ?= 2
 test: $(STAMP)
-	$(BIN)/kbplan regress
 	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist loadfile
 
-## everything, the slow cases too
+## everything, the slow tests and the slow regression cases too
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q -m "" -n $(TEST_JOBS) --dist loadfile
-	$(BIN)/kbplan regress --all
 
 regress: $(STAMP)
 	$(BIN)/kbplan regress --all

@@ -282,6 +282,25 @@ def _compare_case(case: Case, new: dict, base: dict, console: Console) -> bool:
     return all_ok
 
 
+def check_case(case: Case, baselines: Path, console: Console, update: bool = False) -> bool:
+    """Run one case and print its table against ``baselines/<case id>.json`` (or, with
+    ``update``, write that baseline); True when every metric is within its tolerance."""
+    new = case_metrics(case)
+    path = baselines / f"{case.id}.json"
+    if update:
+        baselines.mkdir(parents=True, exist_ok=True)
+        clean = {k: v for k, v in new.items() if not k.startswith("_")}
+        path.write_text(json.dumps(clean, indent=2) + "\n")
+        console.print(f"{case.id}: baseline written to {path}")
+        return True
+    if not path.exists():
+        console.print(f"[red]{case.id}: no baseline[/] {path} (write it with kbplan regress "
+                      "--update" + (" --baselines FOLDER" if _installed(baselines) else "")
+                      + ")")
+        return False
+    return _compare_case(case, new, _read_baseline(path), console)
+
+
 def run_regression(suite: Path | None = None, include_slow: bool = False, update: bool = False,
                    baselines: Path | None = None,
                    console: Console | None = None) -> bool:
@@ -296,21 +315,7 @@ def run_regression(suite: Path | None = None, include_slow: bool = False, update
     all_ok = True
     t0 = time.perf_counter()
     for case in todo:
-        new = case_metrics(case)
-        path = baselines / f"{case.id}.json"
-        if update:
-            baselines.mkdir(parents=True, exist_ok=True)
-            clean = {k: v for k, v in new.items() if not k.startswith("_")}
-            path.write_text(json.dumps(clean, indent=2) + "\n")
-            console.print(f"{case.id}: baseline written to {path}")
-            continue
-        if not path.exists():
-            all_ok = False
-            console.print(f"[red]{case.id}: no baseline[/] {path} (write it with kbplan regress "
-                          "--update" + (" --baselines FOLDER" if _installed(baselines) else "")
-                          + ")")
-            continue
-        all_ok &= _compare_case(case, new, _read_baseline(path), console)
+        all_ok &= check_case(case, baselines, console, update)
     for c in skipped:
         console.print(f"skipped (slow; run with --all): {c.id}")
     console.print(f"{len(todo)} case(s) in {time.perf_counter() - t0:.1f} s: "
