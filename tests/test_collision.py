@@ -435,11 +435,16 @@ def test_compiled_coal_loop_equals_coal_from_python_for_every_still_shape(tmp_pa
     equal those of the Python loop and of fresh coal objects per sample (to CLEARANCE_ATOL) for a
     sphere, box, cylinder and half-space and the ground, with the crane passing through them
     (GJK and EPA, distances <= 0) and samples that are not finite."""
+    from kbplan import codegen
     from kbplan.ocp import coal_batch
     from kbplan.ocp import verify as V
 
-    if not coal_batch.available():
-        pytest.skip("no C++ compiler or coal headers: verify asks coal from Python")
+    # built (or loaded) here and waited for: an earlier test of this process may have left it
+    # to a background compile, and then this process would use the Python loop
+    monkeypatch.setattr(coal_batch, "_lib", [])
+    with codegen.background(False):
+        if not coal_batch.available():
+            pytest.skip("no C++ compiler or coal headers: verify asks coal from Python")
     prob = static_with(tmp_path, "still_shapes", """
   d_safe: 0.1
   ground: {z: 0.0}
