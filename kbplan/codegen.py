@@ -31,13 +31,13 @@ T = TypeVar("T")
 #: before code generation only repeats -O1's own elimination (the figures: docs/compile.md);
 #: -march=x86-64 keeps FMA contraction out, so the numbers do not depend on the machine
 CFLAGS = ("-O1", "-fPIC", "-shared", "-march=x86-64", "-fno-math-errno")
-_loaded: dict[str, dict[str, ca.Function]] = {}
+_loaded: dict[str, tuple[dict[str, ca.Function], Path]] = {}
 #: everything this process builds once (compiled libraries, symbolic graphs, horizon
 #: wrappers, mapped functions), by (kind, key): see :func:`remembered`
 _memo: dict[tuple[str, Hashable], object] = {}
 #: compile and load counts; memo_hits / memo_misses count the compiled kind (code generated)
 stats: dict[str, float] = {"compile_s": 0.0, "codegen_s": 0.0, "compiled": 0, "loaded": 0,
-                           "memo_hits": 0, "memo_misses": 0}
+                           "memo_hits": 0, "memo_misses": 0, "index_hits": 0}
 
 
 def cache_dir() -> Path:
@@ -58,9 +58,16 @@ def compile_functions(tag: str, functions: list[ca.Function]) -> dict[str, ca.Fu
     Without a C compiler (or with ``KBPLAN_NO_COMPILE=1``) the functions are returned as they
     are, evaluated by CasADi's virtual machine: slower, same numbers.
     """
+    return _compile(tag, functions)[0]
+
+
+def _compile(tag: str, functions: list[ca.Function]) -> tuple[dict[str, ca.Function],
+                                                              Path | None]:
+    """:func:`compile_functions`, and the library the functions were loaded from (None when
+    they run in the virtual machine)."""
     cc = compiler()
     if cc is None:
-        return {f.name(): f for f in functions}
+        return {f.name(): f for f in functions}, None
     t0 = time.perf_counter()
     gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
     for f in functions:
@@ -75,14 +82,14 @@ def compile_functions(tag: str, functions: list[ca.Function]) -> dict[str, ca.Fu
     name = f"{tag}_{key}"
     command = lambda src, out: [cc, *CFLAGS, src, "-o", out, "-lm"]  # noqa: E731
     if in_background(name, source, f"{tag}.c", command):
-        return {f.name(): f for f in functions}  # the virtual machine until gcc is done
+        return {f.name(): f for f in functions}, None  # the virtual machine until gcc is done
     try:
         lib = cached_library(name, source, f"{tag}.c", command)
     except CompileError as err:
         raise RuntimeError(f"gcc failed on generated code:\n{str(err)[-2000:]}") from None
     compiled = {f.name(): ca.external(f.name(), str(lib)) for f in functions}
-    _loaded[key] = compiled
-    return compiled
+    _loaded[key] = compiled, lib
+    return compiled, lib
 
 
 #: a library expected to take longer than this to compile, s, is compiled in the background
@@ -387,7 +394,62 @@ def compiled_once(tag: str, key: Hashable,
     that switches them gets its own entry.
     """
     full = (tag, key, compiler(), CFLAGS, str(cache_dir()))
-    return remembered("compiled", full, lambda: compile_functions(tag, build()))
+    return remembered("compiled", full, lambda: _indexed(tag, key, build))
+
+
+def code_fingerprint() -> str:
+    """A digest of kbplan's own source (every ``.py`` file of the package): a key that holds
+    for the code that built it and no other."""
+    if "code" not in _fingerprint:
+        root = Path(__file__).resolve().parent
+        h = hashlib.sha256()
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+        _fingerprint["code"] = h.hexdigest()[:20]
+    return _fingerprint["code"]
+
+
+_fingerprint: dict[str, str] = {}
+
+
+def _index_entry(tag: str, key: Hashable, cc: str) -> Path:
+    """Where :func:`compiled_once` records the library of ``(tag, key)``: keyed by the tag,
+    the key's repr, the compiler and its flags, CasADi's version and kbplan's code."""
+    digest = hashlib.sha256(repr((tag, key, cc, CFLAGS, ca.__version__,
+                                  code_fingerprint())).encode()).hexdigest()[:20]
+    return cache_dir() / "index" / f"{tag}_{digest}.json"
+
+
+def _indexed(tag: str, key: Hashable, build: Callable[[], list[ca.Function]]
+             ) -> dict[str, ca.Function]:
+    """``compile_functions(tag, build())`` through the cache's index: a process that meets a
+    structure an earlier process of the same code compiled loads its library by the index
+    entry, without building the graphs or generating the code (on a new task most of the
+    first solve's set-up: a second or two). A missing, unreadable or stale entry builds as
+    before and writes the entry anew."""
+    cc = compiler()
+    if cc is None:
+        return compile_functions(tag, build())
+    entry = _index_entry(tag, key, cc)
+    try:
+        known = json.loads(entry.read_text())
+        lib = cache_dir() / known["library"]
+        names = [str(n) for n in known["functions"]]
+        if lib.exists() and names:
+            out = {n: ca.external(n, str(lib)) for n in names}
+            stats["loaded"] += 1
+            stats["index_hits"] += 1
+            return out
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError):
+        pass
+    out, lib = _compile(tag, build())
+    if lib is not None and lib.parent == cache_dir():
+        entry.parent.mkdir(exist_ok=True)
+        tmp = entry.with_suffix(f".{os.getpid()}.tmp")
+        with contextlib.suppress(OSError):
+            tmp.write_text(json.dumps({"library": lib.name, "functions": list(out)}))
+            os.replace(tmp, entry)
+    return out
 
 
 def _derive(kind: str, f: ca.Function, n: int) -> ca.Function:

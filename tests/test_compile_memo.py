@@ -187,3 +187,46 @@ def test_the_crane_numbers_in_w_reach_the_step_jacobians() -> None:
     D = a.derivatives(X, V, w)
     _, A, _ = heavy.step_jac_function(X[3], V[3] * a._scale, heavy.model.p, heavy.step_c)
     np.testing.assert_array_equal(D.A[3], np.asarray(ca.densify(A)))
+
+
+def test_a_later_process_loads_a_structure_by_the_index(tmp_path, monkeypatch) -> None:
+    """The cache's index (``codegen.compiled_once`` across processes): after the memo is
+    forgotten, as in a new process, the library is loaded by its index entry without
+    building the graphs; the same numbers. Another version of kbplan's code, or a library
+    gone from the cache, builds again."""
+    if codegen.compiler() is None:
+        pytest.skip("no C compiler: nothing is compiled or indexed")
+    monkeypatch.setenv("KBPLAN_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 2)
+    built = []
+
+    def make() -> list:
+        built.append(1)
+        return [ca.Function("f", [x], [ca.sin(x) * 3.0]), ca.Function("g", [x], [x[0] * x[1]])]
+
+    def new_process() -> dict:
+        codegen.forget()
+        return codegen.compiled_once("index_test", ("k", 1), make)
+
+    a = new_process()
+    assert len(built) == 1 and len(list((tmp_path / "index").glob("index_test_*.json"))) == 1
+    hits = codegen.stats["index_hits"]
+    b = new_process()
+    assert len(built) == 1 and codegen.stats["index_hits"] == hits + 1
+    assert set(b) == {"f", "g"} and b["f"] is not a["f"]
+    for name in ("f", "g"):
+        np.testing.assert_array_equal(np.asarray(b[name]([0.3, -1.2])),
+                                      np.asarray(a[name]([0.3, -1.2])))
+    monkeypatch.setitem(codegen._fingerprint, "code", "another version of the code")
+    new_process()
+    assert len(built) == 2  # another code: another entry, built (the library is the same)
+    monkeypatch.undo()
+    monkeypatch.setenv("KBPLAN_CACHE", str(tmp_path))
+    for lib in tmp_path.glob("index_test_*.so"):
+        lib.unlink()
+    compiled = codegen.stats["compiled"]
+    c = new_process()
+    assert len(built) == 3 and codegen.stats["compiled"] == compiled + 1  # stale: built anew
+    np.testing.assert_array_equal(np.asarray(c["f"]([0.3, -1.2])),
+                                  np.asarray(a["f"]([0.3, -1.2])))
+

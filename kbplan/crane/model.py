@@ -16,7 +16,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from kbplan.codegen import compile_functions, mapped
+from kbplan.codegen import compiled_once, mapped
 from kbplan.crane import symbolic as sym
 from kbplan.crane.params import CraneParams, JointLimits, default_crane
 from kbplan.errors import UnreachableError
@@ -272,10 +272,9 @@ def compiled_steps(integrator: str, substeps: int = 1, hold: str = "zoh",
 def _compiled_steps(integrator: str, substeps: int, hold: str, coordinates: str,
                     uncompiled: bool) -> tuple[ca.Function, ca.Function]:
     fs = foh_step_functions if hold == "foh" else step_functions
-    step, step_jac = fs(integrator, substeps, coordinates)
-    lib = compile_functions("kbplan_dyn_" + dynamics_tag(integrator, substeps, hold,
-                                                         coordinates),
-                            [step, step_jac])
+    lib = compiled_once("kbplan_dyn_" + dynamics_tag(integrator, substeps, hold, coordinates),
+                        (integrator, substeps, hold, coordinates),
+                        lambda: list(fs(integrator, substeps, coordinates)))
     return lib["step"], lib["step_jac"]
 
 
