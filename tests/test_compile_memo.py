@@ -230,3 +230,14 @@ def test_a_later_process_loads_a_structure_by_the_index(tmp_path, monkeypatch) -
     np.testing.assert_array_equal(np.asarray(c["f"]([0.3, -1.2])),
                                   np.asarray(a["f"]([0.3, -1.2])))
 
+
+def test_the_kkt_residual_builds_no_graph_of_the_obstacles() -> None:
+    """The KKT residual takes the obstacles' rows from their compiled functions: a solve
+    of the paper's obstacle scenario builds the graph without obstacle rows only (the
+    whole problem's graph with every obstacle's rows took a second or more to build)."""
+    fresh()
+    prob = build_problem(load_scenario(STATIC))
+    run = ddp_solve(prob)
+    assert run.metrics["kkt_stationarity"] >= 0.0
+    kinds = {k for k, _ in codegen._memo}
+    assert "symbolic_base" in kinds and "symbolic" not in kinds

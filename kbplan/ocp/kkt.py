@@ -65,11 +65,13 @@ class KKTResidual:
 
 
 def _functions(prob: Problem) -> dict[str, ca.Function]:
-    """The per-stage pieces of the residual, from the problem's symbolic functions."""
-    sg = prob.symbolic
+    """The per-stage pieces of the residual without the obstacles' rows, from the problem's
+    symbolic functions without them (``base_symbolic``, on w's prefix of ``base_layout``;
+    the obstacles' rows come from their compiled functions, :func:`_obstacle_terms`)."""
+    sg = prob.base_symbolic
     nx, nv = prob.nx, prob.nv
     z, v = ca.SX.sym("z", nx), ca.SX.sym("v", nv)
-    w, t = ca.SX.sym("w", prob.layout.n), ca.SX.sym("t")
+    w, t = ca.SX.sym("w", prob.base_layout.n), ca.SX.sym("t")
     lnb = sg["stage"](z, v, w, t)[1]
     g, lam = sg["g_lam"](z, v, w, t)
     # the partial derivatives of l - lam^T g with lam held fixed (an input)
@@ -86,7 +88,7 @@ def _functions(prob: Problem) -> dict[str, ca.Function]:
            "terminal_rows": ca.Function("kkt_terminal_rows", [z, w, t], [gf, lamf])}
     if "goal_lam" in prob.layout.slots:
         c = sg["goal"](z, w)
-        W = lambda n: prob.layout.sym(w, n)  # noqa: E731
+        W = lambda n: prob.base_layout.sym(w, n)  # noqa: E731
         nu = W("goal_lam") + W("goal_rho") * c
         nu_c = ca.SX.sym("nu", c.shape[0])  # held fixed: d(nu^T c)/dz = C_z^T nu
         lagf = lagf + ca.dot(nu_c, c)
@@ -97,6 +99,39 @@ def _functions(prob: Problem) -> dict[str, ca.Function]:
         out["terminal"] = ca.Function("kkt_terminal", [z, w, t, lamf_c],
                                       [ca.gradient(lagf, z)])
     return out
+
+
+def _duals(g: np.ndarray, saturate: bool, omega: float, delta: float) -> np.ndarray:
+    """The barrier's dual estimate of rows g (``kbplan.ocp.build``'s, in numpy):
+    -b'(s(g)) s'(g), s the saturation of the rows if ``saturate``."""
+    gs, ds = (g / np.sqrt(1 + g**2), (1 + g**2) ** -1.5) if saturate else (g, 1.0)
+    slope = np.where(gs >= delta, -omega / np.maximum(gs, delta),
+                     omega * (gs - 2 * delta) / delta**2)
+    return -slope * ds
+
+
+def _obstacle_terms(prob: Problem, Z: np.ndarray, w: np.ndarray, T: np.ndarray
+                    ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """The planned obstacles' stage rows g (rows, N) and their dual estimates, and the sum
+    of their Lagrangian terms' state gradients -G_z^T lam (nx, N): each obstacle's compiled
+    barrier gradient (``obst_derivs``), which is that sum exactly (the barrier's slope is
+    minus the dual estimate); no obstacle row depends on the decisions or is terminal."""
+    from kbplan.ocp.constraints import Obstacle
+    from kbplan.ocp.obstacle_code import OBSTACLE_SHARED, compiled_obstacle
+
+    N, L = prob.N, prob.layout
+    sh = np.concatenate([np.ravel(w[L.slots[n]]) for n, _ in OBSTACLE_SHARED])
+    omega, delta = float(w[L.slots["omega"]][0]), float(w[L.slots["delta"]][0])
+    gs, lams, gz = [], [], np.zeros((prob.nx, N))
+    for i, c in enumerate(prob.constraints):
+        if not (isinstance(c, Obstacle) and c.planned):
+            continue
+        fs, prm = compiled_obstacle(prob, c), w[L.slots[f"c{i}"]]
+        g = np.asarray(mapped(fs["obst_g"], N)(Z[:N].T, sh, prm, T))
+        gz += np.asarray(mapped(fs["obst_derivs"], N)(Z[:N].T, sh, prm, T)[1])
+        gs.append(g)
+        lams.append(_duals(g, c.saturate, omega, delta))
+    return gs, lams, gz
 
 
 def _reduced_gradient(A: np.ndarray, B: np.ndarray, gz: np.ndarray, gv: np.ndarray,
@@ -113,20 +148,25 @@ def _reduced_gradient(A: np.ndarray, B: np.ndarray, gz: np.ndarray, gv: np.ndarr
 def kkt_residual(prob: Problem, Z: np.ndarray, V: np.ndarray, w: np.ndarray) -> KKTResidual:
     """The KKT residual of the plan (planner states Z (N+1, nx), normalized decisions V
     (N, nv)) with the multipliers estimated from the barrier (and goal rows) of ``w``."""
-    f = remembered("kkt", prob.code_key, lambda: _functions(prob))
+    f = remembered("kkt", prob.base_key, lambda: _functions(prob))
     N = prob.N
     Z, V = np.asarray(Z, dtype=float), np.asarray(V, dtype=float)
     times = prob.stage_times()
     T = times[None, :N]
-    g, lam = (np.asarray(a) for a in mapped(f["rows"], N)(Z[:N].T, V.T, w, T))
-    gz, gv = (np.asarray(a) for a in mapped(f["stage"], N)(Z[:N].T, V.T, w, T, lam))
-    gf, lamf = (np.asarray(a).ravel() for a in f["terminal_rows"](Z[N], w, times[N]))
+    w = np.asarray(w, dtype=float).ravel()
+    wb = w[:prob.base_layout.n]  # the obstacles' slots end w
+    gb, lamb = (np.asarray(a) for a in mapped(f["rows"], N)(Z[:N].T, V.T, wb, T))
+    gz, gv = (np.asarray(a) for a in mapped(f["stage"], N)(Z[:N].T, V.T, wb, T, lamb))
+    og, olam, ogz = _obstacle_terms(prob, Z, w, T)
+    gz = gz + ogz
+    g, lam = np.concatenate([gb, *og]), np.concatenate([lamb, *olam])
+    gf, lamf = (np.asarray(a).ravel() for a in f["terminal_rows"](Z[N], wb, times[N]))
     goal = np.zeros(0)
     if "goal" in f:
-        goal, nu = (np.asarray(a).ravel() for a in f["goal"](Z[N], w))
-        p = np.asarray(f["terminal"](Z[N], w, times[N], lamf, nu)).ravel()
+        goal, nu = (np.asarray(a).ravel() for a in f["goal"](Z[N], wb))
+        p = np.asarray(f["terminal"](Z[N], wb, times[N], lamf, nu)).ravel()
     else:
-        p = np.asarray(f["terminal"](Z[N], w, times[N], lamf)).ravel()
+        p = np.asarray(f["terminal"](Z[N], wb, times[N], lamf)).ravel()
     nx = prob.nx
     Zn, A, B = mapped(prob.step_jac_function, N)(Z[:N].T, (V * prob.v_scale).T,
                                                  prob.model.p, prob.step_c)
@@ -134,8 +174,8 @@ def kkt_residual(prob: Problem, Z: np.ndarray, V: np.ndarray, w: np.ndarray) -> 
     B = np.asarray(B).reshape(nx, N, -1).transpose(1, 0, 2) * prob.v_scale[None, None, :]
     grad = _reduced_gradient(A, B, gz, gv, p)
     # the objective's own reduced gradient (every multiplier zero): the scale of stationarity
-    gz0, gv0 = (np.asarray(a) for a in mapped(f["stage"], N)(Z[:N].T, V.T, w, T, 0 * lam))
-    p0 = np.asarray(f["terminal"](Z[N], w, times[N], 0 * lamf,
+    gz0, gv0 = (np.asarray(a) for a in mapped(f["stage"], N)(Z[:N].T, V.T, wb, T, 0 * lamb))
+    p0 = np.asarray(f["terminal"](Z[N], wb, times[N], 0 * lamf,
                                   *([0 * nu] if "goal" in f else []))).ravel()
     scale = float(np.abs(_reduced_gradient(A, B, gz0, gv0, p0)).max()) if N else 0.0
     defect = float(np.abs(np.asarray(Zn).T - Z[1:]).max()) if N else 0.0
