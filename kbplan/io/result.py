@@ -14,6 +14,7 @@ import platform
 import shutil
 import tempfile
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import h5py
@@ -54,12 +55,20 @@ def kept_pairs(result: Result) -> dict[str, set[str]]:
     """Obstacle name -> the crane parts the plan keeps clear of it (from the stored scenario);
     a part not listed for an obstacle is only reported against it. {} for a file whose
     scenario no longer loads."""
+    return {k: set(v) for k, v in _kept_of(result.scenario_yaml).items()}
+
+
+@lru_cache(maxsize=8)
+def _kept_of(scenario_yaml: str) -> dict[str, frozenset[str]]:
+    """:func:`kept_pairs` of a scenario's text, validated once per text in a process (the
+    summary, the tables and the file each ask; a validation checks the poses' clearances)."""
     from kbplan.ocp.constraints import obstacles
     from kbplan.ocp.scenario import loads_scenario
 
     try:
-        sc = loads_scenario(result.scenario_yaml)
-        return {o.name: set(o.kept) if o.avoided else set() for o in obstacles(sc)}
+        sc = loads_scenario(scenario_yaml)
+        return {o.name: frozenset(o.kept) if o.avoided else frozenset()
+                for o in obstacles(sc)}
     except Exception:  # noqa: BLE001  (an old file: nothing known as avoided)
         return {}
 
