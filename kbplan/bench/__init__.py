@@ -4,7 +4,9 @@
    compilation of the DDP functions.
 2. DDP on the obstacle scenario with the paper's fixed barrier: iterations, solve time (median of
    5), time per iteration split into derivatives, backward pass and forward pass.
-3. A second ``kbplan solve`` of each shipped scenario, end to end without plots (warm cache).
+3. A second ``kbplan solve`` of each shipped scenario, end to end without plots (warm cache);
+   then new workspace tasks, each in a new process: plan -> verify timed in the process and
+   ``kbplan solve`` as a whole process (``python -m kbplan.bench tasks``).
 4. Time per iteration for N = 50, 100, 200, 400 (the same 5 s horizon, dt = 5 / N).
 5. Ipopt's setup and solve times beside DDP's, measured in the same run, and the ratio.
 6. Sweeps: throughput of ``kbplan sweep`` with 2 Dask workers against one in-process loop over
@@ -42,6 +44,7 @@ from kbplan.bench.ddp import (
     ddp_breakdown,
     executable,
     first_setup,
+    fresh_tasks,
     ipopt_beside,
     scaling,
     second_solve,
@@ -56,6 +59,7 @@ SECTIONS: dict[str, Callable[[], object]] = {
     "ddp": ddp_breakdown,
     "whole_crane": whole_crane,
     "solve": second_solve,
+    "tasks": fresh_tasks,
     "scaling": scaling,
     "ipopt": ipopt_beside,
     "mpc": mpc_timing,

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -19,6 +20,7 @@ from kbplan.bench._measure import (
     EXECUTABLE,
     STATIC,
     Spread,
+    load_average,
     repeat,
     summarize,
     time_per_call,
@@ -255,3 +257,56 @@ def whole_crane(path: str = "scenarios/paper_static_obstacles_whole_crane.yaml")
           f"clearance {float(np.nanmin(cp.values)):.4f} m (coal, 10 ms; the column's foot on "
           "the ground aside)")
 
+
+
+#: the workspace tasks of the fresh-process figure (``fresh_tasks``): seed, how many, and
+#: their horizons (1.5 x each task's sway-limited move time, at least 5 s)
+FRESH_SEED, FRESH_COUNT, FRESH_FACTOR = 2026, 12, 1.5
+
+
+#: what one process of ``fresh_tasks`` runs: load a task and time plan -> verify
+_PLAN_VERIFY = """import sys, time
+from kbplan.ocp.problem import build_problem
+from kbplan.ocp.scenario import load_scenario
+from kbplan.planner import plan_verified
+t0 = time.perf_counter()
+v = plan_verified(build_problem(load_scenario(sys.argv[1])), "ddp")
+print(time.perf_counter() - t0, int(v.ok))
+"""
+
+
+def fresh_tasks() -> None:
+    """New workspace tasks, each in a new process (as a user runs a task of their own: the
+    compile cache warm, the task's structures never met by that process): plan -> verify
+    timed inside the process (``plan_verified``, the first solve of the task's obstacle mix
+    included), and ``kbplan solve`` timed as a whole process (start-up and the result file
+    too)."""
+    from kbplan.workspace import TaskSpace, generate_tasks, write_tasks
+
+    print(f"a new task in a new process, {FRESH_COUNT} workspace tasks (seed {FRESH_SEED}, "
+          f"horizon {FRESH_FACTOR:g} x the move time, at least 5 s), one process each "
+          "(target: solve + verify <= 2 s):")
+    exe = Path(sys.executable).with_name("kbplan")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "kbplan"]
+    inner, walls, kept = [], [], 0
+    with tempfile.TemporaryDirectory() as tmp:
+        tasks = generate_tasks(FRESH_SEED, FRESH_COUNT, TaskSpace(horizon_factor=FRESH_FACTOR))
+        paths = write_tasks(tasks, Path(tmp))
+        subprocess.run([*cmd, "solve", str(paths[0]), "--no-plots", "--quiet", "--force",
+                        "--out", f"{tmp}/warm.h5"], capture_output=True)  # the cache warm
+        load0 = load_average()
+        for p in paths:
+            out = subprocess.run([sys.executable, "-c", _PLAN_VERIFY, str(p)],
+                                 capture_output=True, text=True).stdout.split()
+            inner.append(float(out[0]))
+            kept += int(out[1])
+            t0 = time.perf_counter()
+            subprocess.run([*cmd, "solve", str(p), "--no-plots", "--quiet",
+                            "--out", f"{tmp}/{p.stem}.h5"], capture_output=True)
+            walls.append(time.perf_counter() - t0)
+        load = (load0, load_average())
+    print(f"  plan -> verify in the new process, per task: "
+          f"{Spread(tuple(inner), load=load).fmt('s')}; every case kept: {kept} of "
+          f"{len(paths)}")
+    whole = Spread(tuple(walls), load=load)
+    print(f"  kbplan solve, the whole process, per task: {whole.fmt('s')}")
