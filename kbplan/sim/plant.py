@@ -11,7 +11,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from kbplan.codegen import accumulated, compile_functions, mapped
+from kbplan.codegen import accumulated, compiled_once, mapped
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import basic_functions, dynamics
 from kbplan.crane.params import PARAM_INDEX
@@ -39,11 +39,13 @@ def _rk4_step(ode: ca.Function, name: str, extra: list[ca.SX],
 def plant_step() -> ca.Function:
     """Compiled RK4 step ``plant_step(x, ua, ub, p, c) -> x+`` of the Baumgarte ODE with the
     control linear over the step from ua to ub; c = (h, xi1, xi2)."""
-    d = dynamics()
-    x = ca.vertcat(d.q, d.qd)
-    ode = ca.Function("ode", [x, d.u, d.p, d.xi], [ca.vertcat(d.qd, d.qdd)])
-    f = _rk4_step(ode, "plant_step", [], [])
-    return compile_functions("kbplan_plant", [f])["plant_step"]
+    def build() -> list[ca.Function]:
+        d = dynamics()
+        x = ca.vertcat(d.q, d.qd)
+        ode = ca.Function("ode", [x, d.u, d.p, d.xi], [ca.vertcat(d.qd, d.qdd)])
+        return [_rk4_step(ode, "plant_step", [], [])]
+
+    return compiled_once("kbplan_plant", (), build)["plant_step"]
 
 
 @cache
@@ -52,14 +54,16 @@ def plant_step_forced() -> ca.Function:
     ``plant_step_forced(x, ua, ub, p, c, f) -> x+``. The force enters as the generalized force
     J_p^T f (J_p the payload position's Jacobian in q) beside B u in the same Baumgarte KKT
     system; by linearity its acceleration is added to that of the controls."""
-    d = dynamics()
-    x = ca.vertcat(d.q, d.qd)
-    f = ca.SX.sym("f", 3)
-    Jp = ca.jacobian(d.kin.payload, d.q)
-    acc_f, _ = sym.KKTSolver(d.M, d.phi_q).solve(Jp.T @ f, ca.SX.zeros(sym.NC))
-    ode = ca.Function("ode_f", [x, d.u, d.p, d.xi, f], [ca.vertcat(d.qd, d.qdd + acc_f)])
-    fn = _rk4_step(ode, "plant_step_forced", [f], ["f"])
-    return compile_functions("kbplan_plant_forced", [fn])["plant_step_forced"]
+    def build() -> list[ca.Function]:
+        d = dynamics()
+        x = ca.vertcat(d.q, d.qd)
+        f = ca.SX.sym("f", 3)
+        Jp = ca.jacobian(d.kin.payload, d.q)
+        acc_f, _ = sym.KKTSolver(d.M, d.phi_q).solve(Jp.T @ f, ca.SX.zeros(sym.NC))
+        ode = ca.Function("ode_f", [x, d.u, d.p, d.xi, f], [ca.vertcat(d.qd, d.qdd + acc_f)])
+        return [_rk4_step(ode, "plant_step_forced", [f], ["f"])]
+
+    return compiled_once("kbplan_plant_forced", (), build)["plant_step_forced"]
 
 
 def plant_run(x: np.ndarray, Ua: np.ndarray, Ub: np.ndarray, p: np.ndarray,
