@@ -85,7 +85,9 @@ def _fallback(problem: Problem, run: Run, sims: list[Simulation]
         return sims, ""
     t0 = time.perf_counter()
     failed = [s.name for s in sims if not s.feasible]
-    mpc = run_verify_mpc(run, problem)
+    # the tracker's failures first (the likeliest to fail again), and no case after MPC's
+    # first failure: then the tracker's cases stand, and only that failure is named
+    mpc = run_verify_mpc(run, problem, first=tuple(failed), stop_at_failure=True)
     run.metrics["mpc_fallback"] = 1.0
     took = f"({time.perf_counter() - t0:.2f} s)"
     if all(s.feasible for s in mpc):

@@ -302,6 +302,38 @@ def test_mpc_executes_the_verify_cases_with_their_uncertainty() -> None:
     assert sim.metrics["overruns"] == 0.0 and sim.metrics["solve_time_max_s"] == 0.0
 
 
+def test_mpc_fallback_runs_the_trackers_failures_first_and_stops_at_a_failure(
+        monkeypatch) -> None:
+    """run_verify_mpc with ``first`` and ``stop_at_failure``: the named cases run first, no
+    case runs after the first that fails, and the simulations come back in the cases'
+    order; without them every case runs in order."""
+    from types import SimpleNamespace
+
+    import kbplan.sim.mpc as mpc
+    from kbplan.sim.verify import run_verify_mpc
+
+    pb = problem([{"name": n, "feedback": "track"} for n in ("a", "b", "c", "d")])
+    ran: list[str] = []
+    fails = {"c"}
+
+    def fake_run_mpc(problem, offline, settings, clock):  # noqa: ANN001, ANN202
+        ran.append(settings.name)
+        return SimpleNamespace(sim=SimpleNamespace(name=settings.name,
+                                                   feasible=settings.name not in fails))
+
+    monkeypatch.setattr(mpc, "run_mpc", fake_run_mpc)
+    sims = run_verify_mpc(None, pb, first=("d", "c"), stop_at_failure=True)
+    assert ran == ["c"] and [s.name for s in sims] == ["c"]  # c, the first failure, of d, c
+    ran.clear()
+    sims = run_verify_mpc(None, pb, first=("d", "b"), stop_at_failure=True)
+    assert ran == ["b", "d", "a", "c"]  # the named first (in the cases' order), then the rest
+    assert [s.name for s in sims] == ["a", "b", "c", "d"]
+    assert [s.settings.feedback for s in sims] == ["mpc"] * 4
+    ran.clear()
+    fails = set()
+    assert [s.name for s in run_verify_mpc(None, pb)] == ["a", "b", "c", "d"] == ran
+
+
 def _fallback_problem(fallback: str):
     """A plan 19 cm round from the goal: its tracker misses a 1 mm goal tolerance."""
     return problem([{"name": "nominal", "feedback": "track", "goal_tolerance": 0.001}],
@@ -328,7 +360,7 @@ def test_the_mpc_fallback_stands_only_when_it_keeps_every_case(monkeypatch, mpc_
     monkeypatch.setattr(planner, "run_backend", backend)
     asked: list[int] = []
 
-    def fake_mpc(run, pb):  # noqa: ANN001, ANN202
+    def fake_mpc(run, pb, **_):  # noqa: ANN001, ANN202, ANN003
         sims = sv.run_verify(run, pb)
         asked.append(len(sims))
         for s in sims:
