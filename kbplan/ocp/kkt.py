@@ -101,13 +101,14 @@ def _functions(prob: Problem) -> dict[str, ca.Function]:
     return out
 
 
-def _duals(g: np.ndarray, saturate: bool, omega: float, delta: float) -> np.ndarray:
-    """The barrier's dual estimate of rows g (``kbplan.ocp.build``'s, in numpy):
-    -b'(s(g)) s'(g), s the saturation of the rows if ``saturate``."""
-    gs, ds = (g / np.sqrt(1 + g**2), (1 + g**2) ** -1.5) if saturate else (g, 1.0)
-    slope = np.where(gs >= delta, -omega / np.maximum(gs, delta),
-                     omega * (gs - 2 * delta) / delta**2)
-    return -slope * ds
+def _dual_function(saturate: bool) -> ca.Function:
+    """The barrier's dual estimate of one row (``kbplan.ocp.build._duals``, the formula of
+    the problem's own graphs) as a function of (g, omega, delta), built once per process."""
+    from kbplan.ocp.build import _duals
+
+    g, omega, delta = ca.SX.sym("g"), ca.SX.sym("omega"), ca.SX.sym("delta")
+    return remembered("kkt_duals", saturate, lambda: ca.Function(
+        "kkt_duals", [g, omega, delta], [_duals([g], [saturate], omega, delta)]))
 
 
 def _obstacle_terms(prob: Problem, Z: np.ndarray, w: np.ndarray, T: np.ndarray
@@ -116,21 +117,17 @@ def _obstacle_terms(prob: Problem, Z: np.ndarray, w: np.ndarray, T: np.ndarray
     of their Lagrangian terms' state gradients -G_z^T lam (nx, N): each obstacle's compiled
     barrier gradient (``obst_derivs``), which is that sum exactly (the barrier's slope is
     minus the dual estimate); no obstacle row depends on the decisions or is terminal."""
-    from kbplan.ocp.constraints import Obstacle
-    from kbplan.ocp.obstacle_code import OBSTACLE_SHARED, compiled_obstacle
-
     N, L = prob.N, prob.layout
-    sh = np.concatenate([np.ravel(w[L.slots[n]]) for n, _ in OBSTACLE_SHARED])
-    omega, delta = float(w[L.slots["omega"]][0]), float(w[L.slots["delta"]][0])
+    sh = prob.shared_sym(w)
+    omega, delta = L.sym(w, "omega"), L.sym(w, "delta")
     gs, lams, gz = [], [], np.zeros((prob.nx, N))
-    for i, c in enumerate(prob.constraints):
-        if not (isinstance(c, Obstacle) and c.planned):
-            continue
-        fs, prm = compiled_obstacle(prob, c), w[L.slots[f"c{i}"]]
-        g = np.asarray(mapped(fs["obst_g"], N)(Z[:N].T, sh, prm, T))
-        gz += np.asarray(mapped(fs["obst_derivs"], N)(Z[:N].T, sh, prm, T)[1])
+    planned = [o for o in prob.obstacles if o.planned]  # the order of obstacle_terms
+    for ob, (fs, sl) in zip(planned, prob.obstacle_terms(), strict=True):
+        g = np.asarray(mapped(fs["obst_g"], N)(Z[:N].T, sh, w[sl], T))
+        gz += np.asarray(mapped(fs["obst_derivs"], N)(Z[:N].T, sh, w[sl], T)[1])
+        duals = mapped(_dual_function(ob.saturate), g.size)(g.reshape(1, -1), omega, delta)
         gs.append(g)
-        lams.append(_duals(g, c.saturate, omega, delta))
+        lams.append(np.asarray(duals).reshape(g.shape))
     return gs, lams, gz
 
 
@@ -154,7 +151,7 @@ def kkt_residual(prob: Problem, Z: np.ndarray, V: np.ndarray, w: np.ndarray) -> 
     times = prob.stage_times()
     T = times[None, :N]
     w = np.asarray(w, dtype=float).ravel()
-    wb = w[:prob.base_layout.n]  # the obstacles' slots end w
+    wb = prob.base_part(w)
     gb, lamb = (np.asarray(a) for a in mapped(f["rows"], N)(Z[:N].T, V.T, wb, T))
     gz, gv = (np.asarray(a) for a in mapped(f["stage"], N)(Z[:N].T, V.T, wb, T, lamb))
     og, olam, ogz = _obstacle_terms(prob, Z, w, T)

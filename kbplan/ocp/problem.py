@@ -344,6 +344,11 @@ class Problem(ParameterEdits):
                 base.add(name, s.stop - s.start)
         return base
 
+    def base_part(self, w: np.ndarray) -> np.ndarray:
+        """The prefix of w that is w of ``base_layout`` (the obstacles' slots end w): what
+        the functions without obstacle rows (``base_symbolic``) take."""
+        return w[:self.base_layout.n]
+
     @property
     def _obstacle_slots(self) -> set[str]:
         return {f"c{i}" for i, c in enumerate(self.constraints) if isinstance(c, Obstacle)}

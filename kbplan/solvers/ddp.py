@@ -341,10 +341,10 @@ class DDPSolver:
         """The goal rows c(x_N) of a trajectory (empty without ``task.goal_constraint``)."""
         if not self.goal_rows:
             return np.zeros(0)
-        # the rows read no obstacle slot, and those end w: the base graph (no obstacle rows,
-        # quick to build) on w's prefix is the same function
-        nb = self.prob.base_layout.n
-        return np.asarray(self.prob.base_symbolic["goal"](X[-1], w[:nb])).ravel()
+        # the rows read no obstacle slot: the graph without obstacle rows (quick to build)
+        # on w's base part is the same function
+        return np.asarray(self.prob.base_symbolic["goal"](X[-1], self.prob.base_part(w))
+                          ).ravel()
 
     def _goal_step(self, st: _State) -> bool:
         """At a stage's end: True when the goal rows are met (or absent); else the augmented
