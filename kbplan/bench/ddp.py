@@ -183,10 +183,15 @@ def _iteration_split(solver: DDPSolver, X: np.ndarray, V: np.ndarray, trials: fl
           f"{per_it_ms:.2f} ms per iteration")
 
 
+def _kbplan() -> list[str]:
+    """The command that runs kbplan beside this Python (its console script, else ``-m``)."""
+    exe = Path(sys.executable).with_name("kbplan")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "kbplan"]
+
+
 def second_solve() -> None:
     print("second `kbplan solve` end to end, no plots (warm cache; target <= 2 s):")
-    exe = Path(sys.executable).with_name("kbplan")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "kbplan"]
+    cmd = _kbplan()
     with tempfile.TemporaryDirectory() as tmp:
         for f in sorted(Path("scenarios").glob("*.yaml")):
             args = [*cmd, "solve", str(f), "--no-plots", "--quiet", "--force",
@@ -258,7 +263,6 @@ def whole_crane(path: str = "scenarios/paper_static_obstacles_whole_crane.yaml")
           "the ground aside)")
 
 
-
 #: the workspace tasks of the fresh-process figure (``fresh_tasks``): seed, how many, and
 #: their horizons (1.5 x each task's sway-limited move time, at least 5 s)
 FRESH_SEED, FRESH_COUNT, FRESH_FACTOR = 2026, 12, 1.5
@@ -286,14 +290,14 @@ def fresh_tasks() -> None:
     print(f"a new task in a new process, {FRESH_COUNT} workspace tasks (seed {FRESH_SEED}, "
           f"horizon {FRESH_FACTOR:g} x the move time, at least 5 s), one process each "
           "(target: solve + verify <= 2 s):")
-    exe = Path(sys.executable).with_name("kbplan")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "kbplan"]
+    cmd = _kbplan()
     inner, walls, kept = [], [], 0
     with tempfile.TemporaryDirectory() as tmp:
         tasks = generate_tasks(FRESH_SEED, FRESH_COUNT, TaskSpace(horizon_factor=FRESH_FACTOR))
         paths = write_tasks(tasks, Path(tmp))
         subprocess.run([*cmd, "solve", str(paths[0]), "--no-plots", "--quiet", "--force",
-                        "--out", f"{tmp}/warm.h5"], capture_output=True)  # the cache warm
+                        "--no-horizon-search", "--out", f"{tmp}/warm.h5"],
+                       capture_output=True)  # the cache warm
         load0 = load_average()
         for p in paths:
             out = subprocess.run([sys.executable, "-c", _PLAN_VERIFY, str(p)],
