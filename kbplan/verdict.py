@@ -29,6 +29,9 @@ _STROKE_WORDS = {"d4": "the boom extension d4", "d6": "the inner cylinder's stro
 
 _NUM = r"([-+]?\d*\.?\d+(?:[eE][-+]?\d+)?)"
 _STROKE = re.compile(rf"^(d4|d6|d8) leaves \[{_NUM}, {_NUM}\] m: range {_NUM} \.\. {_NUM}")
+_BRANCH = re.compile(rf"^(theta2|theta3) passes the dead point of (d6|d8): {_NUM} deg, "
+                     rf"where \[{_NUM}, {_NUM}\] deg keeps \w+ in \[{_NUM}, {_NUM}\] m "
+                     rf"\({_NUM} deg past it\)")
 _SWAY = re.compile(rf"^sway {_NUM} deg exceeds {_NUM} deg")
 _FORCE = re.compile(rf"^(\w+) leaves \[{_NUM}, {_NUM}\]$")
 _RATE = re.compile(rf"^(\w+) rate {_NUM} exceeds u_rate_max {_NUM}")
@@ -42,7 +45,7 @@ _FINAL = re.compile(rf"^final sway {_NUM} deg > task.final_sway_deg {_NUM} deg")
 @dataclass
 class Finding:
     """One thing that failed: in which case (``plan`` or a verify case's name), which kind of
-    constraint (stroke, sway, force, rate, clearance, ground, goal, final_sway, diverged,
+    constraint (stroke, branch, sway, force, rate, clearance, ground, goal, final_sway, diverged,
     solver), what exactly, and by how much (in words, with the unit)."""
 
     case: str
@@ -69,6 +72,14 @@ def parse(case: str, v: str) -> Finding:
         end = "below" if lo - a >= b - hi else "above"
         return Finding(case, "stroke", f"{_STROKE_WORDS[name]} leaves [{lo:g}, {hi:g}] m",
                        f"{_mm(past)} {end} it (range {a:.4g} .. {b:.4g} m)", v, past)
+    if m := _BRANCH.match(v):
+        angle, stroke = m.group(1), m.group(2)
+        a, lo, hi, slo, shi, past = map(float, m.groups()[2:])
+        joint = "the knuckle (theta3)" if angle == "theta3" else "the inner boom (theta2)"
+        return Finding(case, "branch", f"{joint} folds through {_STROKE_WORDS[stroke]}'s "
+                       f"dead point to {a:.1f} deg: the cylinder keeps [{slo:g}, {shi:g}] m "
+                       f"only within [{lo:.1f}, {hi:.1f}] deg", f"{past:.1f} deg past it", v,
+                       past)
     if m := _SWAY.match(v):
         s, lim = map(float, m.groups())
         return Finding(case, "sway", f"the payload sways {s:.2f} deg, over its {lim:g} deg",
@@ -229,7 +240,8 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
         if text not in out:
             out.append(text)
 
-    timing = {"goal", "final_sway", "sway", "rate", "solver", "stroke", "force", "diverged"}
+    timing = {"goal", "final_sway", "sway", "rate", "solver", "stroke", "force", "diverged",
+              "branch"}
     if tb is not None and tb.time_s > 0 and tb.ratio(h) < TIGHT_RATIO and kinds & timing:
         say(("the task is faster than the crane can move its payload: " if tb.ratio(h) < 1
              else "the task is at the edge of how fast the crane can move its payload: ")
@@ -251,7 +263,10 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
     if diverged:
         say(f"{', '.join(repr(c) for c in diverged)} diverged: the plan is too aggressive for "
             "its tracking law there; " + longer.replace("a longer", "give it a longer"))
-    if kinds & {"goal", "final_sway", "sway", "rate", "solver", "stroke", "force"}:
+    if "branch" in kinds:
+        say("keep the cylinders on their side of the dead point: bounds.keep_branch: true "
+            "(the executable profile's)")
+    if kinds & {"goal", "final_sway", "sway", "rate", "solver", "stroke", "force", "branch"}:
         say(longer)
     if mass_cases or kinds & {"force"}:
         if mass_cases:

@@ -41,6 +41,8 @@ bounds:
   u_max: [1.0e6, 1.0e6, 1.0e6, 1.0e6]
   u_rate_max: valve            # 2 MN/s (N m/s): pressure build-up of the valve,
                                # kbplan/ocp/hydraulics.py
+  keep_branch: true            # theta2, theta3 kept where d6, d8 are in bounds on the
+                               # start's side of the dead points (docs/robust.md)
 margins:                       # planning only; execution is judged against the bounds above
   clearance_m: 0.05            # the path between nodes and the tracking error
   sway_deg: 1.0

@@ -36,11 +36,12 @@ def check_poses(sc: Scenario, problems: list[str]) -> None:
         return
     model = crane_model(sc)
     n_before = len(problems)
+    states = {}
     for which in ("start", "goal"):
         pose: Pose = getattr(sc.task, which)
         field = "payload" if pose.payload is not None else "joints"
         try:
-            x = pose_state(model, pose)
+            x = states[which] = pose_state(model, pose)
         except UnreachableError as err:
             hint = (f"; try task.{which}.outer_boom_angle_deg (this pose's outer boom angle, "
                     f"now {_outer_deg(sc, pose):g}) or give the pose as joints: {{theta1_deg, "
@@ -65,7 +66,31 @@ def check_poses(sc: Scenario, problems: list[str]) -> None:
                                 f"[{b.u_min[j]:g}, {b.u_max[j]:g}]")
         problems.extend(_pose_clearance_problems(sc, model, x, which))
     if len(problems) == n_before:
+        problems.extend(_branch_problems(sc, model, states["start"], states["goal"]))
+    if len(problems) == n_before:
         problems.extend(_slew_problems(sc, model))
+
+
+def _branch_problems(sc: Scenario, model: CraneModel, x0: np.ndarray,
+                     xg: np.ndarray) -> list[str]:
+    """With bounds.keep_branch: a goal whose boom angle lies on the other side of a
+    cylinder's dead point than the start's (no motion within the stroke bounds joins them)."""
+    from kbplan.ocp.constraints import BRANCH_ANGLES
+
+    out = []
+    if not sc.bounds.keep_branch:
+        return out
+    for stroke, angle, i in BRANCH_ANGLES:
+        lo, hi = getattr(sc.bounds, stroke)
+        r = model.stroke_angle_range(stroke, lo, hi, float(x0[i]))
+        if r is not None and not r[0] - 1e-9 <= xg[i] <= r[1] + 1e-9:
+            out.append(
+                f"task.goal: {angle} = {math.degrees(xg[i]):.1f} deg is on the other side of "
+                f"the dead point of {stroke} from the start's {math.degrees(x0[i]):.1f} deg: "
+                f"with {stroke} in [{lo:g}, {hi:g}] m the crane moves {angle} within "
+                f"[{math.degrees(r[0]):.1f}, {math.degrees(r[1]):.1f}] deg; give the goal on "
+                "the start's side (task.goal.joints), or bounds.keep_branch: false")
+    return out
 
 
 def _slew_problems(sc: Scenario, model: CraneModel) -> list[str]:

@@ -447,7 +447,7 @@ def build_problem(scenario: Scenario, payload_only: bool = False) -> Problem:
     x0, xg = task_states(model, scenario)
     u_hold = model.holding_controls(x0)
     u_scale = np.maximum(np.abs(b.u_min), np.abs(b.u_max))
-    constraints = build_constraints(scenario)
+    constraints = build_constraints(scenario, model, x0)
     if payload_only:
         for c in constraints:
             if isinstance(c, Obstacle) and not c.is_ground:

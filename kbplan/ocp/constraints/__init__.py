@@ -11,7 +11,13 @@ from typing import Any
 from kbplan.crane import symbolic as sym
 from kbplan.crane.collision import GROUND_EXEMPT, PART_NAMES, crane_parts
 from kbplan.ocp.constraints.base import Constraint, SymContext, Trajectory
-from kbplan.ocp.constraints.bounds import ControlBound, RateBound, StateBound, SwayBound
+from kbplan.ocp.constraints.bounds import (
+    BranchBound,
+    ControlBound,
+    RateBound,
+    StateBound,
+    SwayBound,
+)
 from kbplan.ocp.constraints.obstacles import Obstacle
 from kbplan.ocp.constraints.shapes import (
     CA,
@@ -27,10 +33,10 @@ from kbplan.ocp.constraints.shapes import (
 #: the bounded state coordinates and their index in x
 BOUNDED_STATES = {"d4": 3, "d6": 5, "d8": 7, "phi1": 8, "phi2": 9}
 
-__all__ = ["BOUNDED_STATES", "CA", "NP", "Box", "Constraint", "ControlBound", "HalfSpace",
-           "Motion", "Obstacle", "RateBound", "Shape", "Sphere", "StateBound", "SwayBound",
-           "SymContext", "Trajectory", "VerticalCylinder", "build_constraints",
-           "obstacle_shapes", "obstacles", "part_lengths", "rate_limits"]
+__all__ = ["BOUNDED_STATES", "CA", "NP", "Box", "BranchBound", "Constraint", "ControlBound",
+           "HalfSpace", "Motion", "Obstacle", "RateBound", "Shape", "Sphere", "StateBound",
+           "SwayBound", "SymContext", "Trajectory", "VerticalCylinder", "branch_bounds",
+           "build_constraints", "obstacle_shapes", "obstacles", "part_lengths", "rate_limits"]
 
 
 def _motion(o: Any) -> Motion:
@@ -110,12 +116,43 @@ def rate_limits(sc: Any) -> tuple[float, ...] | None:
     return tuple(float(v) for v in r)
 
 
-def build_constraints(sc: Any) -> list[Constraint]:
-    """Every constraint of a scenario, in row order."""
+#: the boom angle each cylinder's stroke is a function of: (stroke, angle, index in x)
+BRANCH_ANGLES = (("d6", "theta2", 1), ("d8", "theta3", 2))
+
+
+#: an end of a boom angle's interval gets a row when the stroke is back within its bounds
+#: this near past it (rad): a gap a plan can jump between two nodes (the outer cylinder's
+#: dead point on the default crane: 23 deg; its other gaps are 75 deg and more)
+BRANCH_GAP = math.radians(60.0)
+
+
+def branch_bounds(sc: Any, model: Any, x0: Any) -> list[BranchBound]:
+    """With ``bounds.keep_branch``: for each cylinder whose stroke bounds split its boom angle
+    into intervals (``CraneModel.stroke_angle_range``), the interval the start state ``x0``
+    is in, as rows on the angle at each end with another interval within ``BRANCH_GAP``."""
+    out: list[BranchBound] = []
+    if not sc.bounds.keep_branch or x0 is None:
+        return out
+    for stroke, angle, index in BRANCH_ANGLES:
+        lo, hi = getattr(sc.bounds, stroke)
+        r = model.stroke_angle_range(stroke, lo, hi, float(x0[index]))
+        if r is None:
+            continue
+        ends = tuple(e for e, a, sign in (("lo", r[0], -1.0), ("hi", r[1], 1.0))
+                     if model.stroke_reenters(stroke, lo, hi, a, sign, BRANCH_GAP))
+        if ends:
+            out.append(BranchBound(angle, index, r[0], r[1], stroke, lo, hi, ends))
+    return out
+
+
+def build_constraints(sc: Any, model: Any = None, x0: Any = None) -> list[Constraint]:
+    """Every constraint of a scenario, in row order (the branch rows, ``branch_bounds``, need
+    the crane ``model`` and the start state ``x0``)."""
     b = sc.bounds
     mg = sc.margins
     out: list[Constraint] = [StateBound(n, BOUNDED_STATES[n], *getattr(b, n),
                                         margin=mg.stroke_m) for n in ("d4", "d6", "d8")]
+    out += branch_bounds(sc, model, x0)
     foh = sc.task.hold == "foh"
     out.append(SwayBound((BOUNDED_STATES["phi1"], BOUNDED_STATES["phi2"]), b.phi_max_deg,
                          mg.sway_deg))

@@ -45,6 +45,62 @@ class StateBound(Constraint):
         return []
 
 
+#: rad past an end of a branch interval before a sample counts as on the far side
+ANGLE_TOL = 1e-3
+#: where each stroke sits in the full state x
+_STROKE_INDEX = {"d4": 3, "d6": 5, "d8": 7}
+
+
+class BranchBound(StateBound):
+    """lo <= x[index] <= hi on a boom angle (theta2 or theta3, rad) for every stage and the
+    terminal state: the angles within which a cylinder's stroke stays in its bounds on the
+    side of its dead point the crane starts on (``CraneModel.stroke_angle_range``). The
+    stroke's own rows hold it at the nodes, but a stroke is not monotone in its angle: a plan
+    can fold a knuckle through the cylinder's dead point between two nodes with the stroke in
+    its bounds at both. The angle is, so these rows keep the plan on its side."""
+
+    #: the rows are the angle's distance from each end in units of SCALE (rad), saturated:
+    #: the barrier acts near an end and flattens beyond (its pull falls as the distance
+    #: cubed), so a plan that stays far from the ends (the stroke's own rows bound it well
+    #: inside) hardly feels them (a cap that made it exactly flat put a kink in the
+    #: barrier, and two workspace tasks then planned for over 10 minutes: docs/robust.md)
+    saturate = True
+    SCALE = math.radians(1.0)
+
+    def __init__(self, name: str, index: int, lo: float, hi: float, stroke: str,
+                 stroke_lo: float, stroke_hi: float,
+                 ends: tuple[str, ...] = ("lo", "hi")) -> None:
+        super().__init__(name, index, lo, hi, unit="rad")
+        self.stroke, self.stroke_lo, self.stroke_hi = stroke, stroke_lo, stroke_hi
+        self.ends = ends  # the ends that get a row
+
+    def rows(self, ctx: SymContext, prm: ca.SX) -> list[ca.SX]:
+        z = ctx.x[self.index]
+        dist = {"lo": z - prm[0], "hi": prm[1] - z}
+        return [dist[e] / self.SCALE for e in self.ends]
+
+    def structure(self) -> str:
+        return f"branch{self.index}_{'_'.join(self.ends)}"
+
+    def violations(self, traj: Trajectory, tol: float) -> list[str]:
+        """The samples past the interval with the stroke within its bounds: the far side of
+        the dead point (a stroke out of its bounds is the stroke row's to report)."""
+        z = traj.X[:, self.index]
+        d = traj.X[:, _STROKE_INDEX[self.stroke]]
+        # an angle just past an end has its stroke at that bound: the stroke row's to report
+        far = ((z < self.lo - ANGLE_TOL) | (z > self.hi + ANGLE_TOL)) & \
+            (d >= self.stroke_lo - tol) & (d <= self.stroke_hi + tol)
+        if far.any():
+            past = z[far]
+            a = past.max() if past.max() > self.hi else past.min()
+            end = self.hi if a > self.hi else self.lo
+            return [f"{self.name} passes the dead point of {self.stroke}: {math.degrees(a):.4g} "
+                    f"deg, where [{math.degrees(self.lo):.4g}, {math.degrees(self.hi):.4g}] deg "
+                    f"keeps {self.stroke} in [{self.stroke_lo:g}, {self.stroke_hi:g}] m "
+                    f"({abs(math.degrees(a - end)):.3g} deg past it)"]
+        return []
+
+
 class SwayBound(Constraint):
     """|phi1|, |phi2| <= phi_max (rad) for every stage and the terminal state, reported as one
     bound on the sway."""

@@ -23,6 +23,11 @@ class Bounds(Strict):
         None, description="bound on |du/dt| per control, N m/s and N/s (needs task.hold: "
         "foh); 'valve': the default from hydraulic valve dynamics (docs/execution.md); none: "
         "no bound")
+    keep_branch: bool = Field(
+        False, description="keep each cylinder on the side of its dead point the crane "
+        "starts on: rows on theta2 and theta3 within which d6 and d8 stay in their bounds "
+        "(between two nodes a knuckle can otherwise fold through the outer cylinder's dead "
+        "point, which its stroke does not allow)")
 
 
 Weight = Pos | list[NonNeg]
