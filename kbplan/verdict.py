@@ -263,9 +263,6 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
     if diverged:
         say(f"{', '.join(repr(c) for c in diverged)} diverged: the plan is too aggressive for "
             "its tracking law there; " + longer.replace("a longer", "give it a longer"))
-    if "branch" in kinds:
-        say("keep the cylinders on their side of the dead point: bounds.keep_branch: true "
-            "(the executable profile's)")
     if kinds & {"goal", "final_sway", "sway", "rate", "solver", "stroke", "force", "branch"}:
         say(longer)
     if mass_cases or kinds & {"force"}:

@@ -173,3 +173,19 @@ def test_a_goal_past_the_dead_point_is_refused_with_the_interval() -> None:
     assert "within [-120.0, 10.7] deg" in text
     ok = loads_scenario(far + "bounds: {keep_branch: false}\n")  # the check is the option's
     assert ok.task.goal.joints is not None
+
+
+def test_a_plan_across_the_dead_point_is_told_to_take_longer() -> None:
+    from types import SimpleNamespace
+
+    from kbplan.verdict import advice
+
+    text = ("theta3 passes the dead point of d8: 40.4 deg, where [-120, 10.68] deg keeps d8 in "
+            "[0, 1.6] m (29.7 deg past it)")
+    sc = SimpleNamespace(task=SimpleNamespace(horizon=5.0),
+                         bounds=SimpleNamespace(d4=(0.0, 5.0), d6=(0.0, 2.0), d8=(0.0, 1.6)),
+                         crane_params=SimpleNamespace(payload=SimpleNamespace(mass=3000.0)))
+    xg = np.zeros(20)
+    xg[[3, 5, 7]] = (2.5, 1.0, 0.8)
+    out = advice(SimpleNamespace(scenario=sc, xg=xg), [parse("plan", text)])
+    assert out and out[0].startswith("a longer task.horizon: 5 s -> ")
