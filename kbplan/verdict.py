@@ -76,8 +76,9 @@ def parse(case: str, v: str) -> Finding:
         angle, stroke = m.group(1), m.group(2)
         a, lo, hi, slo, shi, past = map(float, m.groups()[2:])
         joint = "the knuckle (theta3)" if angle == "theta3" else "the inner boom (theta2)"
-        return Finding(case, "branch", f"{joint} folds through {_STROKE_WORDS[stroke]}'s "
-                       f"dead point to {a:.1f} deg: the cylinder keeps [{slo:g}, {shi:g}] m "
+        cyl = "outer" if stroke == "d8" else "inner"
+        return Finding(case, "branch", f"{joint} folds the {cyl} cylinder through its dead "
+                       f"point to {a:.1f} deg: its stroke {stroke} keeps [{slo:g}, {shi:g}] m "
                        f"only within [{lo:.1f}, {hi:.1f}] deg", f"{past:.1f} deg past it", v,
                        past)
     if m := _SWAY.match(v):

@@ -84,7 +84,7 @@ def test_branch_rows_report_only_the_far_side() -> None:
     assert c.violations(at_end, 1e-6) == []
     f = parse("plan", far[0])
     assert f.kind == "branch" and f.excess == pytest.approx(40.4 - 10.68, abs=0.05)
-    assert "knuckle (theta3) folds through the outer cylinder's stroke d8's dead point" \
+    assert "the knuckle (theta3) folds the outer cylinder through its dead point to 40.4 deg" \
         in f.text()
 
 
