@@ -144,8 +144,12 @@ def _theta3_plan(text: str) -> tuple[float, float, bool]:
     return float(np.max(run.x[:, 2])), hi, run.ok
 
 
+@pytest.mark.slow
 def test_a_plan_keeps_the_knuckle_on_its_side_of_the_dead_point() -> None:
-    """A 122 deg slew at the edge of the crane's speed (5 s for a 4.98 s sway-limited move):
+    """Slow: the only test that plans with the executable profile, whose first compile (RK4,
+    first-order hold, reduced coordinates) took 94 s of a fresh clone's `make test`.
+
+    A 122 deg slew at the edge of the crane's speed (5 s for a 4.98 s sway-limited move):
     without the branch rows its plan folds the knuckle through the outer cylinder's dead
     point between two nodes (the next test), which no execution follows; with them theta3
     stays within its interval."""
