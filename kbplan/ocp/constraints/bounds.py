@@ -52,12 +52,13 @@ _STROKE_INDEX = {"d4": 3, "d6": 5, "d8": 7}
 
 
 class BranchBound(StateBound):
-    """lo <= x[index] <= hi on a boom angle (theta2 or theta3, rad) for every stage and the
-    terminal state: the angles within which a cylinder's stroke stays in its bounds on the
-    side of its dead point the crane starts on (``CraneModel.stroke_angle_range``). The
-    stroke's own rows hold it at the nodes, but a stroke is not monotone in its angle: a plan
-    can fold a knuckle through the cylinder's dead point between two nodes with the stroke in
-    its bounds at both. The angle is, so these rows keep the plan on its side."""
+    """A boom angle (theta2 or theta3, rad) kept within [lo, hi] at each end named in ``ends``,
+    for every stage and the terminal state: the interval within which a cylinder's stroke
+    stays in its bounds on the side of its dead point the crane starts on
+    (``CraneModel.stroke_angle_range``). The stroke's own rows hold it at the nodes, but a
+    stroke is not monotone in its angle: a plan can fold a knuckle through the cylinder's dead
+    point between two nodes with the stroke in its bounds at both. A row on the angle itself
+    cannot be jumped that way, so it keeps the plan on its side."""
 
     #: the rows are the angle's distance from each end in units of SCALE (rad), saturated:
     #: the barrier acts near an end and flattens beyond (its pull falls as the distance
