@@ -12,6 +12,7 @@ from kbplan.crane import symbolic as sym
 from kbplan.crane.collision import GROUND_EXEMPT, PART_NAMES, crane_parts
 from kbplan.ocp.constraints.base import Constraint, SymContext, Trajectory
 from kbplan.ocp.constraints.bounds import (
+    BOUNDED_STATES,
     BranchBound,
     ControlBound,
     RateBound,
@@ -29,9 +30,6 @@ from kbplan.ocp.constraints.shapes import (
     Sphere,
     VerticalCylinder,
 )
-
-#: the bounded state coordinates and their index in x
-BOUNDED_STATES = {"d4": 3, "d6": 5, "d8": 7, "phi1": 8, "phi2": 9}
 
 __all__ = ["BOUNDED_STATES", "CA", "NP", "Box", "BranchBound", "Constraint", "ControlBound",
            "HalfSpace", "Motion", "Obstacle", "RateBound", "Shape", "Sphere", "StateBound",

@@ -12,6 +12,9 @@ import numpy as np
 
 from kbplan.ocp.constraints.base import Constraint, SymContext, Trajectory
 
+#: the bounded state coordinates and their index in x
+BOUNDED_STATES = {"d4": 3, "d6": 5, "d8": 7, "phi1": 8, "phi2": 9}
+
 
 class StateBound(Constraint):
     """lo <= x[index] <= hi for every stage and the terminal state (a stroke, m). The
@@ -47,8 +50,6 @@ class StateBound(Constraint):
 
 #: rad past an end of a branch interval before a sample counts as on the far side
 ANGLE_TOL = 1e-3
-#: where each stroke sits in the full state x
-_STROKE_INDEX = {"d4": 3, "d6": 5, "d8": 7}
 
 
 class BranchBound(StateBound):
@@ -63,8 +64,8 @@ class BranchBound(StateBound):
     #: the rows are the angle's distance from each end in units of SCALE (rad), saturated:
     #: the barrier acts near an end and flattens beyond (its pull falls as the distance
     #: cubed), so a plan that stays far from the ends (the stroke's own rows bound it well
-    #: inside) hardly feels them (a cap that made it exactly flat put a kink in the
-    #: barrier, and two workspace tasks then planned for over 10 minutes: docs/robust.md)
+    #: inside) hardly feels them (with a cap that made it exactly flat, two workspace tasks
+    #: were still planning after 7 minutes: docs/robust.md)
     saturate = True
     SCALE = math.radians(1.0)
 
@@ -87,7 +88,7 @@ class BranchBound(StateBound):
         """The samples past the interval with the stroke within its bounds: the far side of
         the dead point (a stroke out of its bounds is the stroke row's to report)."""
         z = traj.X[:, self.index]
-        d = traj.X[:, _STROKE_INDEX[self.stroke]]
+        d = traj.X[:, BOUNDED_STATES[self.stroke]]
         # an angle just past an end has its stroke at that bound: the stroke row's to report
         far = ((z < self.lo - ANGLE_TOL) | (z > self.hi + ANGLE_TOL)) & \
             (d >= self.stroke_lo - tol) & (d <= self.stroke_hi + tol)
