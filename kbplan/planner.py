@@ -76,28 +76,38 @@ def plan_run(problem: Problem, backend: str = "ddp",
 def _fallback(problem: Problem, run: Run, sims: list[Simulation]
               ) -> tuple[list[Simulation], str]:
     """``robust.fallback: mpc``: a plan that keeps its own constraints but whose tracking law
-    fails a verify case is executed under every case with the closed loop of ``kbplan mpc``;
-    when that keeps them all, those are its cases. Returns the cases that stand and what was
-    found, in words ('' when nothing was tried)."""
+    fails a verify case is executed under every case with the closed loop of ``kbplan mpc``:
+    its goal held as the plan holds it (``goal: plan``, when the plan has the goal rows'
+    multipliers), then, if a case fails, by the terminal cost alone (``goal: soft``). The
+    first controller that keeps every case gives the cases. Returns the cases that stand and
+    what was found, in words ('' when nothing was tried)."""
+    from kbplan.sim.mpc.settings import MPC_COMMAND
     from kbplan.sim.verify import run_verify_mpc, verified
 
     if problem.scenario.robust.fallback != "mpc" or not run.ok or verified(run, sims):
         return sims, ""
     t0 = time.perf_counter()
     failed = [s.name for s in sims if not s.feasible]
-    # the tracker's failures first (the likeliest to fail again), and no case after MPC's
-    # first failure: then the tracker's cases stand, and only that failure is named
-    mpc = run_verify_mpc(run, problem, first=tuple(failed), stop_at_failure=True)
-    run.metrics["mpc_fallback"] = 1.0
+    goals = ("plan", "soft") if run.goal_lam is not None else ("soft",)
+    tried = []
+    for goal in goals:
+        # the tracker's failures first (the likeliest to fail again), and no case after
+        # MPC's first failure: then the tracker's cases stand, and only that failure is named
+        mpc = run_verify_mpc(run, problem, first=tuple(failed), stop_at_failure=True,
+                             goal=goal)
+        how = MPC_COMMAND[goal]
+        if all(s.feasible for s in mpc):
+            run.metrics.update(mpc_fallback=1.0, mpc_fallback_kept=1.0,
+                               mpc_fallback_soft_goal=float(goal == "soft"))
+            took = f"({time.perf_counter() - t0:.2f} s)"
+            return mpc, (f"the tracking law fails {', '.join(failed)}; executed with replanning "
+                         f"every 0.1 s ({how}), every case holds: run the crane so {took}")
+        bad = next(s for s in mpc if not s.feasible)
+        tried.append(f"({how}) '{bad.name}' fails too: {bad.violations[0]}")
+    run.metrics.update(mpc_fallback=1.0, mpc_fallback_kept=0.0)
     took = f"({time.perf_counter() - t0:.2f} s)"
-    if all(s.feasible for s in mpc):
-        run.metrics["mpc_fallback_kept"] = 1.0
-        return mpc, (f"the tracking law fails {', '.join(failed)}; executed with replanning "
-                     f"every 0.1 s (kbplan mpc), every case holds: run the crane so {took}")
-    run.metrics["mpc_fallback_kept"] = 0.0
-    bad = next(s for s in mpc if not s.feasible)
     return sims, (f"the tracking law fails {', '.join(failed)}; executed with replanning "
-                  f"(kbplan mpc) '{bad.name}' fails too: {bad.violations[0]} {took}")
+                  f"{'; '.join(tried)} {took}")
 
 
 def plan(scenario: Scenario, backend: str = "ddp",

@@ -179,13 +179,14 @@ class Verdict:
     findings: list[Finding] = field(default_factory=list)
     advice: list[str] = field(default_factory=list)
     by_mpc: bool = False  # the verify cases were executed with the closed loop of kbplan mpc
+    mpc_command: str = "kbplan mpc"  # the command of that closed loop (its goal option)
 
     def lines(self) -> list[str]:
         if self.ok and self.by_mpc:
             return ["verdict: executable with replanning - the plan and every verify case, "
-                    "executed with the closed loop of kbplan mpc (replanning every 0.1 s), "
-                    "keep every constraint; its tracking law alone does not: run the crane "
-                    "with kbplan mpc"]
+                    f"executed with the closed loop of {self.mpc_command} (replanning every "
+                    "0.1 s), keep every constraint; its tracking law alone does not: run the "
+                    f"crane with {self.mpc_command}"]
         if self.ok:
             return ["verdict: executable - the plan and every verify case keep every "
                     "constraint"]
@@ -294,6 +295,10 @@ def _goal_at_edge(problem: Any) -> str:
 
 def verdict(problem: Any, run: Any, sims: list[Any]) -> Verdict:
     """The verdict on ``run`` of ``problem`` and its executed verify cases ``sims``."""
+    from kbplan.sim.mpc.settings import MPC_COMMAND
+
     fs = findings(run, sims)
+    soft = any(getattr(s, "metrics", {}).get("mpc_soft_goal") == 1.0 for s in sims)
     return Verdict(ok=not fs, findings=fs, advice=advice(problem, fs) if fs else [],
-                   by_mpc=any(getattr(s, "gains_source", "") == "mpc" for s in sims))
+                   by_mpc=any(getattr(s, "gains_source", "") == "mpc" for s in sims),
+                   mpc_command=MPC_COMMAND["soft" if soft else "plan"])

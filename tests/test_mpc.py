@@ -32,6 +32,7 @@ from kbplan.sim.mpc import (
     Gust,
     MovingSphere,
     MPCSettings,
+    controller_w,
     parse_disturbance,
     parse_noise,
     shift_plan,
@@ -863,3 +864,67 @@ def test_a_gust_acts_on_the_plant_for_its_own_duration(planned):
     dv = np.abs(gust.sim.x[i + 1, 10:] - calm.sim.x[i + 1, 10:]).max()
     assert dv > 1e-4, dv  # 3 kN on the 1 t payload for 1 ms: of order 3e-3 m/s
     assert np.abs(gust.sim.x[i + 30] - calm.sim.x[i + 30]).max() > 1e-3
+
+
+@pytest.fixture(scope="module")
+def goal_planned():
+    """The test task over 3 s with the goal as a constraint (task.goal_constraint)."""
+    sc = {**SCENARIO, "task": {**SCENARIO["task"], "goal_constraint": True,
+                               "goal_tolerance": 0.02, "horizon": 3.0}}
+    problem = build_problem(scenario_from_data(sc, "<test>"))
+    run = ddp.solve(problem)
+    run.name = "ddp"
+    assert run.status == "converged" and run.feasible, run.violations
+    return problem, run
+
+
+def test_goal_multipliers_are_the_augmented_lagrangians_estimate(goal_planned, tmp_path):
+    """ddp.goal_multipliers: lam + rho c(x_N), c the goal rows; at the start state (at rest,
+    no sway) c is the payload's offset from the goal, known from the task's numbers. A DDP
+    plan carries its own (one per row), and they survive the result file."""
+    from kbplan.io.result import make_result, read_result, write_result
+    from kbplan.ocp.layout import GOAL_ROWS
+
+    problem, run = goal_planned
+    w = problem.w.copy()
+    lam = np.random.default_rng(3).normal(size=GOAL_ROWS)
+    problem.set_goal_multipliers(w, lam, 7.0)
+    est, rho = ddp.goal_multipliers(problem, problem.z0[None, :], w)
+    c = np.zeros(GOAL_ROWS)
+    c[:3] = np.subtract(SCENARIO["task"]["start"]["payload"], SCENARIO["task"]["goal"]["payload"])
+    np.testing.assert_allclose(est, lam + 7.0 * c, atol=1e-6)
+    assert rho == 7.0
+    assert run.goal_lam.shape == (GOAL_ROWS,) and np.all(np.isfinite(run.goal_lam))
+    assert run.goal_rho >= problem.scenario.solver.ddp.goal_rho
+    path = write_result(make_result(problem, [run]), tmp_path / "r.h5")
+    back = read_result(path).runs[0]
+    np.testing.assert_array_equal(back.goal_lam, run.goal_lam)
+    assert back.goal_rho == run.goal_rho
+    plain = read_result(write_result(make_result(problem, [ddp.solve(build_problem(
+        scenario_from_data(SCENARIO, "<test>")))]), tmp_path / "p.h5")).runs[0]
+    assert plain.goal_lam is None  # no goal rows, no multipliers
+
+
+def test_mpc_holds_the_goal_as_the_plan_does(goal_planned):
+    """With the goal as a constraint the controller's goal rows carry the plan's multipliers
+    and penalty (goal: plan): its closed loops end on the goal, at nominal and x1.1 payload
+    mass (measured 0.1 mm off), where the terminal cost alone (goal: soft) ends 6 cm off. Its
+    fallback to rest prices its own goal, not the plan's."""
+    problem, run = goal_planned
+    held = Controller(problem, run, MPCSettings(**ZOH))
+    lam, rho = problem.goal_multipliers(held.w)
+    np.testing.assert_array_equal(lam, run.goal_lam)
+    assert rho == run.goal_rho
+    soft = Controller(problem, run, MPCSettings(goal="soft", **ZOH))
+    np.testing.assert_array_equal(soft.w, controller_w(problem, MPCSettings()))
+    rest = held.hold_w(problem.x0, held.w)
+    np.testing.assert_array_equal(problem.goal_multipliers(rest)[0],
+                                  problem.goal_multipliers(soft.w)[0])
+    for mass in (1.0, 1.1):
+        on = run_mpc(problem, run, MPCSettings(mass_scale=mass, **ZOH))
+        off = run_mpc(problem, run, MPCSettings(goal="soft", mass_scale=mass, **ZOH))
+        assert on.sim.feasible, on.sim.violations
+        assert on.sim.metrics["terminal_error_m"] < 0.005
+        assert off.sim.metrics["terminal_error_m"] > 0.02
+    with pytest.raises(KbplanError, match="goal 'hard': allowed plan, soft"):
+        MPCSettings(goal="hard").validate(problem.dt)

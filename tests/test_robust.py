@@ -384,3 +384,56 @@ def test_the_mpc_fallback_stands_only_when_it_keeps_every_case(monkeypatch, mpc_
     asked.clear()
     none = planner.plan_run(_fallback_problem("none"), "ddp")
     assert asked == [] and none.fallback == "" and "mpc_fallback" not in none.run.metrics
+
+
+@pytest.mark.parametrize("holds", [("plan",), ("soft",), ()])
+def test_the_mpc_fallback_tries_the_plans_goal_then_the_soft_one(monkeypatch, holds) -> None:
+    """A plan with the goal rows' multipliers is executed by MPC holding its goal as the plan
+    does (``goal: plan``) and, when a case fails, by the terminal cost alone (``goal:
+    soft``); the first controller that keeps every case stands, and the verdict names the
+    command that runs it. A plan without them (the Ipopt's) is tried with the soft goal
+    only (``test_the_mpc_fallback_stands_only_when_it_keeps_every_case``)."""
+    import kbplan.planner as planner
+    import kbplan.sim.verify as sv
+    from kbplan.verdict import verdict
+
+    hold, _ = holding()
+
+    def backend(p, name, progress=None):  # noqa: ANN001, ANN202
+        run = hold(p)
+        run.name = ""
+        run.goal_lam, run.goal_rho = np.zeros(11), 1e5
+        return run
+
+    monkeypatch.setattr(planner, "run_backend", backend)
+    asked: list[str] = []
+
+    def fake_mpc(run, pb, goal="plan", **_):  # noqa: ANN001, ANN202, ANN003
+        sims = sv.run_verify(run, pb)
+        asked.append(goal)
+        for s in sims:
+            s.gains_source = "mpc"
+            s.violations = [] if goal in holds else [f"goal missed ({goal})"]
+            if goal == "soft":
+                s.metrics["mpc_soft_goal"] = 1.0
+        return sims
+
+    monkeypatch.setattr(sv, "run_verify_mpc", fake_mpc)
+    pb = _fallback_problem("mpc")
+    out = planner.plan_run(pb, "ddp")
+    sims = out.executed[out.run.name]
+    v = verdict(pb, out.run, sims)
+    assert asked == (["plan"] if holds == ("plan",) else ["plan", "soft"])
+    assert out.run.metrics["mpc_fallback_kept"] == float(bool(holds))
+    if holds == ("plan",):
+        assert v.ok and v.lines()[0].endswith("run the crane with kbplan mpc")
+        assert "(kbplan mpc), every case holds" in out.fallback
+        assert out.run.metrics["mpc_fallback_soft_goal"] == 0.0
+    elif holds == ("soft",):
+        assert v.ok and v.lines()[0].endswith("run the crane with kbplan mpc --goal soft")
+        assert "(kbplan mpc --goal soft), every case holds" in out.fallback
+        assert out.run.metrics["mpc_fallback_soft_goal"] == 1.0
+    else:  # both failed: the tracker's cases stand, and both failures are named
+        assert not v.ok and sims[0].gains_source != "mpc"
+        assert "(kbplan mpc) 'nominal' fails too: goal missed (plan)" in out.fallback
+        assert "(kbplan mpc --goal soft) 'nominal' fails too: goal missed (soft)" in out.fallback

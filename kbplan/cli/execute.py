@@ -195,6 +195,9 @@ PredictOpt = Annotated[float | None, _opt(
 ReplanOpt = Annotated[int, _opt(
     "--replan-cycles", "N", "Cycles of multi-start replanning (detours, a fallback to rest) "
     "after a sphere appears or changes its motion; 0: none.")]
+GoalOpt = Annotated[str, _opt(
+    "--goal", "GOAL", "plan (the goal held with the offline plan's multipliers and penalty, "
+    "when the scenario has the goal as a constraint) or soft (the terminal cost alone).")]
 MpcNameOpt = Annotated[str | None, _opt(
     "--name", "NAME", "Group name under mpc/ (default from the settings).")]
 MpcOutOpt = Annotated[Path | None, _opt(
@@ -210,7 +213,8 @@ def mpc(
     estimate_mass: EstimateMassOpt = True, estimate_cable: EstimateCableOpt = False,
     recover: RecoverOpt = True, substeps: SubstepsOpt = None, fine_nodes: FineNodesOpt = 10,
     fine_substeps: FineSubstepsOpt = None, predict: PredictOpt = None,
-    replan_cycles: ReplanOpt = 5, name: MpcNameOpt = None, out: MpcOutOpt = None,
+    replan_cycles: ReplanOpt = 5, goal: GoalOpt = "plan", name: MpcNameOpt = None,
+    out: MpcOutOpt = None,
     force: force_opt("mpc.h5", figures=True) = False,  # type: ignore[valid-type]
     plots: PlotsOpt = True, fmt: FmtOpt = "png", set_: SetOpt = None, quiet: QuietOpt = False,
 ) -> None:
@@ -233,7 +237,7 @@ def mpc(
             clearance_margin_m=clearance_margin, estimate_mass=estimate_mass,
             estimate_cable=estimate_cable, recover=recover, substeps=substeps,
             fine_nodes=fine_nodes, fine_substeps=fine_substeps, predict_s=predict,
-            replan_cycles=replan_cycles, name=name or "")
+            replan_cycles=replan_cycles, goal=goal.strip().lower(), name=name or "")
         settings.validate(sc.task.dt)
         check_group_name(settings.name)
         out, asked = result_destination(out or Path("results") / sc.name / "mpc.h5", force)

@@ -280,6 +280,11 @@ def _write_run(g: h5py.Group, r: Run, obstacle_names: np.ndarray) -> None:
                  row_names=strings(sym.U_NAMES), names=strings(sym.X_NAMES),
                  description="K[k, i, j] = d u_i / d x_j at step k, physical units: "
                  "u_k = u_plan_k + K_k (x_k - x_plan_k)")
+    if r.goal_lam is not None:
+        dataset(g, "goal_multipliers", r.goal_lam, rho=r.goal_rho,
+                description="the goal rows' multipliers at the plan (task.goal_constraint: "
+                "lam + rho c of the augmented Lagrangian) and, as rho, its last penalty; "
+                "kbplan mpc's goal holds the goal with them")
     h = g.create_group("history")
     for k, v in r.history.items():
         dataset(h, k, v, units=HISTORY_UNITS.get(k, "1"))
@@ -341,6 +346,9 @@ def _read_open(f: h5py.File) -> Result:
             metrics=metrics, violations=[str(v) for v in ga["violations"]],
             gains=g["gains"][()] if "gains" in g else None, name=name,
             hold=str(g["u"].attrs.get("hold", "zoh"))))
+        if "goal_multipliers" in g:
+            runs[-1].goal_lam = g["goal_multipliers"][()]
+            runs[-1].goal_rho = float(g["goal_multipliers"].attrs["rho"])
         if "clearance_parts" in g:
             ds = g["clearance_parts"]
             runs[-1].clearance_parts = PartClearance(

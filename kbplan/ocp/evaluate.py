@@ -48,6 +48,10 @@ class Run:
     spec: str = ""  # the backend as asked for, e.g. "ipopt:dae_index1"
     hold: str = "zoh"  # how controls are held between samples: "zoh" or "foh"
     clearance_parts: PartClearance | None = None  # verified (coal) clearance of every part
+    # task.goal_constraint (DDP): the goal rows' multipliers at the plan (the augmented
+    # Lagrangian's lam + rho c, GOAL_ROWS) and its last penalty rho; None: not known
+    goal_lam: np.ndarray | None = None
+    goal_rho: float = 0.0
 
     @property
     def feasible(self) -> bool:

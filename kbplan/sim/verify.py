@@ -44,7 +44,7 @@ def _no_time() -> float:
 
 
 def run_verify_mpc(run: Run, problem: Problem, first: tuple[str, ...] = (),
-                   stop_at_failure: bool = False) -> list[Simulation]:
+                   stop_at_failure: bool = False, goal: str = "plan") -> list[Simulation]:
     """Execute ``run`` under every verify case of its scenario with the closed loop of
     ``kbplan mpc`` instead of the case's feedback (``kbplan.sim.mpc.run_mpc``, its default
     settings: one DDP iteration every 0.1 s from the measured state, predicted over the
@@ -52,7 +52,8 @@ def run_verify_mpc(run: Run, problem: Problem, first: tuple[str, ...] = (),
     step, saturation and goal tolerance; each simulation named as its case, in the cases'
     order. The cases named in ``first`` run first (each closed loop is independent of the
     others: the order changes no number); ``stop_at_failure``: none runs after the first that
-    breaks a constraint (its list is then shorter, that case among them)."""
+    breaks a constraint (its list is then shorter, that case among them). ``goal``: how the
+    controller holds the goal (``kbplan.sim.mpc.GOALS``)."""
     from kbplan.sim.mpc import MPCSettings, run_mpc
 
     cases = verify_settings(problem)
@@ -61,9 +62,11 @@ def run_verify_mpc(run: Run, problem: Problem, first: tuple[str, ...] = (),
         c = cases[i]
         ms = MPCSettings(mass_scale=c.mass_scale, cable_scale=c.cable_scale,
                          delay_s=c.delay_s, dt=c.dt, saturate=c.saturate,
-                         goal_tolerance=c.goal_tolerance, name=c.name)
+                         goal_tolerance=c.goal_tolerance, name=c.name, goal=goal)
         sim = run_mpc(problem, run, ms, clock=_no_time).sim  # named by ms, as the case
         sim.settings = replace(c, feedback="mpc", predict=c.delay_s > 0)  # as executed
+        if goal == "soft":  # how the closed loop held the goal (``kbplan mpc --goal soft``)
+            sim.metrics["mpc_soft_goal"] = 1.0
         done[i] = sim
         if stop_at_failure and not sim.feasible:
             break

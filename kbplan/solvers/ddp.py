@@ -341,10 +341,7 @@ class DDPSolver:
         """The goal rows c(x_N) of a trajectory (empty without ``task.goal_constraint``)."""
         if not self.goal_rows:
             return np.zeros(0)
-        # the rows read no obstacle slot: the graph without obstacle rows (quick to build)
-        # on w's base part is the same function
-        return np.asarray(self.prob.base_symbolic["goal"](X[-1], self.prob.base_part(w))
-                          ).ravel()
+        return goal_residual(self.prob, X, w)
 
     def _goal_step(self, st: _State) -> bool:
         """At a stage's end: True when the goal rows are met (or absent); else the augmented
@@ -481,6 +478,25 @@ def _chained(first: DDPResult, then: DDPResult, note: str) -> DDPResult:
     return then
 
 
+def goal_residual(problem: Problem, X: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The goal rows c(x_N) of a trajectory of a problem with them (``task.goal_constraint``).
+    They read no obstacle slot: the graph without obstacle rows (quick to build) on w's base
+    part is the same function."""
+    return np.asarray(problem.base_symbolic["goal"](X[-1], problem.base_part(w))).ravel()
+
+
+def goal_multipliers(problem: Problem, X: np.ndarray, w: np.ndarray
+                     ) -> tuple[np.ndarray, float] | None:
+    """The goal rows' multipliers at a plan solved under ``w``: the augmented Lagrangian's
+    first-order estimate lam + rho c(x_N) (at a solution of its subproblem the plan is
+    stationary for cost + lam*^T c), and the penalty rho it was solved with. None without
+    goal rows."""
+    if not problem.has_slot("goal_lam"):
+        return None
+    lam, rho = problem.goal_multipliers(w)
+    return lam + rho * goal_residual(problem, X, w), rho
+
+
 def _run_of(problem: Problem, res: DDPResult, setup: float, barrier: Barrier) -> Run:
     """The backend's Run of a DDP result (the plan in physical units, its gains, its checks)."""
     X, U = problem.controls(res.X, res.V)
@@ -492,6 +508,9 @@ def _run_of(problem: Problem, res: DDPResult, setup: float, barrier: Barrier) ->
     run.metrics["barrier_schedule_shrink"] = float(barrier.schedule == "shrink")
     if res.w is not None and np.all(np.isfinite(res.X)) and np.all(np.isfinite(res.V)):
         run.metrics.update(kkt_residual(problem, res.X, res.V, res.w).metrics())
+        duals = goal_multipliers(problem, res.X, res.w)
+        if duals is not None:
+            run.goal_lam, run.goal_rho = duals
     return run
 
 

@@ -11,7 +11,10 @@ Every period P (a whole multiple of the plan's dt) the loop (``loop.run_mpc``)
    its previous solution by the time elapsed, rolls the shifted controls out from the new
    start with the shifted gains (the warm start) and improves it with DDP on the receding
    horizon: one iteration (``rti``) or iterations until the stage converges or a time budget
-   runs out (``converge``);
+   runs out (``converge``); with the goal as a constraint (``task.goal_constraint``) its
+   goal rows carry the offline plan's multipliers and penalty (``goal: plan``), so the
+   replanned motion is held to the goal as the plan was, or the terminal cost alone
+   (``goal: soft``);
 3. sends the plan's controls for the next period (held, zoh; foh through the valve). A cycle
    whose measured time exceeds the period is an overrun: its plan is discarded and the plant
    runs on with the previous plan's next control; the next cycle warm-starts from that plan.
@@ -47,13 +50,13 @@ from kbplan.sim.mpc.loop import (
     judge_whole_crane,
     run_mpc,
 )
-from kbplan.sim.mpc.settings import HORIZONS, MODES, Cycle, MPCRun, MPCSettings
+from kbplan.sim.mpc.settings import GOALS, HORIZONS, MODES, Cycle, MPCRun, MPCSettings
 from kbplan.solvers.iterate import shift_plan
 
 __all__ = [
-    "CABLE_STEP", "HORIZONS", "MODES", "PARK", "PREDICT_STEP", "REPLAN_MARGIN", "ClosedLoop",
-    "Controller", "Cycle", "Estimator", "Gust", "MPCRun", "MPCSettings", "MovingSphere",
-    "controller_problems", "controller_w", "final_barrier", "fit_param", "judge_whole_crane",
-    "mpc_scenario", "parse_disturbance", "parse_noise", "predict", "predict_many", "run_mpc",
-    "shift_plan", "truth_scenario",
+    "CABLE_STEP", "GOALS", "HORIZONS", "MODES", "PARK", "PREDICT_STEP", "REPLAN_MARGIN",
+    "ClosedLoop", "Controller", "Cycle", "Estimator", "Gust", "MPCRun", "MPCSettings",
+    "MovingSphere", "controller_problems", "controller_w", "final_barrier", "fit_param",
+    "judge_whole_crane", "mpc_scenario", "parse_disturbance", "parse_noise", "predict",
+    "predict_many", "run_mpc", "shift_plan", "truth_scenario",
 ]

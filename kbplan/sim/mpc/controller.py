@@ -74,6 +74,12 @@ class Controller:
                                       else fine).with_horizon(n), self.ddp) for n in sizes}
         self.m = int(round(settings.period / problem.dt))  # nodes per period
         self.w = controller_w(problem, settings)
+        # the goal rows' multipliers of the soft goal (the hold's), then the plan's
+        self.soft_goal = (problem.goal_multipliers(self.w) if problem.has_slot("goal_lam")
+                          else None)
+        if (settings.goal == "plan" and self.soft_goal is not None
+                and offline.goal_lam is not None):
+            problem.set_goal_multipliers(self.w, offline.goal_lam, offline.goal_rho)
         self.xg = problem.xg.copy()  # the goal's rest state on the controller's crane
         self.obs_names = [o.name for o in problem.obstacles]
         self.slot_of: list[int] = []
@@ -231,6 +237,8 @@ class Controller:
         on the holding forces there; the obstacles as in ``w``."""
         wh = w.copy()
         self.prob.set_rest_goal(wh, x)
+        if self.soft_goal is not None:  # the plan's multipliers price another goal
+            self.prob.set_goal_multipliers(wh, *self.soft_goal)
         return wh
 
     def replan(self, x_start: np.ndarray, t: float, t_plan: float, w: np.ndarray,

@@ -14,6 +14,12 @@ from kbplan.sim.execute import Simulation
 from kbplan.sim.mpc.disturbance import Gust, MovingSphere
 
 MODES = ("rti", "converge")
+#: how the controller holds the goal (task.goal_constraint): ``plan``, the goal rows with the
+#: offline plan's multipliers and penalty (its goal as the plan holds it); ``soft``, the
+#: terminal cost alone
+GOALS = ("plan", "soft")
+#: the command that runs the crane with the closed loop of each goal
+MPC_COMMAND = {"plan": "kbplan mpc", "soft": "kbplan mpc --goal soft"}
 HORIZONS = ("shrink", "recede")
 #: rti with ``recover``: a plan whose worst normalized row violation is above this iterates on
 RECOVER_TOL = 0.1
@@ -69,12 +75,17 @@ class MPCSettings:
     name: str = ""
     goal_tolerance: float | None = None  # m: the terminal error the run may end with
     # (None: task.goal_tolerance), as a verify case's
+    goal: str = "plan"  # GOALS: with the goal as a constraint, plan to it as the offline plan
+    # does (its multipliers and penalty) or by the terminal cost alone (a plan without them:
+    # soft either way)
 
     def validate(self, dt_plan: float) -> None:
         if self.mode not in MODES:
             raise KbplanError(f"mode {self.mode!r}: allowed {', '.join(MODES)}")
         if self.horizon not in HORIZONS:
             raise KbplanError(f"horizon {self.horizon!r}: allowed {', '.join(HORIZONS)}")
+        if self.goal not in GOALS:
+            raise KbplanError(f"goal {self.goal!r}: allowed {', '.join(GOALS)}")
         for key in ("sway_margin_deg", "clearance_margin_m"):
             v = getattr(self, key)
             if not (math.isfinite(v) and 0 <= v <= 5):
@@ -143,6 +154,8 @@ class MPCSettings:
             parts.append(f"sphere{len(self.spheres)}")
         if self.noise_q or self.noise_qd:
             parts.append(f"noise_s{self.seed}")
+        if self.goal != "plan":
+            parts.append(f"goal_{self.goal}")
         return "_".join(parts)
 
 
