@@ -37,6 +37,17 @@ def barrier_terms(rows: list[ca.SX], sat: list[bool], omega: ca.SX, delta: ca.SX
     return total, ca.vertcat(*gs)
 
 
+def barrier_duals(rows: list[ca.SX], sat: list[bool], omega: ca.SX, delta: ca.SX) -> ca.SX:
+    """The barrier's dual estimate of each (unsaturated) row: -b'(s(g)) s'(g), s the
+    saturation g / sqrt(1 + g^2) of a saturated row (the identity otherwise)."""
+    lam = []
+    for gj, s in zip(rows, sat, strict=True):
+        gs_j = gj / ca.sqrt(1 + gj**2) if s else gj
+        ds = (1 + gj**2) ** -1.5 if s else 1
+        lam.append(-barrier_slope(gs_j, omega, delta) * ds)
+    return ca.vertcat(*lam)
+
+
 def gauss_newton_curvature(gs: ca.SX, vars_: ca.SX, omega: ca.SX, delta: ca.SX) -> ca.SX:
     """The barriers' Gauss-Newton Hessian sum_j b''(g_j) grad g_j grad g_j^T."""
     Jg = ca.jacobian(gs, vars_)

@@ -13,7 +13,7 @@ import numpy as np
 
 from kbplan.crane import symbolic as sym
 from kbplan.crane.model import dynamics
-from kbplan.ocp.barrier_terms import barrier_slope, barrier_terms, gauss_newton_curvature
+from kbplan.ocp.barrier_terms import barrier_duals, barrier_terms, gauss_newton_curvature
 from kbplan.ocp.constraints import Constraint, Obstacle, SymContext
 from kbplan.ocp.layout import GOAL_ROWS, CodeSource, Layout
 
@@ -138,16 +138,6 @@ def _goal_rows(s: _Symbols, payload: ca.SX) -> ca.SX:
     return goal_c
 
 
-def _duals(rows: list[ca.SX], sat: list[bool], omega: ca.SX, delta: ca.SX) -> ca.SX:
-    """The barrier's dual estimate of each (unsaturated) row: -b'(s(g)) s'(g)."""
-    lam = []
-    for gj, s in zip(rows, sat, strict=True):
-        gs_j = gj / ca.sqrt(1 + gj**2) if s else gj
-        ds = (1 + gj**2) ** -1.5 if s else 1
-        lam.append(-barrier_slope(gs_j, omega, delta) * ds)
-    return ca.vertcat(*lam)
-
-
 def _gn_derivs(base: ca.SX, bsum: ca.SX, gs: ca.SX, vars_: ca.SX, omega: ca.SX,
                delta: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
     """Gradient and Gauss-Newton Hessian: exact for the quadratic part, b'' g_z g_z^T."""
@@ -207,10 +197,10 @@ def build_symbolic(prob: CodeSource, layout: Layout | None = None,
         "g_state": ca.Function("g_state", [zp, w, t], [g_state], xwt, ["g"]),
         # for the KKT residual (kbplan.ocp.kkt): every row with its dual estimate
         "g_lam": ca.Function("g_lam", [zp, v, w, t],
-                             [g_all, _duals(g_rows, g_sat, omega, delta)], xvwt,
+                             [g_all, barrier_duals(g_rows, g_sat, omega, delta)], xvwt,
                              ["g", "lam"]),
         "g_state_lam": ca.Function("g_state_lam", [zp, w, t],
-                                   [g_state, _duals(gf_rows, gf_sat, omega, delta)], xwt,
+                                   [g_state, barrier_duals(gf_rows, gf_sat, omega, delta)], xwt,
                                    ["g", "lam"]),
         "goal": ca.Function("goal", [zp, w], [goal_c], ["x", "w"], ["c"]),
     }

@@ -102,13 +102,13 @@ def _functions(prob: Problem) -> dict[str, ca.Function]:
 
 
 def _dual_function(saturate: bool) -> ca.Function:
-    """The barrier's dual estimate of one row (``kbplan.ocp.build._duals``, the formula of
-    the problem's own graphs) as a function of (g, omega, delta), built once per process."""
-    from kbplan.ocp.build import _duals
+    """The barrier's dual estimate of one row (``barrier_duals``, the formula of the
+    problem's own graphs) as a function of (g, omega, delta), built once per process."""
+    from kbplan.ocp.barrier_terms import barrier_duals
 
     g, omega, delta = ca.SX.sym("g"), ca.SX.sym("omega"), ca.SX.sym("delta")
     return remembered("kkt_duals", saturate, lambda: ca.Function(
-        "kkt_duals", [g, omega, delta], [_duals([g], [saturate], omega, delta)]))
+        "kkt_duals", [g, omega, delta], [barrier_duals([g], [saturate], omega, delta)]))
 
 
 def _obstacle_terms(prob: Problem, Z: np.ndarray, w: np.ndarray, T: np.ndarray
