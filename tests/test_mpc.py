@@ -563,6 +563,8 @@ def test_cli_writes_the_mpc_group(tmp_path):
         assert missing == []
     bad = runner.invoke(app, ["mpc", str(scen), "--period", "0.15", "--out", str(out)])
     assert bad.exit_code == 1 and "period" in bad.output
+    bad = runner.invoke(app, ["mpc", str(scen), "--goal", "hard", "--out", str(out)])
+    assert bad.exit_code == 1 and "goal 'hard': allowed plan, soft" in bad.output
 
 
 def test_seen_sphere_is_predicted_along_its_velocity():
@@ -928,3 +930,11 @@ def test_mpc_holds_the_goal_as_the_plan_does(goal_planned):
         assert off.sim.metrics["terminal_error_m"] > 0.02
     with pytest.raises(KbplanError, match="goal 'hard': allowed plan, soft"):
         MPCSettings(goal="hard").validate(problem.dt)
+    from kbplan.cli.execute import _goal_words
+
+    assert _goal_words("plan", run) == (f"held as the plan holds it (its multipliers, "
+                                        f"penalty {run.goal_rho:.3g})")
+    plain = copy.copy(run)
+    plain.goal_lam = None  # a plan without them (Ipopt's) is held by the soft goal either way
+    assert _goal_words("soft", run) == _goal_words("plan", plain) == (
+        "the terminal cost alone (soft)")

@@ -278,7 +278,8 @@ def _run_mpc(sc: Any, settings: Any, quiet: bool) -> tuple[Any, Any, Any]:  # no
         if not quiet:
             console.print(f"offline plan: {offline.status}, {offline.iterations} iterations, "
                           f"{offline.solve_time_s:.3f} s; closed loop: {settings.mode}, "
-                          f"period {settings.period:g} s, horizon {settings.horizon}")
+                          f"period {settings.period:g} s, horizon {settings.horizon}, "
+                          f"goal {_goal_words(settings.goal, offline)}")
 
         def progress(c: int, n: int) -> None:
             if not quiet and (c % 10 == 0 or c == n):
@@ -291,6 +292,13 @@ def _run_mpc(sc: Any, settings: Any, quiet: bool) -> tuple[Any, Any, Any]:  # no
         err_console.print("interrupted; nothing written")
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
     return problem, offline, m
+
+
+def _goal_words(goal: str, offline: Any) -> str:  # noqa: ANN401
+    """How the closed loop holds the goal, in words (``--goal``)."""
+    if goal == "plan" and offline.goal_lam is not None:
+        return f"held as the plan holds it (its multipliers, penalty {offline.goal_rho:.3g})"
+    return "the terminal cost alone (soft)"
 
 
 def _write_mpc(problem: Any, offline: Any, m: Any, out: Path,  # noqa: ANN401
