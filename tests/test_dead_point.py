@@ -1,5 +1,5 @@
 """The cylinders' dead points: the boom-angle intervals in which a stroke stays within its
-bounds (``CraneModel.stroke_angle_range``), the rows that keep a plan on its side
+bounds (``kbplan.crane.strokes.stroke_angle_range``), the rows that keep a plan on its side
 (``bounds.keep_branch``, ``BranchBound``) and their words in the verdict."""
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from kbplan.crane.model import CraneModel
+from kbplan.crane.strokes import stroke_angle_range, stroke_reenters
 from kbplan.ocp.constraints import BranchBound, Trajectory
 from kbplan.ocp.problem import build_problem
 from kbplan.ocp.scenario import loads_scenario
@@ -32,7 +33,7 @@ def _stroke(model: CraneModel, name: str, a: float) -> float:
     ("d6", 0.5, 1.5, 20.0)])
 def test_the_interval_ends_where_the_stroke_meets_its_bounds(model, name, lo, hi,
                                                              at_deg) -> None:
-    a, b = model.stroke_angle_range(name, lo, hi, math.radians(at_deg))
+    a, b = stroke_angle_range(model, name, lo, hi, math.radians(at_deg))
     assert a < math.radians(at_deg) < b
     ends = sorted([_stroke(model, name, a), _stroke(model, name, b)])
     assert ends == pytest.approx([lo, hi], abs=1e-9)  # this crane's strokes rise with the angle
@@ -48,18 +49,18 @@ def test_the_outer_cylinder_interval_stops_short_of_its_dead_point(model) -> Non
     d8 = np.array([_stroke(model, "d8", t) for t in th])
     dead = th[np.argmax(d8)]
     assert d8.max() > 1.6  # the bound lies below the pins' aligned length
-    a, b = model.stroke_angle_range("d8", 0.0, 1.6, math.radians(-30.0))
+    a, b = stroke_angle_range(model, "d8", 0.0, 1.6, math.radians(-30.0))
     assert b < dead
     # past the dead point the stroke is back within its bounds: the interval there is another
-    far = model.stroke_angle_range("d8", 0.0, 1.6, dead + math.radians(15.0))
+    far = stroke_angle_range(model, "d8", 0.0, 1.6, dead + math.radians(15.0))
     assert far is not None and far[0] > dead > b
 
 
 def test_no_interval_outside_the_bounds_or_all_the_way_round(model) -> None:
-    assert model.stroke_angle_range("d8", 0.0, 1.6, math.radians(22.3)) is None  # d8 1.614
-    assert model.stroke_angle_range("d8", -5.0, 5.0, 0.0) is None  # any angle keeps it
+    assert stroke_angle_range(model, "d8", 0.0, 1.6, math.radians(22.3)) is None  # d8 1.614
+    assert stroke_angle_range(model, "d8", -5.0, 5.0, 0.0) is None  # any angle keeps it
     with pytest.raises(ValueError, match="d4"):
-        model.stroke_angle_range("d4", 0.0, 5.0, 0.0)
+        stroke_angle_range(model, "d4", 0.0, 5.0, 0.0)
 
 
 def _traj(th3: np.ndarray, d8: np.ndarray) -> Trajectory:
@@ -101,16 +102,16 @@ task:
 def test_only_an_end_with_another_interval_near_past_it_gets_a_row(model) -> None:
     # gaps to the next interval on the default crane: theta3's upper end 23 deg (the dead
     # point at 22.35 deg between), its lower end 75 deg, theta2's ends 80 and 120 deg
-    th3 = model.stroke_angle_range("d8", 0.0, 1.6, math.radians(-30.0))
-    th2 = model.stroke_angle_range("d6", 0.0, 2.0, math.radians(30.0))
+    th3 = stroke_angle_range(model, "d8", 0.0, 1.6, math.radians(-30.0))
+    th2 = stroke_angle_range(model, "d6", 0.0, 2.0, math.radians(30.0))
     gap = math.radians(60.0)
-    assert model.stroke_reenters("d8", 0.0, 1.6, th3[1], 1.0, gap)
-    assert model.stroke_reenters("d8", 0.0, 1.6, th3[1], 1.0, math.radians(24.0))
-    assert not model.stroke_reenters("d8", 0.0, 1.6, th3[1], 1.0, math.radians(22.0))
-    assert not model.stroke_reenters("d8", 0.0, 1.6, th3[0], -1.0, gap)
-    assert model.stroke_reenters("d8", 0.0, 1.6, th3[0], -1.0, math.radians(80.0))
-    assert not model.stroke_reenters("d6", 0.0, 2.0, th2[1], 1.0, gap)
-    assert not model.stroke_reenters("d6", 0.0, 2.0, th2[0], -1.0, gap)
+    assert stroke_reenters(model, "d8", 0.0, 1.6, th3[1], 1.0, gap)
+    assert stroke_reenters(model, "d8", 0.0, 1.6, th3[1], 1.0, math.radians(24.0))
+    assert not stroke_reenters(model, "d8", 0.0, 1.6, th3[1], 1.0, math.radians(22.0))
+    assert not stroke_reenters(model, "d8", 0.0, 1.6, th3[0], -1.0, gap)
+    assert stroke_reenters(model, "d8", 0.0, 1.6, th3[0], -1.0, math.radians(80.0))
+    assert not stroke_reenters(model, "d6", 0.0, 2.0, th2[1], 1.0, gap)
+    assert not stroke_reenters(model, "d6", 0.0, 2.0, th2[0], -1.0, gap)
 
 
 def test_the_executable_profile_plans_with_branch_rows_the_paper_without() -> None:

@@ -9,7 +9,6 @@ State x = (q, q') in R^20, control u in R^4 in physical units (N m, N, N, N).
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Callable, Sequence
 from functools import cache
@@ -279,11 +278,6 @@ def _compiled_steps(integrator: str, substeps: int, hold: str, coordinates: str,
     return lib["step"], lib["step_jac"]
 
 
-#: the stroke scans of ``CraneModel.stroke_angle_range`` and ``stroke_reenters``, by the
-#: crane's numbers and the scan's arguments
-_STROKE_SCANS: dict[tuple, object] = {}
-
-
 class CraneModel:
     """The crane of one scenario: parameters, integrator, dt and Baumgarte gains."""
 
@@ -418,70 +412,6 @@ class CraneModel:
         th7 = float(np.arctan2(v[1], v[0]) - th2)
         d8 = float(np.hypot(*v) - c.outer_cylinder.length_closed)
         return th5, d6, th7, d8
-
-    def _stroke(self, cylinder: str, a: float) -> float:
-        """The stroke d6 (theta2 = a) or d8 (theta3 = a), m: each depends on that angle only."""
-        th5, d6, th7, d8 = (self.cylinder_coordinates(a, 0.0) if cylinder == "d6"
-                            else self.cylinder_coordinates(0.0, a))
-        return d6 if cylinder == "d6" else d8
-
-    def _scan(self, key: tuple, scan: Callable[[], object]) -> object:
-        """``scan()`` once per process for this crane's numbers and ``key``: the stroke scans
-        take tens of ms, and a task builds its problem once per robust round and horizon
-        trial, always from the same start."""
-        full = (tuple(self.p), *key)
-        if full not in _STROKE_SCANS:
-            if len(_STROKE_SCANS) >= 4096:  # a long sweep meets many starts: start afresh
-                _STROKE_SCANS.clear()
-            _STROKE_SCANS[full] = scan()
-        return _STROKE_SCANS[full]
-
-    def stroke_angle_range(self, cylinder: str, lo: float, hi: float,
-                           at: float) -> tuple[float, float] | None:
-        """The interval (rad) of the boom angle a cylinder moves - theta2 for the inner
-        cylinder (``"d6"``), theta3 for the outer (``"d8"``) - around ``at`` within which its
-        stroke stays in [lo, hi]: the side of the cylinder's dead points the crane is on.
-
-        A cylinder's pin-to-pin length is largest where its pins line up (a dead point); past
-        it the length falls again, so a stroke bound below that length splits the angle into
-        separate intervals, and a crane on one cannot reach the other without its cylinder
-        passing the dead point, which the stroke does not allow. None when ``at`` is outside
-        [lo, hi], or the stroke stays within it all the way round."""
-        if cylinder not in ("d6", "d8"):
-            raise ValueError(f"cylinder {cylinder!r}: allowed d6, d8")
-
-        def inside(a: float) -> bool:
-            return lo <= self._stroke(cylinder, a) <= hi
-
-        def scan() -> tuple[float, float] | None:
-            if not inside(at):
-                return None
-            step = math.radians(0.25)
-            ends = []
-            for sign in (-1.0, 1.0):
-                a = at
-                while inside(a + sign * step):
-                    a += sign * step
-                    if abs(a - at) >= 2 * math.pi:
-                        return None  # within the bounds all the way round
-                b = a + sign * step  # a inside, b outside: bisect to 1e-12 rad
-                for _ in range(60):
-                    m = 0.5 * (a + b)
-                    a, b = (m, b) if inside(m) else (a, m)
-                ends.append(a)
-            return ends[0], ends[1]
-
-        return self._scan(("range", cylinder, lo, hi, at), scan)
-
-    def stroke_reenters(self, cylinder: str, lo: float, hi: float, end: float, sign: float,
-                        within: float) -> bool:
-        """Whether past ``end`` (an end of ``stroke_angle_range``), going on in the direction
-        ``sign``, the stroke is back in [lo, hi] within ``within`` rad: another interval a
-        motion could jump to (sampled every 0.25 deg)."""
-        step = math.radians(0.25)
-        return self._scan(("reenters", cylinder, lo, hi, end, sign, within), lambda: any(
-            lo <= self._stroke(cylinder, end + sign * k * step) <= hi
-            for k in range(2, int(within / step) + 1)))
 
     def joint_state(self, th1: float, th2: float, th3: float, d4: float,
                     check: bool = True) -> np.ndarray:

@@ -75,6 +75,7 @@ def _branch_problems(sc: Scenario, model: CraneModel, x0: np.ndarray,
                      xg: np.ndarray) -> list[str]:
     """With bounds.keep_branch: a goal whose boom angle lies on the other side of a
     cylinder's dead point than the start's (no motion within the stroke bounds joins them)."""
+    from kbplan.crane.strokes import stroke_angle_range
     from kbplan.ocp.constraints import BRANCH_ANGLES
 
     out = []
@@ -82,7 +83,7 @@ def _branch_problems(sc: Scenario, model: CraneModel, x0: np.ndarray,
         return out
     for stroke, angle, i in BRANCH_ANGLES:
         lo, hi = getattr(sc.bounds, stroke)
-        r = model.stroke_angle_range(stroke, lo, hi, float(x0[i]))
+        r = stroke_angle_range(model, stroke, lo, hi, float(x0[i]))
         if r is not None and not r[0] - 1e-9 <= xg[i] <= r[1] + 1e-9:
             out.append(
                 f"task.goal: {angle} = {math.degrees(xg[i]):.1f} deg is on the other side of "

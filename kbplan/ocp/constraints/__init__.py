@@ -10,6 +10,7 @@ from typing import Any
 
 from kbplan.crane import symbolic as sym
 from kbplan.crane.collision import GROUND_EXEMPT, PART_NAMES, crane_parts
+from kbplan.crane.strokes import stroke_angle_range, stroke_reenters
 from kbplan.ocp.constraints.base import Constraint, SymContext, Trajectory
 from kbplan.ocp.constraints.bounds import (
     BOUNDED_STATES,
@@ -126,18 +127,19 @@ BRANCH_GAP = math.radians(60.0)
 
 def branch_bounds(sc: Any, model: Any, x0: Any) -> list[BranchBound]:
     """With ``bounds.keep_branch``: for each cylinder whose stroke bounds split its boom angle
-    into intervals (``CraneModel.stroke_angle_range``), the interval the start state ``x0``
-    is in, as rows on the angle at each end with another interval within ``BRANCH_GAP``."""
+    into intervals (``kbplan.crane.strokes.stroke_angle_range``), the interval the start
+    state ``x0`` is in, as rows on the angle at each end with another interval within
+    ``BRANCH_GAP``."""
     out: list[BranchBound] = []
     if not sc.bounds.keep_branch or x0 is None:
         return out
     for stroke, angle, index in BRANCH_ANGLES:
         lo, hi = getattr(sc.bounds, stroke)
-        r = model.stroke_angle_range(stroke, lo, hi, float(x0[index]))
+        r = stroke_angle_range(model, stroke, lo, hi, float(x0[index]))
         if r is None:
             continue
         ends = tuple(e for e, a, sign in (("lo", r[0], -1.0), ("hi", r[1], 1.0))
-                     if model.stroke_reenters(stroke, lo, hi, a, sign, BRANCH_GAP))
+                     if stroke_reenters(model, stroke, lo, hi, a, sign, BRANCH_GAP))
         if ends:
             out.append(BranchBound(angle, index, r[0], r[1], stroke, lo, hi, ends))
     return out

@@ -56,7 +56,7 @@ class BranchBound(StateBound):
     """A boom angle (theta2 or theta3, rad) kept within [lo, hi] at each end named in ``ends``,
     for every stage and the terminal state: the interval within which a cylinder's stroke
     stays in its bounds on the side of its dead point the crane starts on
-    (``CraneModel.stroke_angle_range``). The stroke's own rows hold it at the nodes, but a
+    (``kbplan.crane.strokes.stroke_angle_range``). The stroke's own rows hold it at the nodes, but a
     stroke is not monotone in its angle: a plan can fold a knuckle through the cylinder's dead
     point between two nodes with the stroke in its bounds at both. A row on the angle itself
     cannot be jumped that way, so it keeps the plan on its side."""
