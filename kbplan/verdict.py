@@ -265,7 +265,7 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
     if diverged:
         say(f"{', '.join(repr(c) for c in diverged)} diverged: the plan is too aggressive for "
             "its tracking law there; " + longer.replace("a longer", "give it a longer"))
-    if kinds & {"goal", "final_sway", "sway", "rate", "solver", "stroke", "force", "branch"}:
+    if kinds & (timing - {"diverged"}):  # a diverged case has its own words above
         say(longer)
     if mass_cases or kinds & {"force"}:
         if mass_cases:

@@ -932,9 +932,10 @@ def test_mpc_holds_the_goal_as_the_plan_does(goal_planned):
         MPCSettings(goal="hard").validate(problem.dt)
     from kbplan.cli.execute import _goal_words
 
-    assert _goal_words("plan", run) == (f"held as the plan holds it (its multipliers, "
-                                        f"penalty {run.goal_rho:.3g})")
+    assert _goal_words(problem, "plan", run) == (f"held as the plan holds it (its "
+                                                 f"multipliers, penalty {run.goal_rho:.3g})")
     plain = copy.copy(run)
     plain.goal_lam = None  # a plan without them (Ipopt's) is held by the soft goal either way
-    assert _goal_words("soft", run) == _goal_words("plan", plain) == (
+    assert _goal_words(problem, "soft", run) == _goal_words(problem, "plan", plain) == (
         "the terminal cost alone (soft)")
+    np.testing.assert_array_equal(Controller(problem, plain, MPCSettings(**ZOH)).w, soft.w)

@@ -279,7 +279,7 @@ def _run_mpc(sc: Any, settings: Any, quiet: bool) -> tuple[Any, Any, Any]:  # no
             console.print(f"offline plan: {offline.status}, {offline.iterations} iterations, "
                           f"{offline.solve_time_s:.3f} s; closed loop: {settings.mode}, "
                           f"period {settings.period:g} s, horizon {settings.horizon}, "
-                          f"goal {_goal_words(settings.goal, offline)}")
+                          f"goal {_goal_words(problem, settings.goal, offline)}")
 
         def progress(c: int, n: int) -> None:
             if not quiet and (c % 10 == 0 or c == n):
@@ -294,9 +294,11 @@ def _run_mpc(sc: Any, settings: Any, quiet: bool) -> tuple[Any, Any, Any]:  # no
     return problem, offline, m
 
 
-def _goal_words(goal: str, offline: Any) -> str:  # noqa: ANN401
+def _goal_words(problem: Any, goal: str, offline: Any) -> str:  # noqa: ANN401
     """How the closed loop holds the goal, in words (``--goal``)."""
-    if goal == "plan" and offline.goal_lam is not None:
+    from kbplan.sim.mpc.controller import holds_plan_goal
+
+    if holds_plan_goal(problem, offline, goal):
         return f"held as the plan holds it (its multipliers, penalty {offline.goal_rho:.3g})"
     return "the terminal cost alone (soft)"
 

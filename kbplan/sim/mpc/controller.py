@@ -54,6 +54,13 @@ def controller_w(problem: Problem, settings: MPCSettings) -> np.ndarray:
     return w
 
 
+def holds_plan_goal(problem: Problem, offline: Run, goal: str) -> bool:
+    """Does the controller hold the goal with the offline plan's multipliers and penalty
+    (``goal: plan``, a problem with goal rows, a plan that carries them)? Else the terminal
+    cost alone."""
+    return goal == "plan" and problem.has_slot("goal_lam") and offline.goal_lam is not None
+
+
 class Controller:
     """The replanning controller on one built problem (compiled once; a solver per horizon
     length shares the compiled pieces): ``cycle(x_start, t_plan, w, deadline)``."""
@@ -77,8 +84,7 @@ class Controller:
         # the goal rows' multipliers of the soft goal (the hold's), then the plan's
         self.soft_goal = (problem.goal_multipliers(self.w) if problem.has_slot("goal_lam")
                           else None)
-        if (settings.goal == "plan" and self.soft_goal is not None
-                and offline.goal_lam is not None):
+        if holds_plan_goal(problem, offline, settings.goal):
             problem.set_goal_multipliers(self.w, offline.goal_lam, offline.goal_rho)
         self.xg = problem.xg.copy()  # the goal's rest state on the controller's crane
         self.obs_names = [o.name for o in problem.obstacles]
