@@ -868,6 +868,34 @@ def test_a_gust_acts_on_the_plant_for_its_own_duration(planned):
     assert np.abs(gust.sim.x[i + 30] - calm.sim.x[i + 30]).max() > 1e-3
 
 
+def test_the_closed_loop_stops_at_the_first_stroke_past_its_end_stop(planned):
+    """The plant has no end stops: a closed loop stops at the first sample where a stroke
+    leaves its range, as an executed plan does, and names it. A 200 kN downward pull on
+    the 1 t payload from 0.3 s is more than the cylinders hold: with ``stop`` off the same
+    loop runs on, bit for bit the same up to that sample, through strokes no crane has."""
+    from kbplan.sim.execute import first_stroke_out
+
+    problem, run = planned
+    pull = [Gust(0.3, 1.0, (0.0, 0.0, -2e5))]
+    stopped = run_mpc(problem, run, MPCSettings(gusts=pull, **ZOH))
+    free = run_mpc(problem, run, MPCSettings(gusts=pull, stop=False, **ZOH))
+    sim = stopped.sim
+    j, name = first_stroke_out(problem, free.sim.x)  # where the free motion first leaves
+    assert sim.stopped.startswith(f"stopped: stroke {name} left") and \
+        sim.violations[0] == sim.stopped
+    i = int(np.argmin(np.all(np.isfinite(sim.x), axis=1)))  # the first sample not simulated
+    assert i == j + 1 and sim.metrics["stopped_at_s"] == pytest.approx(sim.t[j])
+    assert f"at t = {sim.t[j]:.3f} s" in sim.stopped
+    np.testing.assert_array_equal(sim.x[:i], free.sim.x[:i])
+    assert np.isnan(sim.x[i:]).all() and np.isnan(sim.u[j:]).all()
+    assert len(stopped.cycles) < len(free.cycles)  # no cycle after the stop
+    assert "diverged_at_s" not in sim.metrics and np.isnan(sim.metrics["terminal_error_m"])
+    lo, hi = getattr(problem.scenario.bounds, name)
+    k = {"d4": 3, "d6": 5, "d8": 7}[name]
+    assert not free.sim.stopped and (np.nanmin(free.sim.x[:, k]) < lo - 0.5
+                                     or np.nanmax(free.sim.x[:, k]) > hi + 0.5)
+
+
 @pytest.fixture(scope="module")
 def goal_planned():
     """The test task over 3 s with the goal as a constraint (task.goal_constraint)."""

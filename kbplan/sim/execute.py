@@ -144,10 +144,20 @@ def first_stroke_out(problem: Problem, X: np.ndarray) -> tuple[int, str] | None:
     return first
 
 
-def _stop_text(problem: Problem, name: str, value: float, t: float) -> str:
+def end_stop(problem: Problem, Xs: np.ndarray, i: int, dt: float) -> tuple[int, str] | None:
+    """The plant's first step past an end stop in ``Xs`` (the states after the steps from
+    plant index ``i`` on, step ``dt``): (the steps that count, up to and including it; why
+    the motion stopped, with the time and the part), or None when every stroke stays in its
+    range (``first_stroke_out``)."""
+    out = first_stroke_out(problem, Xs)
+    if out is None:
+        return None
+    m, name = out[0] + 1, out[1]
     lo, hi = getattr(problem.bounds, name)
-    return (f"stopped: stroke {name} left [{lo:g}, {hi:g}] m at t = {t:.3f} s ({name} = "
-            f"{value:.5f} m; the plant has no end stops, the motion after it is not simulated)")
+    value = float(Xs[out[0], BOUNDED_STATES[name]])
+    return m, (f"stopped: stroke {name} left [{lo:g}, {hi:g}] m at t = {(i + m) * dt:.3f} s "
+               f"({name} = {value:.5f} m; the plant has no end stops, the motion after it is "
+               "not simulated)")
 
 
 def _reference(run: Run, hold: str, N: int) -> np.ndarray:
@@ -316,13 +326,11 @@ class _Execution:
         Xs = self.plant.run(X[i], ua, ub_)
         bad = ~np.all(np.isfinite(Xs), axis=1)
         m = int(np.argmax(bad)) + 1 if bad.any() else j - i  # the steps that count
-        out = first_stroke_out(problem, Xs[:m]) if s.stop else None
-        if out is not None:  # the first step past an end stop: the last one simulated
-            m = out[0] + 1
+        stop = end_stop(problem, Xs[:m], i, s.dt) if s.stop else None
+        if stop is not None:  # the first step past an end stop: the last one simulated
+            m, self.stopped = stop
             bad = np.zeros(m, dtype=bool)
             bad[-1] = True
-            self.stopped = _stop_text(problem, out[1],
-                                      float(Xs[out[0], BOUNDED_STATES[out[1]]]), (i + m) * s.dt)
         if s.saturate:
             self.clipped += int(hit[:m].sum())
         U[i:i + m] = ua[:m]

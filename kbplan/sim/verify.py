@@ -49,7 +49,7 @@ def run_verify_mpc(run: Run, problem: Problem, first: tuple[str, ...] = (),
     ``kbplan mpc`` instead of the case's feedback (``kbplan.sim.mpc.run_mpc``, its default
     settings: one DDP iteration every 0.1 s from the measured state, predicted over the
     case's delay; timed by ``_no_time``): the case's payload mass, cable length, delay, plant
-    step, saturation and goal tolerance; each simulation named as its case, in the cases'
+    step, saturation, end stops and goal tolerance; each simulation named as its case, in the cases'
     order. The cases named in ``first`` run first (each closed loop is independent of the
     others: the order changes no number); ``stop_at_failure``: none runs after the first that
     breaks a constraint (its list is then shorter, that case among them). ``goal``: how the
@@ -61,7 +61,7 @@ def run_verify_mpc(run: Run, problem: Problem, first: tuple[str, ...] = (),
     for i in sorted(range(len(cases)), key=lambda i: cases[i].name not in first):
         c = cases[i]
         ms = MPCSettings(mass_scale=c.mass_scale, cable_scale=c.cable_scale,
-                         delay_s=c.delay_s, dt=c.dt, saturate=c.saturate,
+                         delay_s=c.delay_s, dt=c.dt, saturate=c.saturate, stop=c.stop,
                          goal_tolerance=c.goal_tolerance, name=c.name, goal=goal)
         sim = run_mpc(problem, run, ms, clock=_no_time).sim  # named by ms, as the case
         sim.settings = replace(c, feedback="mpc", predict=c.delay_s > 0)  # as executed

@@ -21,7 +21,7 @@ from kbplan.crane import symbolic as sym
 from kbplan.ocp.evaluate import Run, hard_violations
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.verify import verify
-from kbplan.sim.execute import Simulation, judge
+from kbplan.sim.execute import Simulation, end_stop, judge
 from kbplan.sim.mpc.controller import Controller
 from kbplan.sim.mpc.disturbance import mpc_scenario, truth_scenario
 from kbplan.sim.mpc.estimator import Estimator
@@ -97,6 +97,7 @@ class ClosedLoop:
                  clock: Callable[[], float]) -> None:
         s = self.s = ctl.s
         self.ctl, self.est, self.plant, self.clock = ctl, est, plant, clock
+        self.problem = problem  # its bounds: where a stroke meets its end stop
         self.prob = mprob = ctl.prob
         self.foh = mprob.foh
         h = self.h = s.dt
@@ -117,6 +118,7 @@ class ClosedLoop:
         self.mass_est: list[float] = []
         self.clipped = 0
         self.diverged = False
+        self.stopped = ""  # why and when the plant stopped at an end stop ("" it did not)
         self.seen_before: tuple = ()
         self.unsafe_plan = False
         self.replan_left = 0
@@ -237,8 +239,18 @@ class ClosedLoop:
                     break
         bad = ~np.all(np.isfinite(X[i0 + 1:i1 + 1]), axis=1)
         m = int(np.argmax(bad)) + 1 if bad.any() else self.nP  # the steps applied
+        # the plant has no end stops: the motion stops at the first stroke past its range,
+        # as an executed plan's does (X[i0 + m] is the state past it; nothing after it)
+        stop = end_stop(self.problem, X[i0 + 1:i0 + 1 + m], i0, self.h) if self.s.stop \
+            else None
+        if stop is not None:
+            m, self.stopped = stop
+            bad = np.zeros(m, dtype=bool)
+            X[i0 + m + 1:] = np.nan
         self.clipped += int(hit[:m].sum())
         self.U[i0:i0 + m] = ua[:m]
+        if self.stopped:
+            return False
         if bad.any():  # nothing after the step that diverged is a state
             X[i0 + m:] = np.nan
             self.diverged = True
@@ -250,7 +262,7 @@ class ClosedLoop:
         plant's grid here, every part's by coal at every sample in ``judge_whole_crane``),
         every cycle and the closed loop's metrics."""
         s, X, M, est = self.s, self.X, self.M, self.est
-        if not self.diverged:
+        if not self.diverged and not self.stopped:
             self.U[M] = self.issued[M] if self.foh else self.U[M - 1]
         t = np.arange(M + 1) * self.h
         finite = np.all(np.isfinite(X), axis=1)
@@ -259,7 +271,7 @@ class ClosedLoop:
         payload[~finite] = np.nan
         sim = judge(truth, offline, X, self.U, t, self.plant.p, self.n_node,
                     clearance=truth.clearance(payload, t), task_end=True,
-                    goal_tolerance=s.goal_tolerance)
+                    goal_tolerance=s.goal_tolerance, stopped=self.stopped)
         judge_whole_crane(truth, sim, t, X)
         sim.name = s.name or s.default_name()
         sim.run_name = offline.name

@@ -72,6 +72,7 @@ class MPCSettings:
     seed: int = 0
     dt: float = 1e-3  # plant RK4 step, s
     saturate: bool = True
+    stop: bool = True  # stop at the first stroke past its range (a cylinder's end stop)
     name: str = ""
     goal_tolerance: float | None = None  # m: the terminal error the run may end with
     # (None: task.goal_tolerance), as a verify case's
