@@ -335,6 +335,30 @@ def test_a_high_gain_tracker_diverges_against_the_rate_limit_the_shipped_one_hol
 
 
 @pytest.mark.usefixtures("uncompiled")  # holding_plan: see test_robust.py
+def test_the_verify_cases_share_one_tracking_law_and_match_each_case_alone(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A feedback law depends on the plan alone: the verify cases design it once, and each
+    case's motion is bit for bit the one it has executed alone (its own law designed)."""
+    import kbplan.sim.execute as ex
+    from kbplan.sim.verify import run_verify, verify_settings
+
+    pr, run = holding_plan(0.02)
+    cases = verify_settings(pr)
+    assert len(cases) == 5 and {c.feedback for c in cases} == {"track"}
+    calls: list[int] = []
+    real = ex.tracking_law
+    monkeypatch.setattr(ex, "tracking_law", lambda *a: calls.append(1) or real(*a))
+    sims = run_verify(run, pr)
+    assert len(calls) == 1 and [s.name for s in sims] == [c.name for c in cases]
+    for c, sim in list(zip(cases, sims, strict=True))[-2:]:  # the heavier payload, delayed
+        alone = simulate(run, pr, c)
+        np.testing.assert_array_equal(sim.x, alone.x)
+        np.testing.assert_array_equal(sim.u, alone.u)
+        assert sim.violations == alone.violations
+    assert len(calls) == 3
+
+
+@pytest.mark.usefixtures("uncompiled")  # holding_plan: see test_robust.py
 def test_the_integral_action_removes_the_offset_of_another_payload_mass(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """Holding still at payload mass x1.1: the holding forces differ by 10 %; a proportional

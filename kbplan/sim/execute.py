@@ -168,8 +168,12 @@ def _reference(run: Run, hold: str, N: int) -> np.ndarray:
     return U
 
 
-def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) -> Simulation:
-    """Execute ``run`` (a plan of ``problem``) on the continuous crane; see the module doc."""
+def simulate(run: Run, problem: Problem, settings: SimSettings | None = None,
+             laws: dict | None = None) -> Simulation:
+    """Execute ``run`` (a plan of ``problem``) on the continuous crane; see the module doc.
+    ``laws``: feedback laws already designed about this plan, by feedback and hold (a dict
+    shared by the executions of one plan: a law depends on the plan alone, not on the
+    case's mass, cable or delay, so it is designed once)."""
     s = settings or SimSettings()
     s.validate()
     t_start = time.perf_counter()
@@ -187,7 +191,13 @@ def simulate(run: Run, problem: Problem, settings: SimSettings | None = None) ->
     if len(Xp) != N + 1 or len(Uref) < N:
         raise KbplanError(f"run {run.name}: {len(Xp)} states and {len(run.u)} controls do not "
                           f"match the scenario's N = {N}")
-    K, KI, gains_source = _feedback(run, problem, s, Xp, Uref, hold)
+    key = (s.feedback, hold)
+    if laws is not None and key in laws:
+        K, KI, gains_source = laws[key]
+    else:
+        K, KI, gains_source = _feedback(run, problem, s, Xp, Uref, hold)
+        if laws is not None:
+            laws[key] = (K, KI, gains_source)
     plant = Plant(problem, s.dt, s.mass_scale, s.cable_scale, s.saturate)
     ex = _Execution(problem, s, plant, Xp, Uref, K, KI, hold, n, nd)
     ex.run()

@@ -30,10 +30,12 @@ def verify_settings(problem: Problem) -> list[SimSettings]:
 
 
 def run_verify(run: Run, problem: Problem) -> list[Simulation]:
-    """Execute ``run`` under every verify case of its scenario."""
+    """Execute ``run`` under every verify case of its scenario (each feedback law designed
+    once about the plan, for every case that uses it)."""
     from kbplan.sim.execute import simulate
 
-    return [simulate(run, problem, s) for s in verify_settings(problem)]
+    laws: dict = {}
+    return [simulate(run, problem, s, laws) for s in verify_settings(problem)]
 
 
 def _no_time() -> float:
