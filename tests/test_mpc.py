@@ -888,7 +888,8 @@ def test_the_closed_loop_stops_at_the_first_stroke_past_its_end_stop(planned):
     assert f"at t = {sim.t[j]:.3f} s" in sim.stopped
     np.testing.assert_array_equal(sim.x[:i], free.sim.x[:i])
     assert np.isnan(sim.x[i:]).all() and np.isnan(sim.u[j:]).all()
-    assert len(stopped.cycles) < len(free.cycles)  # no cycle after the stop
+    n_p = round(MPCSettings().period / MPCSettings().dt)  # plant steps per cycle
+    assert len(stopped.cycles) == (j - 1) // n_p + 1  # none after the one it stopped in
     assert "diverged_at_s" not in sim.metrics and np.isnan(sim.metrics["terminal_error_m"])
     lo, hi = getattr(problem.scenario.bounds, name)
     k = {"d4": 3, "d6": 5, "d8": 7}[name]
