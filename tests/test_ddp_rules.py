@@ -238,6 +238,36 @@ def test_armijo_rejects_a_decreasing_step_that_falls_short(solver: DDPSolver,
     assert all(ratio(a) < c for a in BACKTRACK_ALPHAS if a > alpha)
 
 
+@pytest.mark.parametrize("failure", ["no_step", "indefinite"])
+def test_an_undamped_retry_that_finds_no_step_lets_the_damped_verdict_stand(
+        solver: DDPSolver, monkeypatch: pytest.MonkeyPatch, failure: str) -> None:
+    """A step at mu = 100 looks converged; judged again at 10 (``undamp``) the backward pass
+    finds no step (no descent, or Q_uu indefinite). Raising mu again would repeat the damped
+    step and undamp it once more, round and round without an iteration: the solve of a
+    workspace task did so until stopped. The damped verdict stands: the stage, the last of
+    the fixed schedule, ends converged, at the damped step's mu, after a bounded number of
+    backward passes."""
+    from kbplan.solvers.iterate import Step
+
+    mus: list[float] = []
+
+    def step(cur, w, mu, extend=True):  # noqa: ANN001, ANN202
+        mus.append(mu)
+        assert len(mus) < 100, f"went round: mu {mus[-6:]}"
+        if mu >= 100.0:
+            return Step(np.zeros(1), dv1=-1e-12)  # converged-looking, no step taken
+        if failure == "indefinite" and mu > 1.0:
+            return Step(None)
+        return Step(np.zeros(1), dv1=-1.0)  # a decrease promised, no step found
+
+    monkeypatch.setattr(solver, "step", step)
+    res = solver.solve()
+    assert res.status == "converged" and res.iterations == 0
+    up = [m for m in mus if m >= 100.0]
+    assert len(up) == 2 and mus[-1] == up[0]  # the damped step, once more, then the end
+    assert 10.0 == pytest.approx(mus[mus.index(up[0]) + 1])  # undamped once
+
+
 def test_solver_reads_its_options_from_the_scenario() -> None:
     sc = load_scenario("scenarios/paper_static_obstacles.yaml",
                        ["solver.ddp.armijo=0.25", "solver.ddp.short_step=0.3",

@@ -112,6 +112,9 @@ class _State:
     stages: int = 0  # barrier stages and goal updates completed
     holds: int = 0  # barrier.hold stages completed (delta shrunk alone)
     before_hold: tuple | None = None  # (iterate, w, iteration) of the plan the hold began at
+    undamped_from: float | None = None  # the regularization of a converged-looking step
+    # while it is judged again at a lower one (``undamp``)
+    damped_stands: bool = False  # the lower one found no step: that step's verdict stands
 
 
 class DDPSolver:
@@ -263,6 +266,8 @@ class DDPSolver:
                                  "iterations (a row stays below delta: the plan may ride a "
                                  "planning bound by the relaxed barrier's amount)")
         one = self.step(st.cur, st.w, st.mu)
+        if one.K is None and self._back_to_damped(st):
+            return None
         if one.K is None:
             st.mu = reg_increase(st.mu, s)
             if st.mu > s.reg_max:
@@ -276,16 +281,22 @@ class DDPSolver:
             rel = (cost - trial.cost) / max(1e-12, abs(cost))
             st.cur, st.it = trial, st.it + 1
             st.mu = reg_after_step(st.mu, alpha, s)
+            st.undamped_from, st.damped_stands = None, False
             log(alpha)
         last = last_stage(self._omega(st.w), self.barrier)
         done = stage_converged(dv1, cost, rel, s, last)
         if self.barrier.schedule == "interior":
             done = centered(dv1, self._omega(st.w), self.barrier, last)
         if done:
-            lower = undamp(mu_used, s)
+            lower = None if st.damped_stands else undamp(mu_used, s)
             if lower is not None:
+                if st.undamped_from is None:
+                    st.undamped_from = mu_used
                 st.mu = lower
                 return None
+            st.undamped_from, st.damped_stands = None, False
+        elif trial is None and self._back_to_damped(st):
+            return None
         elif trial is None:
             st.mu = reg_increase(st.mu, s)
             if st.mu > s.reg_max:
@@ -293,6 +304,12 @@ class DDPSolver:
             return None
         if not done:
             return None
+        return self._end_stage(st, last)
+
+    def _end_stage(self, st: _State, last: bool) -> tuple[str, str] | None:
+        """A barrier stage converged: the goal's multipliers, a hold stage, the solve's end
+        (status, message), or the next stage (None)."""
+        s = self.settings
         st.stages += 1
         goal_met = self._goal_step(st)
         if last and goal_met and self._hold(st):
@@ -314,6 +331,18 @@ class DDPSolver:
             self.prob.set_barrier(st.w, omega, delta)
         st.cur = self.open_loop(self.prob.z0, st.cur.V, st.w)
         return None
+
+    @staticmethod
+    def _back_to_damped(st: _State) -> bool:
+        """After ``undamp``: when the lower regularization finds no step (Q_uu indefinite,
+        or no descent) where a damped step looked converged, go back to that step's
+        regularization and let its verdict stand (True); raising mu again would only repeat
+        that step and undamp it again, round and round without an iteration (a solve of
+        workspace task 43 at 5.2 s did so for good). False when nothing was undamped."""
+        if st.undamped_from is None:
+            return False
+        st.mu, st.undamped_from, st.damped_stands = st.undamped_from, None, True
+        return True
 
     def _hold(self, st: _State) -> bool:
         """``barrier.hold``: while a row of the converged plan is below delta (the relaxed
