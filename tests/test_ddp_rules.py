@@ -268,6 +268,24 @@ def test_an_undamped_retry_that_finds_no_step_lets_the_damped_verdict_stand(
     assert 10.0 == pytest.approx(mus[mus.index(up[0]) + 1])  # undamped once
 
 
+def test_passes_without_an_iteration_are_bounded(solver: DDPSolver,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """Whatever loop of passes takes no step, a solve ends: at most PASSES_PER_ITERATION per
+    iteration of max_iter, and 100, then max_iter's status with the count in words."""
+    passes: list[int] = []
+
+    def idle(st, log):  # noqa: ANN001, ANN202
+        passes.append(st.it)  # a pass that takes no step and never ends the stage
+        return None
+
+    monkeypatch.setattr(solver, "_iterate", idle)
+    monkeypatch.setattr(solver, "settings", solver.settings.model_copy(update={"max_iter": 7}))
+    res = solver.solve()
+    assert len(passes) == ddp.PASSES_PER_ITERATION * 7 + 100 and res.iterations == 0
+    assert res.status == "max_iter" and f"stopped after {len(passes)} backward passes" in \
+        res.message
+
+
 def test_solver_reads_its_options_from_the_scenario() -> None:
     sc = load_scenario("scenarios/paper_static_obstacles.yaml",
                        ["solver.ddp.armijo=0.25", "solver.ddp.short_step=0.3",

@@ -68,6 +68,10 @@ from kbplan.solvers.rules import (  # noqa: F401
 #: the former name of ``Buffered`` (kbplan.bench uses it)
 _Buffered = Buffered
 
+#: backward passes a solve may make, per iteration of ``max_iter`` (and 100 more): a pass
+#: that takes no step (a regularization change, a goal update, a hold stage) counts no
+#: iteration, so without this bound a loop of such passes would never end
+PASSES_PER_ITERATION = 5
 HISTORY_KEYS = ("cost", "cost_no_barrier", "max_violation", "max_phi", "alpha", "trials", "reg",
                 "omega", "time_s")
 
@@ -236,8 +240,15 @@ class DDPSolver:
                 progress(row)
 
         log(0.0)
+        passes, most = 0, PASSES_PER_ITERATION * s.max_iter + 100
         try:
             while st.it < s.max_iter:
+                if passes >= most:
+                    message = (f"stopped after {passes} backward passes with {st.it} "
+                               f"iterations (at most {PASSES_PER_ITERATION} per iteration "
+                               f"of max_iter = {s.max_iter}, and 100)")
+                    break
+                passes += 1
                 end = self._iterate(st, log)
                 if end is not None:
                     status, message = end
