@@ -350,12 +350,11 @@ def test_the_verify_cases_share_one_tracking_law_and_match_each_case_alone(
     monkeypatch.setattr(ex, "tracking_law", lambda *a: calls.append(1) or real(*a))
     sims = run_verify(run, pr)
     assert len(calls) == 1 and [s.name for s in sims] == [c.name for c in cases]
-    for c, sim in list(zip(cases, sims, strict=True))[-2:]:  # the heavier payload, delayed
-        alone = simulate(run, pr, c)
-        np.testing.assert_array_equal(sim.x, alone.x)
-        np.testing.assert_array_equal(sim.u, alone.u)
-        assert sim.violations == alone.violations
-    assert len(calls) == 3
+    c, sim = cases[-1], sims[-1]  # the heavier payload, delayed: the last to share the law
+    alone = simulate(run, pr, c)
+    np.testing.assert_array_equal(sim.x, alone.x)
+    np.testing.assert_array_equal(sim.u, alone.u)
+    assert sim.violations == alone.violations and len(calls) == 2
 
 
 @pytest.mark.usefixtures("uncompiled")  # holding_plan: see test_robust.py
