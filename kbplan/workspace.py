@@ -233,6 +233,11 @@ def _text(v: Any) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
 
 
+#: the issue's target for a task's solve + verify, s (its median): the summary counts the
+#: tasks within it
+TARGET_S = 2.0
+
+
 @dataclass
 class Summary:
     total: int
@@ -258,6 +263,10 @@ class Summary:
                f"every verify case kept (exit 0)    {self.kept} of {self.total} ({pct:.0f} %)",
                f"invalid or error                   {self.invalid}",
                f"solve + verify [s], median / max   {med:.2f} / {mx:.2f}"]
+        if self.times:
+            within = sum(t <= TARGET_S for t in self.times)
+            out.append(f"solve + verify <= {TARGET_S:g} s (target)     {within} of "
+                       f"{len(self.times)}")
         if self.cpu:
             out.append(f"CPU per case [s], median / max     {statistics.median(self.cpu):.2f} / "
                        f"{max(self.cpu):.2f}")

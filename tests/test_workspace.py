@@ -82,6 +82,7 @@ def test_summary_counts_and_reasons(tmp_path) -> None:
     assert s.times == [1.5, 3.0] and s.cases_failing == Counter({"mass1.1": 1})
     text = "\n".join(s.lines())
     assert "1 of 3 (33 %)" in text and "2.25 / 3.00" in text and s.cpu == [2.0]
+    assert "solve + verify <= 2 s (target)     1 of 2" in text  # 1.5 s in, 3.0 s not
     assert s.mpc == [0, 0] and "MPC" not in text
     rows[0].update(metric_mpc_fallback="1.0", metric_mpc_fallback_kept="1.0")
     rows[1].update(metric_mpc_fallback="1.0", metric_mpc_fallback_kept="0.0")
