@@ -221,8 +221,9 @@ def _travel(problem: Any) -> Any:
     return problem_travel_bound(problem)
 
 
-def advice(problem: Any, fs: list[Finding]) -> list[str]:
-    """What to change for these findings, most useful first (each said once)."""
+def advice(problem: Any, fs: list[Finding], run: Any = None) -> list[str]:
+    """What to change for these findings, most useful first (each said once); ``run``: the
+    plan, to say where it already rides a stroke an executed case left."""
     sc = problem.scenario
     h = sc.task.horizon
     # far off the goal: the motion is much too fast for the crane, else a little
@@ -248,6 +249,8 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
         say(("the task is faster than the crane can move its payload: " if tb.ratio(h) < 1
              else "the task is at the edge of how fast the crane can move its payload: ")
             + tb.words(h) + f"; give it {ADVISE_RATIO:g} x that or more")
+    for text in _plan_rides(problem, run, fs):
+        say(text)
     edge = _goal_at_edge(problem)
     for f in fs:
         if f.kind == "stroke" and edge:
@@ -279,6 +282,35 @@ def advice(problem: Any, fs: list[Finding]) -> list[str]:
     return out
 
 
+def _plan_rides(problem: Any, run: Any, fs: list[Finding]) -> list[str]:
+    """For each stroke an executed case left: where the plan itself already takes it within
+    half its planning margin of that end (the margin was not kept: the planner's barrier.hold
+    gave up), in words; a tracking error there crosses the end."""
+    x = getattr(run, "x", None)
+    if x is None:
+        return []
+    b = problem.scenario.bounds
+    margins = getattr(problem.scenario, "margins", None)
+    m = getattr(run, "metrics", {}).get("robust_stroke_m",
+                                        float(getattr(margins, "stroke_m", 0.0)))
+    names = {"d4": 3, "d6": 5, "d8": 7}
+    out = []
+    for n in sorted({g.group(1) for f in fs if f.kind == "stroke" and f.case != "plan"
+                     for g in [re.search(r"\b(d4|d6|d8)\b", f.raw)] if g}):
+        lo, hi = getattr(b, n)
+        z = np.asarray(x, dtype=float)[:, names[n]]
+        z = z[np.isfinite(z)]
+        if not len(z) or m <= 0:
+            continue
+        end, v = (hi, float(z.max())) if hi - z.max() <= z.min() - lo else (lo, float(z.min()))
+        if abs(end - v) < m / 2:
+            out.append(f"the plan itself takes {_STROKE_WORDS[n]} to {v:.4f} m, "
+                       f"{_mm(abs(end - v))} from its end at {end:g} m (it was to keep "
+                       f"{_mm(m)} inside it): a tracking error there crosses the end; "
+                       "a longer horizon or a goal away from that end gives it room")
+    return out
+
+
 def _goal_at_edge(problem: Any) -> str:
     """Which stroke the goal's rest pose holds within 5 % of its range from a bound ('' if
     none): a goal at the edge of the crane's reach."""
@@ -299,6 +331,6 @@ def verdict(problem: Any, run: Any, sims: list[Any]) -> Verdict:
 
     fs = findings(run, sims)
     soft = any(getattr(s, "metrics", {}).get("mpc_soft_goal") == 1.0 for s in sims)
-    return Verdict(ok=not fs, findings=fs, advice=advice(problem, fs) if fs else [],
+    return Verdict(ok=not fs, findings=fs, advice=advice(problem, fs, run) if fs else [],
                    by_mpc=any(getattr(s, "gains_source", "") == "mpc" for s in sims),
                    mpc_command=MPC_COMMAND["soft" if soft else "plan"])

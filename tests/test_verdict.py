@@ -81,6 +81,28 @@ def test_stroke_at_a_goal_on_the_edge_asks_for_a_goal_inside_the_reach() -> None
     assert any(a.startswith("a goal inside the reach") and "4.980 m" in a for a in v.advice)
 
 
+@pytest.mark.parametrize(("d8_max", "said"), [(1.5996, True), (1.58, False)])
+def test_a_plan_that_rides_the_stroke_a_case_left_is_said(d8_max: float, said: bool) -> None:
+    """An executed case stopped where d8 meets its end; the plan itself took d8 to within half
+    its 2 cm planning margin of that end (said, with the figures), or kept the margin (not)."""
+    x = np.zeros((11, 20))
+    x[:, 7] = np.linspace(1.0, d8_max, 11)
+    run = _run()
+    run.x, run.metrics = x, {"robust_stroke_m": 0.02}
+    sims = [SimpleNamespace(name="nominal", u=None, violations=[
+        "stopped: stroke d8 left [0, 1.6] m at t = 1.801 s (d8 = 1.60008 m; the plant has no "
+        "end stops, the motion after it is not simulated)",
+        "d8 leaves [0.0, 1.6] m: range 1.031 .. 1.6"])]  # as a stopped case has them
+    rides = [a for a in verdict(_problem(), run, sims).advice if a.startswith("the plan itself")]
+    if said:
+        assert rides == ["the plan itself takes the outer cylinder's stroke d8 to 1.5996 m, "
+                         "0.4 mm from its end at 1.6 m (it was to keep 20.0 mm inside it): a "
+                         "tracking error there crosses the end; a longer horizon or a goal "
+                         "away from that end gives it room"]
+    else:
+        assert rides == []
+
+
 def test_obstacle_too_close_asks_to_move_it() -> None:
     v = verdict(_problem(), _run(violations=[
         "obstacle crate: payload clearance 0.0400 m < d_safe 0.1 m"]), [])
