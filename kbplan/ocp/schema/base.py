@@ -6,9 +6,13 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
-from kbplan.crane.params import Real
+from kbplan.crane.params import Number, Real
 
-Vec3 = tuple[Real, Real, Real]
+#: how far from the crane a point of the scene may lie, m: a site, not a continent (a
+#: coordinate past it is a typo, and its square would overflow the clearance checks)
+SITE_M = 1.0e4
+Coord = Number(ge=-SITE_M, le=SITE_M)
+Vec3 = tuple[Coord, Coord, Coord]
 Range = tuple[Real, Real]
 
 
