@@ -348,8 +348,8 @@ class DDPSolver:
         """After ``undamp``: when the lower regularization finds no step (Q_uu indefinite,
         or no descent) where a damped step looked converged, go back to that step's
         regularization and let its verdict stand (True); raising mu again would only repeat
-        that step and undamp it again, round and round without an iteration (a solve of
-        workspace task 43 at 5.2 s did so for good). False when nothing was undamped."""
+        that step and undamp it again, round and round without an iteration, for good.
+        False when nothing was undamped."""
         if st.undamped_from is None:
             return False
         st.mu, st.undamped_from, st.damped_stands = st.undamped_from, None, True
