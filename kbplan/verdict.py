@@ -286,6 +286,8 @@ def _plan_rides(problem: Any, run: Any, fs: list[Finding]) -> list[str]:
     """For each stroke an executed case left: where the plan itself already takes it within
     half its planning margin of that end (the margin was not kept: the planner's barrier.hold
     gave up), in words; a tracking error there crosses the end."""
+    from kbplan.ocp.constraints.bounds import BOUNDED_STATES
+
     x = getattr(run, "x", None)
     if x is None:
         return []
@@ -293,12 +295,11 @@ def _plan_rides(problem: Any, run: Any, fs: list[Finding]) -> list[str]:
     margins = getattr(problem.scenario, "margins", None)
     m = getattr(run, "metrics", {}).get("robust_stroke_m",
                                         float(getattr(margins, "stroke_m", 0.0)))
-    names = {"d4": 3, "d6": 5, "d8": 7}
     out = []
     for n in sorted({g.group(1) for f in fs if f.kind == "stroke" and f.case != "plan"
                      for g in [re.search(r"\b(d4|d6|d8)\b", f.raw)] if g}):
         lo, hi = getattr(b, n)
-        z = np.asarray(x, dtype=float)[:, names[n]]
+        z = np.asarray(x, dtype=float)[:, BOUNDED_STATES[n]]
         z = z[np.isfinite(z)]
         if not len(z) or m <= 0:
             continue
@@ -314,12 +315,13 @@ def _plan_rides(problem: Any, run: Any, fs: list[Finding]) -> list[str]:
 def _goal_at_edge(problem: Any) -> str:
     """Which stroke the goal's rest pose holds within 5 % of its range from a bound ('' if
     none): a goal at the edge of the crane's reach."""
+    from kbplan.ocp.constraints.bounds import BOUNDED_STATES
+
     b = problem.scenario.bounds
-    names = {"d4": 3, "d6": 5, "d8": 7}
     out = []
-    for n, i in names.items():
+    for n in _STROKE_WORDS:
         lo, hi = getattr(b, n)
-        z = float(problem.xg[i])
+        z = float(problem.xg[BOUNDED_STATES[n]])
         if min(z - lo, hi - z) < 0.05 * (hi - lo):
             out.append(f"{_STROKE_WORDS[n]} is {z:.3f} m of [{lo:g}, {hi:g}] m")
     return "; ".join(out)

@@ -350,7 +350,7 @@ def _direct_cut_short(monkeypatch: pytest.MonkeyPatch, retry_finds_the_same: boo
     the direct solve's plan again."""
     import copy
 
-    real = ddp._solve_warm
+    real = ddp.solve_warm
     direct: list = []
 
     def solve_warm(solver, warm, progress):  # noqa: ANN001, ANN202
@@ -366,7 +366,7 @@ def _direct_cut_short(monkeypatch: pytest.MonkeyPatch, retry_finds_the_same: boo
             return copy.deepcopy(direct[-1])
         return real(solver, warm, progress)
 
-    monkeypatch.setattr(ddp, "_solve_warm", solve_warm)
+    monkeypatch.setattr(ddp, "solve_warm", solve_warm)
 
 
 RETRY = ["solver.ddp.warm_start=false", "crane.preset=light"]

@@ -88,7 +88,7 @@ def test_interior_plan_meets_kkt_and_ipopts_objective(problem, interior):
     b = problem.scenario.barrier.model_copy(update={"schedule": "interior"})
     assert interior.status == "converged"
     assert float(interior.w[problem.layout.slots["omega"]][0]) == pytest.approx(b.omega_final)
-    run = dd._run_of(problem, interior, 0.0, b)
+    run = dd.run_of(problem, interior, 0.0, b)
     assert run.feasible, run.violations
     assert run.metrics["kkt_stationarity_rel"] < 1e-2
     assert run.metrics["kkt_complementarity"] <= 1.01 * b.omega_final
@@ -97,7 +97,7 @@ def test_interior_plan_meets_kkt_and_ipopts_objective(problem, interior):
     assert ip.status == "converged"
     assert abs(run.cost - ip.cost) <= 1e-4 * ip.cost, (run.cost, ip.cost)
     # the fixed (paper) barrier stops well above it: the barrier's own optimum
-    fixed = dd._run_of(problem, dd.DDPSolver(problem, barrier=b.model_copy(
+    fixed = dd.run_of(problem, dd.DDPSolver(problem, barrier=b.model_copy(
         update={"schedule": "paper"})).solve(), 0.0, b)
     assert fixed.cost > ip.cost * 1.005
 
@@ -149,14 +149,14 @@ def test_goal_constraint_reaches_the_goal_at_rest(schedule):
         "task.horizon=3.0")))
     b = prob.scenario.barrier.model_copy(update={"schedule": schedule})
     res = dd.DDPSolver(prob, barrier=b).solve()
-    run = dd._run_of(prob, res, 0.0, b)
+    run = dd.run_of(prob, res, 0.0, b)
     assert res.status == "converged" and run.feasible, run.violations
     goal_tol = prob.scenario.solver.ddp.goal_tol
     c = np.asarray(prob.symbolic["goal"](res.X[-1], res.w)).ravel()
     assert np.abs(c).max() <= goal_tol
     assert run.metrics["terminal_error_m"] <= 0.02
     assert run.metrics["kkt_goal"] == pytest.approx(np.abs(c).max())
-    unconstrained = dd._run_of(free, dd.DDPSolver(free, barrier=b).solve(), 0.0, b)
+    unconstrained = dd.run_of(free, dd.DDPSolver(free, barrier=b).solve(), 0.0, b)
     assert unconstrained.metrics["terminal_error_m"] > 0.05  # what the constraint changes
     if schedule == "interior":
         ip = ib.solve(prob, "baumgarte")

@@ -214,7 +214,7 @@ MUTANTS: list[Mutant] = [
     M("gain_units", "kbplan/ocp/problem.py",
       "Kp = K * self.v_scale[None, :, None]", "Kp = K.copy()",
       "feedback gains stored in normalized units"),
-    M("warm_iterations", "kbplan/solvers/ddp.py",
+    M("warm_iterations", "kbplan/solvers/ddp_run.py",
       "then.iterations += first.iterations", "then.iterations = then.iterations",
       "warm-start iterations not counted"),
     # --- Ipopt ---------------------------------------------------------------------------

@@ -339,8 +339,6 @@ class _Execution:
         stop = end_stop(problem, Xs[:m], i, s.dt) if s.stop else None
         if stop is not None:  # the first step past an end stop: the last one simulated
             m, self.stopped = stop
-            bad = np.zeros(m, dtype=bool)
-            bad[-1] = True
         if s.saturate:
             self.clipped += int(hit[:m].sum())
         U[i:i + m] = ua[:m]

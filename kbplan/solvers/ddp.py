@@ -19,13 +19,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from kbplan.crane import symbolic as sym
-from kbplan.ocp.evaluate import Run, make_run
-from kbplan.ocp.kkt import kkt_residual
+from kbplan.ocp.evaluate import Run
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.scenario import Barrier, DDPSettings
 from kbplan.solvers.backward import (  # noqa: F401  (re-exported: the solver's public names)
@@ -42,6 +41,14 @@ from kbplan.solvers.barrier import (  # noqa: F401
 )
 from kbplan.solvers.buffered import Buffered
 from kbplan.solvers.compiled import iteration_function, rollout_function
+from kbplan.solvers.ddp_run import (  # noqa: F401  (re-exported: the backend's pieces)
+    DDPResult,
+    chained,
+    goal_multipliers,
+    goal_residual,
+    run_of,
+    warm_barrier,
+)
 from kbplan.solvers.iterate import (  # noqa: F401
     Budget,
     Iterate,
@@ -88,19 +95,6 @@ def rollout_diverged_message(prob: Problem) -> str:
     else:
         msg += "; try a smaller task.dt"
     return msg
-
-
-@dataclass
-class DDPResult:
-    X: np.ndarray
-    V: np.ndarray
-    K: np.ndarray | None
-    status: str  # converged | max_iter | failed | interrupted
-    message: str
-    iterations: int
-    solve_time_s: float
-    history: dict[str, list[float]] = field(default_factory=dict)
-    w: np.ndarray | None = None  # the runtime parameters of the last stage (barrier, goal rows)
 
 
 @dataclass
@@ -472,8 +466,8 @@ def solve(problem: Problem, variant: str | None = None,
         warm = DDPSolver(build_problem(sc, payload_only=True), problem.ddp_settings,
                          warm_barrier(barrier))
     setup = problem.setup_time_s + time.perf_counter() - t0
-    res = _solve_warm(solver, warm, progress)
-    run = _run_of(problem, res, setup, barrier)
+    res = solve_warm(solver, warm, progress)
+    run = run_of(problem, res, setup, barrier)
     if warm is None and problem.whole_crane and problem.ddp_settings.retry_warm and \
             not run.feasible and res.status != "interrupted":
         # the direct solve can end in a plan that breaks a bound (a local minimum of the
@@ -483,10 +477,10 @@ def solve(problem: Problem, variant: str | None = None,
         warm = DDPSolver(build_problem(sc, payload_only=True), problem.ddp_settings,
                          warm_barrier(barrier))
         run.setup_time_s = setup = setup + time.perf_counter() - t1
-        again = _solve_warm(solver, warm, progress)
+        again = solve_warm(solver, warm, progress)
         its, took = again.iterations, again.solve_time_s
         if again.status != "interrupted":
-            retry = _run_of(problem, _chained(res, again, (
+            retry = run_of(problem, chained(res, again, (
                 f"; retried from the payload-only warm start after {res.iterations} "
                 f"iterations of a plan that violated: {run.violations[0]}")), setup, barrier)
             if retry.feasible or len(retry.violations) < len(run.violations):
@@ -498,69 +492,13 @@ def solve(problem: Problem, variant: str | None = None,
     return run
 
 
-def warm_barrier(barrier: Barrier) -> Barrier:
-    """The barrier of a payload-only warm start: the solve's own, but ``shrink`` for the
-    ``interior`` schedule (the warm start only gives the full solve its first trajectory;
-    the full solve starts again at the first omega)."""
-    if barrier.schedule == "interior":
-        return barrier.model_copy(update={"schedule": "shrink"})
-    return barrier
-
-
-def _chained(first: DDPResult, then: DDPResult, note: str) -> DDPResult:
-    """``then`` as the continuation of ``first``: their iterations, solve times and histories
-    (``first``'s, then ``then``'s after its start row) summed, ``note`` added to its
-    message."""
-    then.iterations += first.iterations
-    then.solve_time_s += first.solve_time_s
-    then.history = {k: first.history[k] + then.history[k][1:] for k in then.history}
-    then.message += note
-    return then
-
-
-def goal_residual(problem: Problem, X: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """The goal rows c(x_N) of a trajectory of a problem with them (``task.goal_constraint``).
-    They read no obstacle slot: the graph without obstacle rows (quick to build) on w's base
-    part is the same function."""
-    return np.asarray(problem.base_symbolic["goal"](X[-1], problem.base_part(w))).ravel()
-
-
-def goal_multipliers(problem: Problem, X: np.ndarray, w: np.ndarray
-                     ) -> tuple[np.ndarray, float] | None:
-    """The goal rows' multipliers at a plan solved under ``w``: the augmented Lagrangian's
-    first-order estimate lam + rho c(x_N) (at a solution of its subproblem the plan is
-    stationary for cost + lam*^T c), and the penalty rho it was solved with. None without
-    goal rows."""
-    if not problem.has_slot("goal_lam"):
-        return None
-    lam, rho = problem.goal_multipliers(w)
-    return lam + rho * goal_residual(problem, X, w), rho
-
-
-def _run_of(problem: Problem, res: DDPResult, setup: float, barrier: Barrier) -> Run:
-    """The backend's Run of a DDP result (the plan in physical units, its gains, its checks)."""
-    X, U = problem.controls(res.X, res.V)
-    gains = None if res.K is None else problem.physical_gains(res.K)
-    run = make_run(problem, "ddp", f"baumgarte-{problem.dynamics_tag}", X, U,
-                   status=res.status, message=res.message, iterations=res.iterations,
-                   solve_time_s=res.solve_time_s, setup_time_s=setup, history=res.history,
-                   gains=gains)
-    run.metrics["barrier_schedule_shrink"] = float(barrier.schedule == "shrink")
-    if res.w is not None and np.all(np.isfinite(res.X)) and np.all(np.isfinite(res.V)):
-        run.metrics.update(kkt_residual(problem, res.X, res.V, res.w).metrics())
-        duals = goal_multipliers(problem, res.X, res.w)
-        if duals is not None:
-            run.goal_lam, run.goal_rho = duals
-    return run
-
-
-def _solve_warm(solver: DDPSolver, warm: DDPSolver | None,
-                progress: Callable[[dict], None] | None) -> DDPResult:
+def solve_warm(solver: DDPSolver, warm: DDPSolver | None,
+               progress: Callable[[dict], None] | None) -> DDPResult:
     """``solver.solve``, started from the solution of ``warm`` (one history, summed counts)."""
     if warm is None:
         return solver.solve(progress=progress)
     first = warm.solve(progress=progress)
     if first.status == "interrupted":
         return first
-    return _chained(first, solver.solve(V0=first.V, progress=progress),
-                    f" (warm start: {first.iterations} iterations with the payload alone)")
+    return chained(first, solver.solve(V0=first.V, progress=progress),
+                   f" (warm start: {first.iterations} iterations with the payload alone)")

@@ -245,7 +245,6 @@ class ClosedLoop:
             else None
         if stop is not None:
             m, self.stopped = stop
-            bad = np.zeros(m, dtype=bool)
             X[i0 + m + 1:] = np.nan
         self.clipped += int(hit[:m].sum())
         self.U[i0:i0 + m] = ua[:m]
