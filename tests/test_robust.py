@@ -24,20 +24,21 @@ from kbplan.sim.robust import CAPS, STEPS, causes, plan_robust
 pytestmark = pytest.mark.usefixtures("uncompiled")
 
 
-def problem(verify: list[dict], robust: dict | None = None, slew: float = 0.0):
-    """The hold-still task, its goal slewed by ``slew`` rad from the start."""
+def problem(verify: list[dict], robust: dict | None = None, slew: float = 0.0,
+            horizon: float = 3.0):
+    """The hold-still task, its goal slewed by ``slew`` rad from the start; the first plan
+    with the scenario's margins (``robust.start: given``) unless ``robust`` says otherwise."""
     r, a = math.hypot(4.7321, 8.1962), math.atan2(8.1962, 4.7321) + slew
     data = {"name": "robust_test",
             "crane": {"preset": "default", "overrides": {"payload": {"mass": 6000.0}}},
             "task": {"start": {"payload": [4.7321, 8.1962, 3.0]},
                      "goal": {"payload": [r * math.cos(a), r * math.sin(a), 3.0]},
-                     "horizon": 3.0, "dt": 0.1,
+                     "horizon": horizon, "dt": 0.1,
                      "integrator": "rk4", "hold": "foh", "coordinates": "reduced"},
             "bounds": {"u_rate_max": "valve"},
             "margins": {"force_fraction": 0.1, "rate_fraction": 0.25},
             "verify": verify}
-    if robust is not None:
-        data["robust"] = robust
+    data["robust"] = {"start": "given", **(robust or {})}
     return build_problem(scenario_from_data(data, "<test>"))
 
 
@@ -437,3 +438,52 @@ def test_the_mpc_fallback_tries_the_plans_goal_then_the_soft_one(monkeypatch, ho
         assert not v.ok and sims[0].gains_source != "mpc"
         assert "(kbplan mpc) 'nominal' fails too: goal missed (plan)" in out.fallback
         assert "(kbplan mpc --goal soft) 'nominal' fails too: goal missed (soft)" in out.fallback
+
+
+def test_a_task_with_time_to_spare_starts_one_step_wider() -> None:
+    """``robust.start: spare``: a 0.02 rad slew in 3 s (hundreds of times its sway-limited
+    move time) is first planned with the force, rate, sway and stroke margins one step
+    wider and the clearance as given; a 2.5 rad slew in 6 s (1.1 x its 5.4 s) with the
+    scenario's margins."""
+    from kbplan.ocp.travel import problem_travel_bound
+    from kbplan.sim.robust import SPARE_MARGINS, SPARE_RATIO
+
+    case = [{"name": "mass1.1", "feedback": "track", "mass_scale": 1.1}]
+    pb = problem(case, robust={"start": "spare"}, slew=0.02)
+    given = pb.scenario.margins.model_dump()
+    solve, seen = holding()
+    run, planned, sims, rounds = plan_robust(pb, solve, 3)
+    assert len(seen) == 1 and rounds[0].failed == [] and all(s.feasible for s in sims)
+    for key, value in given.items():
+        want = min(CAPS[key], value + STEPS[key]) if key in SPARE_MARGINS else value
+        assert seen[0][key] == pytest.approx(want), key
+    assert planned is not pb and planned.scenario.margins.sway_deg > given["sway_deg"]
+    assert "started one step wider" in rounds[0].describe(0)
+
+    slow = problem(case, robust={"start": "spare"}, slew=2.5, horizon=6.0)
+    assert 1.0 < problem_travel_bound(slow).ratio(6.0) < SPARE_RATIO
+    solve, seen = holding()
+    plan_robust(slow, solve, 0)
+    assert seen == [slow.scenario.margins.model_dump()]
+
+
+def test_a_spare_start_that_breaks_the_plan_is_planned_again_as_given() -> None:
+    """The wider first plan breaks a bound no margin mends; the loop plans again with the
+    scenario's margins in the same round, keeps that plan, and says so."""
+    pb = problem([{"name": "mass1.1", "feedback": "track", "mass_scale": 1.1}],
+                 robust={"start": "spare"}, slew=0.02)
+    hold, seen = holding()
+
+    def solve(p):  # noqa: ANN001, ANN202
+        run = hold(p)
+        if len(seen) == 1:
+            run.violations.append("the outer cylinder's force leaves its bounds")
+        return run
+
+    run, planned, sims, rounds = plan_robust(pb, solve, 0)
+    assert len(seen) == 2 and seen[1] == pb.scenario.margins.model_dump()
+    assert seen[0]["sway_deg"] > seen[1]["sway_deg"]
+    assert not rounds[0].plan_ok and rounds[0].retried
+    assert "planned again with the scenario's margins" in rounds[0].describe(0)
+    assert rounds[1].plan_ok and rounds[1].failed == [] and planned is pb
+    assert run.ok and [s.name for s in sims] == ["mass1.1"]

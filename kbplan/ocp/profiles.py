@@ -53,7 +53,7 @@ PROFILES: dict[str, dict[str, Any]] = {
         "uncertainty": {"mass_scale": [0.9, 1.1], "delay_s": 0.1},
         # a plan whose verify cases fail is replanned with the margins of what failed
         # widened (kbplan/sim/robust.py)
-        "robust": {"method": "tighten", "rounds": 3, "fallback": "mpc"},
+        "robust": {"method": "tighten", "rounds": 3, "fallback": "mpc", "start": "spare"},
     },
 }
 

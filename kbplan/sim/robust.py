@@ -14,6 +14,11 @@ the margins of what failed widened, at most R times:
 * a stroke past its range (the plan's own, by the few mm the relaxed barrier allows, or an
   execution's): ``stroke_m``.
 
+With ``robust.start: spare`` (the executable profile's) a task with time to spare (horizon at
+least ``SPARE_RATIO`` x the sway-limited move time, kbplan/ocp/travel.py) is first planned
+with the force, rate, sway and stroke margins one step wider, where most replans end up;
+if that plan breaks its own constraints it is planned again with the scenario's margins.
+
 Each margin grows by a fixed step up to a cap (``STEPS``, ``CAPS``): the margins are numbers
 of the planner's parameter vector, so a replan compiles nothing. The loop keeps the plan that
 fails the fewest cases; it stops when every case holds, when the plan itself fails its
@@ -57,12 +62,17 @@ class RobustRound:
     plan_ok: bool = True
     time_s: float = 0.0
     stop: str = ""  # why the loop replanned no further, when not for the rounds or margins
+    start: str = ""  # why this round's margins are not the scenario's or the last round's
+    retried: bool = False  # its plan broke its constraints: planned again, scenario's margins
 
     def describe(self, i: int) -> str:
         m = ", ".join(f"{k} {v:g}" for k, v in self.margins.items())
+        if self.start:
+            m = f"{m} ({self.start})"
         tail = f"; not replanned: {self.stop}" if self.stop else ""
         if not self.plan_ok:
-            return f"round {i}: margins {m}: the plan itself fails its constraints{tail}"
+            again = "; planned again with the scenario's margins" if self.retried else ""
+            return f"round {i}: margins {m}: the plan itself fails its constraints{again}{tail}"
         if not self.failed:
             return f"round {i}: margins {m}: every verify case kept"
         w = f"; widened {', '.join(self.widened)}" if self.widened else "; nothing to widen"
@@ -129,15 +139,22 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
     margins), its verify cases (executed on ``problem``'s bounds) and the rounds."""
     best = None
     report: list[RobustRound] = []
-    pb = problem
     too_fast = _too_fast(problem)
+    pb, start = _start(problem)
     for i in range(rounds + 1):
         t0 = time.perf_counter()
         run = solve(pb)
+        if start and not run.ok:  # the spare start broke the plan: the scenario's margins
+            report.append(RobustRound(_margins(pb.scenario), [], plan_ok=False, start=start,
+                                      time_s=time.perf_counter() - t0, retried=True))
+            pb, start = problem, ""
+            t0 = time.perf_counter()
+            run = solve(pb)
         broke = not run.ok and best is not None  # an earlier, narrower plan kept its own
         sims = [] if broke else run_verify(run, problem)  # the kept plan's are judged
         failed = [s.name for s in sims if not s.feasible]
-        rd = RobustRound(_margins(pb.scenario), failed, plan_ok=run.ok)
+        rd = RobustRound(_margins(pb.scenario), failed, plan_ok=run.ok, start=start)
+        start = ""
         report.append(rd)
         score = (not run.ok, len(failed))
         if run.ok and (best is None or score < best[0]):
@@ -165,6 +182,34 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
         return run, pb, sims, report
     _, run, pb, sims, _ = best
     return run, pb, sims, report
+
+
+#: ``robust.start: spare``: a horizon at least this many times the sway-limited move time
+#: has time to spare; one step wider sway margin (8 deg of 10) lengthens that move time by
+#: 1.12 x, so the first plan keeps 1.16 x of it at its own sway bound
+SPARE_RATIO = 1.3
+#: the margins a spare start widens by one step: those the replans widen most (clearance
+#: only when an obstacle's case fails)
+SPARE_MARGINS = ("force_fraction", "rate_fraction", "sway_deg", "stroke_m")
+
+
+def _start(problem: Problem) -> tuple[Problem, str]:
+    """The first round's problem, and why its margins are wider than the scenario's ('' when
+    they are not): ``robust.start: spare`` widens ``SPARE_MARGINS`` one step for a horizon of
+    at least ``SPARE_RATIO`` x the sway-limited move time."""
+    from kbplan.ocp.travel import problem_travel_bound
+
+    sc = problem.scenario
+    if sc.robust.start != "spare":
+        return problem, ""
+    ratio = problem_travel_bound(problem).ratio(sc.task.horizon)
+    if ratio < SPARE_RATIO:
+        return problem, ""
+    wide, done = _widened(sc, set(SPARE_MARGINS))
+    if not done:
+        return problem, ""
+    r = "no move" if ratio == float("inf") else f"{ratio:.2f} x the move time"
+    return build_problem(wide), f"started one step wider: task.horizon is {r}"
 
 
 def _too_fast(problem: Problem) -> str:

@@ -200,6 +200,12 @@ class Robust(Strict):
         "of what failed widened, up to `rounds` times; headroom: replan once with the force "
         "and rate margins the feedback used in the verify cases")
     rounds: Count(ge=0, le=10) = Field(3, description="tighten: at most this many replans")
+    start: Literal["given", "spare"] = Field(
+        "given", description="tighten: the first plan's margins. given: the scenario's; "
+        "spare: a task with time to spare (task.horizon at least 1.3 x the sway-limited move "
+        "time) is first planned with its force, rate, sway and stroke margins one step wider "
+        "(the replans' most common outcome), and again with the scenario's if that plan "
+        "breaks its own constraints")
     fallback: Literal["none", "mpc"] = Field(
         "none", description="mpc: when the kept plan keeps its own constraints but its "
         "tracking law fails a verify case, execute every case again with the closed loop of "
