@@ -487,3 +487,21 @@ def test_a_spare_start_that_breaks_the_plan_is_planned_again_as_given() -> None:
     assert "planned again with the scenario's margins" in rounds[0].describe(0)
     assert rounds[1].plan_ok and rounds[1].failed == [] and planned is pb
     assert run.ok and [s.name for s in sims] == ["mass1.1"]
+
+
+def test_a_spare_start_that_fails_every_case_starts_the_loop_again_as_given() -> None:
+    """The wider first plan keeps its constraints but fails its only case (1 mm allowed at
+    the end of a 19 cm slew the holding plan never makes): the loop starts again from the
+    scenario's margins with every round still to come, and widens from there."""
+    pb = problem([{"name": "nominal", "feedback": "track", "goal_tolerance": 0.001}],
+                 robust={"start": "spare"}, slew=0.02)
+    given = pb.scenario.margins.model_dump()
+    solve, seen = holding()
+    run, planned, sims, rounds = plan_robust(pb, solve, 1)
+    assert len(seen) == 3 and seen[1] == given
+    assert seen[0]["force_fraction"] == pytest.approx(given["force_fraction"] + STEPS[
+        "force_fraction"]) == pytest.approx(seen[2]["force_fraction"])
+    assert rounds[0].retried and rounds[0].failed == ["nominal"] and not rounds[0].widened
+    assert "planned again with the scenario's margins" in rounds[0].describe(0)
+    assert not rounds[1].retried and rounds[1].widened and not rounds[2].widened
+    assert not sims[0].feasible

@@ -17,7 +17,8 @@ the margins of what failed widened, at most R times:
 With ``robust.start: spare`` (the executable profile's) a task with time to spare (horizon at
 least ``SPARE_RATIO`` x the sway-limited move time, kbplan/ocp/travel.py) is first planned
 with the force, rate, sway and stroke margins one step wider, where most replans end up;
-if that plan breaks its own constraints it is planned again with the scenario's margins.
+if that plan breaks its own constraints or fails every case, the loop starts again from the
+scenario's margins (with all its rounds).
 
 Each margin grows by a fixed step up to a cap (``STEPS``, ``CAPS``): the margins are numbers
 of the planner's parameter vector, so a replan compiles nothing. The loop keeps the plan that
@@ -63,18 +64,20 @@ class RobustRound:
     time_s: float = 0.0
     stop: str = ""  # why the loop replanned no further, when not for the rounds or margins
     start: str = ""  # why this round's margins are not the scenario's or the last round's
-    retried: bool = False  # its plan broke its constraints: planned again, scenario's margins
+    retried: bool = False  # a spare start given up: planned again with the scenario's margins
 
     def describe(self, i: int) -> str:
         m = ", ".join(f"{k} {v:g}" for k, v in self.margins.items())
         if self.start:
             m = f"{m} ({self.start})"
         tail = f"; not replanned: {self.stop}" if self.stop else ""
+        again = "; planned again with the scenario's margins" if self.retried else ""
         if not self.plan_ok:
-            again = "; planned again with the scenario's margins" if self.retried else ""
             return f"round {i}: margins {m}: the plan itself fails its constraints{again}{tail}"
         if not self.failed:
             return f"round {i}: margins {m}: every verify case kept"
+        if again:
+            return f"round {i}: margins {m}: failed {', '.join(self.failed)}{again}"
         w = f"; widened {', '.join(self.widened)}" if self.widened else "; nothing to widen"
         return f"round {i}: margins {m}: failed {', '.join(self.failed)}{tail or w}"
 
@@ -141,24 +144,26 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
     report: list[RobustRound] = []
     too_fast = _too_fast(problem)
     pb, start = _start(problem)
-    for i in range(rounds + 1):
+    i = 0  # replans so far (a spare start given up is not one)
+    while True:
         t0 = time.perf_counter()
         run = solve(pb)
-        if start and not run.ok:  # the spare start broke the plan: the scenario's margins
-            report.append(RobustRound(_margins(pb.scenario), [], plan_ok=False, start=start,
-                                      time_s=time.perf_counter() - t0, retried=True))
-            pb, start = problem, ""
-            t0 = time.perf_counter()
-            run = solve(pb)
-        broke = not run.ok and best is not None  # an earlier, narrower plan kept its own
-        sims = [] if broke else run_verify(run, problem)  # the kept plan's are judged
+        broke = not run.ok and best is not None  # an earlier plan kept its own constraints
+        # the kept plan's cases are judged on the scenario's bounds
+        sims = [] if broke or (start and not run.ok) else run_verify(run, problem)
         failed = [s.name for s in sims if not s.feasible]
         rd = RobustRound(_margins(pb.scenario), failed, plan_ok=run.ok, start=start)
-        start = ""
         report.append(rd)
+        if start and (not run.ok or len(failed) == len(sims)):
+            # a wider plan that breaks its constraints or fails every case is no step
+            # towards one that keeps them: from the scenario's margins, as without it
+            rd.retried, rd.time_s = True, time.perf_counter() - t0
+            pb, start = problem, ""
+            continue
+        start = ""
         score = (not run.ok, len(failed))
         if run.ok and (best is None or score < best[0]):
-            best = (score, run, pb, sims, i)
+            best = (score, run, pb, sims, len(report) - 1)
         mend = not run.ok and run.violations and all(v.startswith(MENDABLE)
                                                       for v in run.violations)
         if too_fast and not verified(run, sims):
@@ -178,6 +183,7 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
         if not rd.widened:
             break
         pb = build_problem(sc)  # the same code (margins are numbers in w): nothing compiled
+        i += 1
     if best is None:  # the first plan already failed its own constraints: keep it as it is
         return run, pb, sims, report
     _, run, pb, sims, _ = best
