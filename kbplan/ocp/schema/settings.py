@@ -204,8 +204,8 @@ class Robust(Strict):
         "given", description="tighten: the first plan's margins. given: the scenario's; "
         "spare: a task with time to spare (task.horizon at least 1.3 x the sway-limited move "
         "time) is first planned with its force, rate, sway and stroke margins one step wider "
-        "(the replans' most common outcome), and again with the scenario's if that plan "
-        "breaks its own constraints")
+        "(the replans' most common outcome); the loop starts again from the scenario's if "
+        "that plan breaks its own constraints or fails every case")
     fallback: Literal["none", "mpc"] = Field(
         "none", description="mpc: when the kept plan keeps its own constraints but its "
         "tracking law fails a verify case, execute every case again with the closed loop of "
