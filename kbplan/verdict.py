@@ -131,6 +131,32 @@ def findings(run: Any, sims: list[Any]) -> list[Finding]:
     return out
 
 
+#: the iteration limit a solver's message names (``reached max_iter = 2000``)
+_LIMIT = re.compile(r"max_iter = (\d+)")
+
+
+def _more_iterations(run: Any, fs: list[Finding]) -> list[str]:
+    """For a plan stopped at its solver's iteration limit: the setting to raise, and to what
+    (at least the backend's default, or twice the limit)."""
+    out = []
+    for f in fs:
+        if f.kind == "solver" and (m := _LIMIT.search(f.raw)):
+            n = int(m.group(1))
+            backend = (getattr(run, "backend", "ddp") or "ddp").split(":")[0]
+            more = max(2 * n, _default_limit(backend))
+            out.append(f"more iterations: the planner stopped at its limit of {n} before "
+                       f"converging (--set solver.{backend}.max_iter={more})")
+    return out
+
+
+def _default_limit(backend: str) -> int:
+    """The schema's default ``max_iter`` of a backend (0 for one it does not know)."""
+    from kbplan.ocp.schema.settings import DDPSettings, IpoptSettings
+
+    model = {"ddp": DDPSettings, "ipopt": IpoptSettings}.get(backend)
+    return int(model.model_fields["max_iter"].default) if model else 0
+
+
 #: sway past its bound by more than this, deg: the motion diverged (no tracking error sways so)
 DIVERGED_SWAY_DEG = 50.0
 
@@ -249,7 +275,7 @@ def advice(problem: Any, fs: list[Finding], run: Any = None) -> list[str]:
         say(("the task is faster than the crane can move its payload: " if tb.ratio(h) < 1
              else "the task is at the edge of how fast the crane can move its payload: ")
             + tb.words(h) + f"; give it {ADVISE_RATIO:g} x that or more")
-    for text in _plan_rides(problem, run, fs):
+    for text in _more_iterations(run, fs) + _plan_rides(problem, run, fs):
         say(text)
     edge = _goal_at_edge(problem)
     for f in fs:

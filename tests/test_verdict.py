@@ -114,6 +114,26 @@ def test_not_converged_is_a_finding() -> None:
     assert not v.ok and v.findings[0].kind == "solver" and "iteration limit" in v.lines()[1]
 
 
+@pytest.mark.parametrize(("backend", "message", "limit", "more"), [
+    ("ddp", "reached max_iter = 2", 2, 2000),
+    ("ddp", "reached max_iter = 2000", 2000, 4000),
+    ("ipopt", "reached max_iter = 50 (Ipopt Maximum_Iterations_Exceeded)", 50, 3000)])
+def test_an_iteration_limit_asks_for_more_iterations(backend: str, message: str, limit: int,
+                                                     more: int) -> None:
+    """A plan stopped at the solver's iteration limit: the advice names that backend's
+    setting and at least its default (or twice the limit); a plan that failed otherwise gets
+    no such line."""
+    run = _run(status="max_iter")
+    run.message, run.backend = message, backend
+    v = verdict(_problem(), run, [])
+    assert (f"more iterations: the planner stopped at its limit of {limit} before converging "
+            f"(--set solver.{backend}.max_iter={more})") in v.advice
+    failed = _run(status="failed")
+    failed.message = "no descent"
+    assert not any(a.startswith("more iterations") for a in verdict(_problem(), failed,
+                                                                    []).advice)
+
+
 def test_too_short_a_horizon_exits_3_with_the_advice(tmp_path) -> None:
     res = CliRunner().invoke(app, ["solve", "paper_no_obstacles", "--set", "task.horizon=1.5",
                                    "--no-plots", "-q", "--out", str(tmp_path / "r.h5")])
