@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from kbplan.ocp.constraints.bounds import BOUNDED_STATES
+
 __all__ = ["Finding", "Verdict", "findings", "verdict"]
 
 #: what a control bound is called in the advice
@@ -54,6 +56,7 @@ class Finding:
     by: str = ""
     raw: str = ""
     excess: float = 0.0  # the amount past the bound, in the bound's unit (advice sizes on it)
+    part: str = ""  # a stroke finding's stroke (d4, d6, d8)
 
     def text(self) -> str:
         where = "the plan" if self.case == "plan" else f"executed '{self.case}'"
@@ -71,7 +74,7 @@ def parse(case: str, v: str) -> Finding:
         past = max(lo - a, b - hi)
         end = "below" if lo - a >= b - hi else "above"
         return Finding(case, "stroke", f"{_STROKE_WORDS[name]} leaves [{lo:g}, {hi:g}] m",
-                       f"{_mm(past)} {end} it (range {a:.4g} .. {b:.4g} m)", v, past)
+                       f"{_mm(past)} {end} it (range {a:.4g} .. {b:.4g} m)", v, past, name)
     if m := _BRANCH.match(v):
         angle, stroke = m.group(1), m.group(2)
         a, lo, hi, slo, shi, past = map(float, m.groups()[2:])
@@ -131,30 +134,17 @@ def findings(run: Any, sims: list[Any]) -> list[Finding]:
     return out
 
 
-#: the iteration limit a solver's message names (``reached max_iter = 2000``)
-_LIMIT = re.compile(r"max_iter = (\d+)")
-
-
-def _more_iterations(run: Any, fs: list[Finding]) -> list[str]:
+def _more_iterations(problem: Any, run: Any) -> list[str]:
     """For a plan stopped at its solver's iteration limit: the setting to raise, and to what
     (at least the backend's default, or twice the limit)."""
-    out = []
-    for f in fs:
-        if f.kind == "solver" and (m := _LIMIT.search(f.raw)):
-            n = int(m.group(1))
-            backend = (getattr(run, "backend", "ddp") or "ddp").split(":")[0]
-            more = max(2 * n, _default_limit(backend))
-            out.append(f"more iterations: the planner stopped at its limit of {n} before "
-                       f"converging (--set solver.{backend}.max_iter={more})")
-    return out
-
-
-def _default_limit(backend: str) -> int:
-    """The schema's default ``max_iter`` of a backend (0 for one it does not know)."""
-    from kbplan.ocp.schema.settings import DDPSettings, IpoptSettings
-
-    model = {"ddp": DDPSettings, "ipopt": IpoptSettings}.get(backend)
-    return int(model.model_fields["max_iter"].default) if model else 0
+    if getattr(run, "status", "") != "max_iter":
+        return []
+    backend = (getattr(run, "backend", "ddp") or "ddp").split(":")[0]
+    settings = getattr(problem.scenario.solver, backend)
+    n = int(settings.max_iter)
+    more = max(2 * n, int(type(settings).model_fields["max_iter"].default))
+    return [f"more iterations: the planner stopped at its limit of {n} before converging "
+            f"(--set solver.{backend}.max_iter={more})"]
 
 
 #: sway past its bound by more than this, deg: the motion diverged (no tracking error sways so)
@@ -275,7 +265,7 @@ def advice(problem: Any, fs: list[Finding], run: Any = None) -> list[str]:
         say(("the task is faster than the crane can move its payload: " if tb.ratio(h) < 1
              else "the task is at the edge of how fast the crane can move its payload: ")
             + tb.words(h) + f"; give it {ADVISE_RATIO:g} x that or more")
-    for text in _more_iterations(run, fs) + _plan_rides(problem, run, fs):
+    for text in _more_iterations(problem, run) + _plan_rides(problem, run, fs):
         say(text)
     edge = _goal_at_edge(problem)
     for f in fs:
@@ -312,8 +302,6 @@ def _plan_rides(problem: Any, run: Any, fs: list[Finding]) -> list[str]:
     """For each stroke an executed case left: where the plan itself already takes it within
     half its planning margin of that end (the margin was not kept: the planner's barrier.hold
     gave up), in words; a tracking error there crosses the end."""
-    from kbplan.ocp.constraints.bounds import BOUNDED_STATES
-
     x = getattr(run, "x", None)
     if x is None:
         return []
@@ -322,8 +310,7 @@ def _plan_rides(problem: Any, run: Any, fs: list[Finding]) -> list[str]:
     m = getattr(run, "metrics", {}).get("robust_stroke_m",
                                         float(getattr(margins, "stroke_m", 0.0)))
     out = []
-    for n in sorted({g.group(1) for f in fs if f.kind == "stroke" and f.case != "plan"
-                     for g in [re.search(r"\b(d4|d6|d8)\b", f.raw)] if g}):
+    for n in sorted({f.part for f in fs if f.kind == "stroke" and f.case != "plan"}):
         lo, hi = getattr(b, n)
         z = np.asarray(x, dtype=float)[:, BOUNDED_STATES[n]]
         z = z[np.isfinite(z)]
@@ -341,8 +328,6 @@ def _plan_rides(problem: Any, run: Any, fs: list[Finding]) -> list[str]:
 def _goal_at_edge(problem: Any) -> str:
     """Which stroke the goal's rest pose holds within 5 % of its range from a bound ('' if
     none): a goal at the edge of the crane's reach."""
-    from kbplan.ocp.constraints.bounds import BOUNDED_STATES
-
     b = problem.scenario.bounds
     out = []
     for n in _STROKE_WORDS:

@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from kbplan.cli import app
+from kbplan.ocp.schema.settings import DDPSettings, IpoptSettings
 from kbplan.verdict import findings, parse, verdict
 
 
@@ -41,7 +42,8 @@ def test_each_violation_is_worded(text: str, kind: str, words: list[str],
 def _problem(horizon: float = 5.0, mass: float = 6000.0) -> SimpleNamespace:
     bounds = SimpleNamespace(d4=(0.0, 5.0), d6=(0.0, 2.0), d8=(0.0, 1.6))
     sc = SimpleNamespace(task=SimpleNamespace(horizon=horizon), bounds=bounds,
-                         crane_params=SimpleNamespace(payload=SimpleNamespace(mass=mass)))
+                         crane_params=SimpleNamespace(payload=SimpleNamespace(mass=mass)),
+                         solver=SimpleNamespace(ddp=DDPSettings(), ipopt=IpoptSettings()))
     xg = np.zeros(20)
     xg[[3, 5, 7]] = (2.5, 1.0, 0.8)  # mid-stroke: inside the reach
     return SimpleNamespace(scenario=sc, xg=xg)
@@ -120,18 +122,20 @@ def test_not_converged_is_a_finding() -> None:
     ("ipopt", "reached max_iter = 50 (Ipopt Maximum_Iterations_Exceeded)", 50, 3000)])
 def test_an_iteration_limit_asks_for_more_iterations(backend: str, message: str, limit: int,
                                                      more: int) -> None:
-    """A plan stopped at the solver's iteration limit: the advice names that backend's
-    setting and at least its default (or twice the limit); a plan that failed otherwise gets
-    no such line."""
+    """A plan stopped at the solver's iteration limit (the scenario's): the advice names that
+    backend's setting and at least its default (or twice the limit); a plan that failed
+    otherwise gets no such line."""
+    p = _problem()
+    setattr(p.scenario.solver, backend,
+            getattr(p.scenario.solver, backend).model_copy(update={"max_iter": limit}))
     run = _run(status="max_iter")
     run.message, run.backend = message, backend
-    v = verdict(_problem(), run, [])
+    v = verdict(p, run, [])
     assert (f"more iterations: the planner stopped at its limit of {limit} before converging "
             f"(--set solver.{backend}.max_iter={more})") in v.advice
     failed = _run(status="failed")
     failed.message = "no descent"
-    assert not any(a.startswith("more iterations") for a in verdict(_problem(), failed,
-                                                                    []).advice)
+    assert not any(a.startswith("more iterations") for a in verdict(p, failed, []).advice)
 
 
 def test_too_short_a_horizon_exits_3_with_the_advice(tmp_path) -> None:

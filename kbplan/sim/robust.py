@@ -43,6 +43,7 @@ from kbplan.ocp.constraints import rate_limits
 from kbplan.ocp.evaluate import Run
 from kbplan.ocp.problem import Problem, build_problem
 from kbplan.ocp.scenario import Scenario
+from kbplan.ocp.travel import TravelBound, problem_travel_bound
 from kbplan.sim.execute import Simulation
 from kbplan.sim.verify import run_verify, verified
 
@@ -142,8 +143,9 @@ def plan_robust(problem: Problem, solve: Callable[[Problem], Run], rounds: int
     margins), its verify cases (executed on ``problem``'s bounds) and the rounds."""
     best = None
     report: list[RobustRound] = []
-    too_fast = _too_fast(problem)
-    pb, start = _start(problem)
+    tb = problem_travel_bound(problem)
+    too_fast = _too_fast(problem, tb)
+    pb, start = _start(problem, tb)
     i = 0  # replans so far (a spare start given up is not one)
     while True:
         t0 = time.perf_counter()
@@ -199,16 +201,14 @@ SPARE_RATIO = 1.3
 SPARE_MARGINS = ("force_fraction", "rate_fraction", "sway_deg", "stroke_m")
 
 
-def _start(problem: Problem) -> tuple[Problem, str]:
+def _start(problem: Problem, tb: TravelBound) -> tuple[Problem, str]:
     """The first round's problem, and why its margins are wider than the scenario's ('' when
     they are not): ``robust.start: spare`` widens ``SPARE_MARGINS`` one step for a horizon of
-    at least ``SPARE_RATIO`` x the sway-limited move time."""
-    from kbplan.ocp.travel import problem_travel_bound
-
+    at least ``SPARE_RATIO`` x the sway-limited move time ``tb``."""
     sc = problem.scenario
     if sc.robust.start != "spare":
         return problem, ""
-    ratio = problem_travel_bound(problem).ratio(sc.task.horizon)
+    ratio = tb.ratio(sc.task.horizon)
     if ratio < SPARE_RATIO:
         return problem, ""
     wide, done = _widened(sc, set(SPARE_MARGINS))
@@ -218,14 +218,11 @@ def _start(problem: Problem) -> tuple[Problem, str]:
     return build_problem(wide), f"started one step wider: task.horizon is {r}"
 
 
-def _too_fast(problem: Problem) -> str:
+def _too_fast(problem: Problem, tb: TravelBound) -> str:
     """Why no margin can make the task executable when its horizon is under the sway-limited
-    move time (kbplan/ocp/travel.py): wider margins only slow a plan that is already too slow;
-    '' otherwise."""
-    from kbplan.ocp.travel import problem_travel_bound
-
+    move time ``tb`` (kbplan/ocp/travel.py): wider margins only slow a plan that is already
+    too slow; '' otherwise."""
     h = problem.scenario.task.horizon
-    tb = problem_travel_bound(problem)
     if tb.time_s <= 0 or tb.ratio(h) >= 1.0:
         return ""
     return (f"task.horizon {h:g} s is under the {tb.time_s:.1f} s the sway bound lets the "
